@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# Sets up everything arcpro-geo needs on a fresh Debian/Ubuntu machine with Python 3.11:
+# system libraries (when run as root), a virtual environment in .venv with the pinned
+# Python packages, and the official CityJSON validator (cjval) used by the tests.
+# Safe to run again: every step is skipped when already done.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3.11}
+command -v "$PY" >/dev/null 2>&1 || PY=python3
+
+APT_PACKAGES="libusb-1.0-0 libegl1 libegl-mesa0 libgl1-mesa-dri libgomp1"
+if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+  missing=""
+  for p in $APT_PACKAGES; do dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"; done
+  if [ -n "$missing" ]; then
+    echo "[setup] apt-get install$missing"
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $missing >/dev/null
+  fi
+fi
+
+if [ ! -x .venv/bin/python ]; then
+  echo "[setup] creating .venv"
+  "$PY" -m venv .venv
+fi
+stamp=.venv/.arcpro-installed
+want=$(cat pyproject.toml constraints.txt | sha256sum | cut -c1-16)
+if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
+  echo "[setup] installing Python packages (pinned by constraints.txt)"
+  .venv/bin/pip install -q --disable-pip-version-check -c constraints.txt -e ".[all,dev]"
+  echo "$want" > "$stamp"
+fi
+
+# cjval: the official CityJSON validator, built once and cached in ~/.cargo/bin.
+if ! command -v cjval >/dev/null 2>&1 && [ ! -x "$HOME/.cargo/bin/cjval" ]; then
+  if command -v cargo >/dev/null 2>&1; then
+    echo "[setup] building cjval (once; cached in ~/.cargo/bin)"
+    cargo install --quiet --locked cjval --features build-binary || cargo install --quiet cjval --features build-binary
+  else
+    echo "[setup] cargo not found: CityJSON validation tests will be skipped" >&2
+  fi
+fi
+echo "[setup] ready"
