@@ -1,1 +1,1 @@
-"""arcpro-geo."""
+"""Subcommands of the arcpro CLI (one module each, see processing/cli.py)."""

@@ -1,0 +1,1 @@
+"""Geometry refinement of decoded programs (snapping, continuous fitting)."""
