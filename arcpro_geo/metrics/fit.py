@@ -1,0 +1,58 @@
+"""Fit of a model to its own input points: the per-building quality figure 3DBAG publishes.
+
+It needs no reference model, so it is computed for every reconstructed building (and written into
+exports as a quality attribute): the RMSE and the 90th percentile of the unsigned distance from
+each input point to the model surface. It is one-sided on purpose, like 3DBAG's
+``b3_rmse_lod22``: parts of the model without points (walls under sparse airborne capture) are
+not penalised; use ``mesh_distances`` against a reference for the two-sided view.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from arcpro_geo.metrics.mesh import point_to_surface
+
+
+@dataclass(frozen=True)
+class PointFit:
+    """Point-to-surface statistics in the points' units (metres for our data)."""
+
+    rmse_m: float
+    p90_m: float
+    mean_m: float
+    max_m: float
+    n_points: int
+
+    def as_dict(self) -> dict[str, float]:
+        return {
+            "fit_rmse_m": self.rmse_m,
+            "fit_p90_m": self.p90_m,
+            "fit_mean_m": self.mean_m,
+            "fit_max_m": self.max_m,
+            "fit_n_points": float(self.n_points),
+        }
+
+
+def point_fit(points: np.ndarray, mesh: Any) -> PointFit:
+    """RMSE, 90th percentile, mean and max of the distances from ``points`` (N, 3) to ``mesh``."""
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
+        raise ValueError(f"expected an (N, 3) point array with N > 0, got shape {pts.shape}")
+    if not np.isfinite(pts).all():
+        raise ValueError("points contain NaN or infinite coordinates")
+    d = point_to_surface(pts, mesh)
+    return PointFit(
+        rmse_m=float(np.sqrt(np.mean(d**2))),
+        p90_m=float(np.percentile(d, 90)),
+        mean_m=float(d.mean()),
+        max_m=float(d.max()),
+        n_points=int(len(d)),
+    )
+
+
+def fit_rmse(points: np.ndarray, mesh: Any) -> float:
+    """Root-mean-square point-to-surface distance (the 3DBAG ``rmse`` figure)."""
+    return point_fit(points, mesh).rmse_m

@@ -1,0 +1,97 @@
+"""Known-answer tests for the mesh metrics (HD, Chamfer, #V/#F/#P, R_s) and the point fit."""
+import numpy as np
+import pytest
+import trimesh
+from shapely.geometry import Polygon
+
+from arcpro_geo.metrics import (
+    count_planes,
+    fit_rmse,
+    mesh_counts,
+    mesh_distances,
+    plane_labels,
+    point_fit,
+    sample_surface,
+    success_rate,
+)
+
+L_SHAPE = Polygon([(0, 0), (2, 0), (2, 1), (1, 1), (1, 2), (0, 2)])
+
+
+def unit_cube():
+    return trimesh.creation.box([1.0, 1.0, 1.0])
+
+
+def test_identical_meshes_distance_zero():
+    d = mesh_distances(unit_cube(), unit_cube(), samples=2000)
+    assert d.hd_m < 1e-9 and d.chamfer_l1_m < 1e-9 and d.chamfer_l2_m2 < 1e-15
+
+
+@pytest.mark.parametrize("shift", [0.05, 0.3])
+def test_shifted_cube_hausdorff_equals_shift(shift):
+    b = unit_cube()
+    b.apply_translation([shift, 0, 0])
+    d = mesh_distances(unit_cube(), b, samples=4000)
+    # the farthest points are on the two x-facing sides: exactly ``shift`` away
+    assert d.hd_m == pytest.approx(shift, abs=1e-9)
+    assert d.hd_a_to_b_m == pytest.approx(shift, abs=1e-9)
+    # Chamfer: side faces (4 of 6 by area) lie in the other cube's plane except outside the
+    # overlap, the +-x faces are at distance shift; the mean is strictly between 0 and shift
+    assert 0 < d.chamfer_l1_m < shift
+    assert d.chamfer_l2_m2 < d.hd_m**2
+
+
+def test_normalisation_by_scale():
+    b = unit_cube()
+    b.apply_translation([0.2, 0, 0])
+    d = mesh_distances(unit_cube(), b, scale=4.0, samples=1000)
+    assert d.hd_unit == pytest.approx(0.05)
+    assert d.hd_sq_unit == pytest.approx(0.0025)
+    assert d.chamfer_l2_unit == pytest.approx(d.chamfer_l2_m2 / 16)
+    with pytest.raises(ValueError):
+        mesh_distances(unit_cube(), b, scale=0.0)
+
+
+def test_sampling_is_deterministic_per_seed():
+    a = sample_surface(unit_cube(), 100, seed=3)
+    assert np.array_equal(a, sample_surface(unit_cube(), 100, seed=3))
+    assert not np.array_equal(a, sample_surface(unit_cube(), 100, seed=4))
+
+
+def test_counts_of_known_solids():
+    box = mesh_counts(unit_cube())
+    assert (box.n_vertices, box.n_faces, box.n_planes) == (8, 12, 6)
+    L = mesh_counts(trimesh.creation.extrude_polygon(L_SHAPE, 1.0))
+    assert (L.n_vertices, L.n_planes) == (12, 8)
+    # unmerged vertices (triangle soup) must not change #V or #P
+    soup = unit_cube()
+    soup = trimesh.Trimesh(soup.vertices[soup.faces].reshape(-1, 3), np.arange(36).reshape(12, 3), process=False)
+    assert mesh_counts(soup) == box
+    # a smooth sphere: every facet is its own plane at a tight tolerance
+    ico = trimesh.creation.icosphere(1)
+    assert count_planes(ico) == len(ico.faces)
+
+
+def test_plane_labels_ignore_degenerate_triangles():
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [2, 0, 0]], float)
+    f = np.array([[0, 1, 2], [0, 1, 3]])  # second is collinear: zero area
+    labels = plane_labels((v, f))
+    assert labels.tolist() == [0, -1]
+
+
+def test_success_rate():
+    assert success_rate([1, None, "x", None]) == 0.5
+    with pytest.raises(ValueError):
+        success_rate([])
+
+
+def test_fit_on_surface_is_zero_and_offset_is_offset():
+    cube = unit_cube()
+    pts = sample_surface(cube, 500, seed=1)
+    assert fit_rmse(pts, cube) < 1e-9
+    # points on the top face pushed up by d are exactly d away
+    top = pts[np.isclose(pts[:, 2], 0.5)]
+    fit = point_fit(top + [0, 0, 0.07], cube)
+    assert fit.rmse_m == pytest.approx(0.07) and fit.p90_m == pytest.approx(0.07)
+    with pytest.raises(ValueError):
+        point_fit(np.zeros((0, 3)), cube)
