@@ -1,0 +1,93 @@
+"""Prisms and their boolean union: program -> raw triangle mesh with per-triangle layer ids.
+
+The union runs in a local frame (the program's xy centre and ground z subtracted) so that the
+boolean kernel works on small numbers; the result is mapped back to float64 world coordinates and
+every vertex that lies (within a tiny tolerance) on a candidate coordinate of the program, a
+contour vertex in xy or a layer's bottom/top in z, is replaced by that exact value. Vertices that
+are true intersections (crossing walls of overlapping siblings) keep the computed coordinates.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from arcpro_geo.dsl import Program
+
+from .errors import CompileError
+
+
+@dataclass(frozen=True)
+class RawMesh:
+    """The union as manifold3d returns it, in world coordinates, one layer id per triangle."""
+
+    vertices: np.ndarray  # (V, 3) float64 world
+    faces: np.ndarray  # (F, 3) int64, outward (counter-clockwise seen from outside)
+    tri_layer: np.ndarray  # (F,) int32 index into program.layers of the prism it came from
+    scale_m: float  # horizontal/vertical extent of the program, for relative tolerances
+
+
+def program_scale(program: Program) -> float:
+    """The largest extent of the program's bounding box (world units), at least 1e-9."""
+    pts = np.array([p for layer in program.layers for p in layer.contour], dtype=np.float64)
+    span = float(np.ptp(pts, axis=0).max()) if len(pts) else 0.0
+    return max(span, program.max_height, 1e-9)
+
+
+def _frame(program: Program) -> np.ndarray:
+    pts = np.array([p for layer in program.layers for p in layer.contour], dtype=np.float64)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    return np.array([centre[0], centre[1], program.ground_z], dtype=np.float64)
+
+
+def union_prisms(program: Program) -> RawMesh:
+    """Extrude every layer, union them with manifold3d and label triangles by source prism."""
+    import manifold3d as m3d
+
+    origin = _frame(program)
+    base = program.base_z()
+    solids, id_to_layer = [], {}
+    for i, layer in enumerate(program.layers):
+        local = np.asarray(layer.contour, dtype=np.float64) - origin[:2]
+        section = m3d.CrossSection([local], m3d.FillRule.Positive)
+        solid = m3d.Manifold.extrude(section, float(layer.h))
+        solid = solid.translate((0.0, 0.0, float(base[layer.name] - origin[2]))).as_original()
+        id_to_layer[solid.original_id()] = i
+        solids.append(solid)
+    union = solids[0] if len(solids) == 1 else m3d.Manifold.batch_boolean(solids, m3d.OpType.Add)
+    if union.status() != m3d.Error.NoError:
+        raise CompileError("boolean_failed", f"manifold3d union failed with status {union.status()}")
+    if union.is_empty() or union.num_tri() == 0:
+        raise CompileError("empty", "the union of the layer prisms is empty")
+    mesh = union.to_mesh64() if hasattr(union, "to_mesh64") else union.to_mesh()
+    local_v = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
+    faces = np.asarray(mesh.tri_verts, dtype=np.int64).reshape(-1, 3)
+    tri_layer = np.full(len(faces), -1, dtype=np.int32)
+    run_index = np.asarray(mesh.run_index, dtype=np.int64) // 3
+    for r, oid in enumerate(np.asarray(mesh.run_original_id).tolist()):
+        if oid not in id_to_layer:
+            raise CompileError("boolean_failed", f"triangle run {r} has an unknown source id {oid}")
+        tri_layer[run_index[r]:run_index[r + 1]] = id_to_layer[oid]
+    if (tri_layer < 0).any():
+        raise CompileError("boolean_failed", "some triangles have no source prism")
+    scale = program_scale(program)
+    vertices = _snap_to_candidates(program, local_v, origin, tol=1e-8 * scale)
+    return RawMesh(vertices, faces, tri_layer, scale)
+
+
+def _snap_to_candidates(program: Program, local_v: np.ndarray, origin: np.ndarray, tol: float) -> np.ndarray:
+    """World coordinates of ``local_v``, exact where a vertex sits on a program coordinate."""
+    world = local_v + origin
+    cand_xy = np.unique(np.array([p for layer in program.layers for p in layer.contour], dtype=np.float64), axis=0)
+    dist, idx = cKDTree(cand_xy - origin[:2]).query(local_v[:, :2])
+    hit = dist <= tol
+    world[hit, :2] = cand_xy[idx[hit]]
+    base, top = program.base_z(), program.top_z()
+    levels = np.unique(np.array(list(base.values()) + list(top.values()), dtype=np.float64))
+    dz = np.abs((local_v[:, 2:3] + origin[2]) - levels[None, :])
+    k = dz.argmin(axis=1)
+    zhit = dz[np.arange(len(k)), k] <= tol
+    world[zhit, 2] = levels[k[zhit]]
+    return world

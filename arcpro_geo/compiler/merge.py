@@ -1,0 +1,237 @@
+"""Coplanar face merging: raw union triangles -> minimal polygonal surfaces -> final triangles.
+
+Triangles are clustered by plane (same normal and offset, connected through shared edges). A vertex
+is kept only where at least three clusters meet: a vertex touched by two clusters lies on their
+straight intersection line, so dropping it from both faces keeps the mesh watertight without
+T-junctions. Each cluster's boundary loops, with dropped vertices removed, become one
+:class:`Surface` (outer ring = largest projected area, the rest holes), which earcut re-triangulates
+in the plane's 2D projection. The result has the fewest faces the solid allows.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .build import RawMesh
+from .errors import CompileError
+from .types import GROUND, ROOF, WALL, Surface
+
+_NORMAL_TOL = 1e-9  # 1 - cos(angle) below which two unit normals count as equal
+_PLANE_TOL_REL = 1e-8  # plane offset tolerance relative to the program's scale
+
+
+@dataclass(frozen=True)
+class MergedMesh:
+    vertices: np.ndarray  # (V, 3) float64, only vertices where >= 3 surfaces meet
+    faces: np.ndarray  # (F, 3) int64
+    face_kind: np.ndarray  # (F,) uint8
+    face_layer: np.ndarray  # (F,) int32
+    face_surface: np.ndarray  # (F,) int32
+    surfaces: tuple[Surface, ...]
+
+
+class _UnionFind:
+    def __init__(self, n: int):
+        self.parent = np.arange(n)
+
+    def find(self, a: int) -> int:
+        p = self.parent
+        root = a
+        while p[root] != root:
+            root = p[root]
+        while p[a] != root:
+            p[a], a = root, p[a]
+        return root
+
+    def union(self, a: int, b: int) -> None:
+        ra, rb = self.find(a), self.find(b)
+        if ra != rb:
+            self.parent[max(ra, rb)] = min(ra, rb)
+
+
+def _edge_pairs(faces: np.ndarray) -> np.ndarray:
+    """(E, 2) pairs of triangles sharing an undirected edge (each edge of a manifold has two)."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    tri = np.tile(np.arange(len(faces)), 3)
+    key = np.sort(e, axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    key, tri = key[order], tri[order]
+    same = np.all(key[1:] == key[:-1], axis=1)
+    return np.stack([tri[:-1][same], tri[1:][same]], axis=1)
+
+
+def cluster_planes(raw: RawMesh) -> tuple[np.ndarray, np.ndarray]:
+    """Cluster id per triangle and unit normal per cluster."""
+    v, f = raw.vertices, raw.faces
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    norm = np.linalg.norm(cross, axis=1)
+    degenerate = norm <= 1e-14 * raw.scale_m**2
+    n = np.where(degenerate[:, None], 0.0, cross / np.where(norm > 0, norm, 1.0)[:, None])
+    offset = np.einsum("ij,ij->i", n, v[f[:, 0]])
+    plane_tol = _PLANE_TOL_REL * raw.scale_m
+
+    def on_plane(t_plane: int, t_pts: int) -> bool:
+        d = v[f[t_pts]] @ n[t_plane] - offset[t_plane]
+        return bool(np.all(np.abs(d) <= plane_tol))
+
+    uf = _UnionFind(len(f))
+    pairs = _edge_pairs(f)
+    deg_pairs = []
+    for a, b in pairs.tolist():
+        if degenerate[a] or degenerate[b]:
+            deg_pairs.append((a, b))
+        elif n[a] @ n[b] >= 1.0 - _NORMAL_TOL and on_plane(a, b):
+            uf.union(a, b)
+    # A degenerate (zero-area) triangle has no normal: attach it to one neighbour whose plane holds
+    # it, never to two (that could weld a wall to a roof through a sliver).
+    attached = ~degenerate
+    changed = True
+    while changed and not attached.all():
+        changed = False
+        for a, b in deg_pairs:
+            for d, o in ((a, b), (b, a)):
+                if not attached[d] and attached[o] and not degenerate[o] and on_plane(o, d):
+                    uf.union(d, o)
+                    attached[d] = changed = True
+                elif not attached[d] and attached[o] and degenerate[o]:
+                    uf.union(d, o)
+                    attached[d] = changed = True
+    if not attached.all():
+        raise CompileError("degenerate_surface", f"{int((~attached).sum())} zero-area triangles lie on no face")
+    roots = np.array([uf.find(i) for i in range(len(f))])
+    _, cluster = np.unique(roots, return_inverse=True)
+    weights = np.zeros((cluster.max() + 1, 3))
+    np.add.at(weights, cluster, cross)
+    normals = weights / np.linalg.norm(weights, axis=1, keepdims=True)
+    return cluster.astype(np.int64), normals
+
+
+def _projection(normal: np.ndarray) -> tuple[int, int]:
+    """Two coordinate axes onto which the plane projects with outward-CCW rings staying CCW."""
+    axis = int(np.argmax(np.abs(normal)))
+    i, j = {0: (1, 2), 1: (2, 0), 2: (0, 1)}[axis]
+    return (i, j) if normal[axis] > 0 else (j, i)
+
+
+def _ring_area(p2: np.ndarray) -> float:
+    x, y = p2[:, 0], p2[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+def _boundary_loops(tris: np.ndarray, p2_of) -> list[list[int]]:
+    """Closed loops of the edges used once (in one direction) by ``tris``.
+
+    At a pinch vertex (the face touches itself at a corner) the next edge is the first one met
+    turning clockwise from the way back, which keeps each loop simple.
+    """
+    directed = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+    present = set(map(tuple, directed.tolist()))
+    outgoing: dict[int, list[int]] = {}
+    for a, b in directed.tolist():
+        if (b, a) not in present:
+            outgoing.setdefault(a, []).append(b)
+    loops = []
+    while outgoing:
+        # start where the boundary does not pinch, so the first edge is unambiguous
+        start = next((a for a, o in outgoing.items() if len(o) == 1), next(iter(outgoing)))
+        loop, prev, cur = [start], None, start
+        while True:
+            options = outgoing[cur]
+            if len(options) == 1 or prev is None:
+                nxt = options[0]
+            else:
+                back = p2_of(prev) - p2_of(cur)
+                a_back = np.arctan2(back[1], back[0])
+
+                def cw(w: int) -> float:
+                    d = p2_of(w) - p2_of(cur)
+                    ang = (a_back - np.arctan2(d[1], d[0])) % (2 * np.pi)
+                    return ang if ang > 0 else 2 * np.pi
+
+                nxt = min(options, key=cw)
+            options.remove(nxt)
+            if not options:
+                del outgoing[cur]
+            prev, cur = cur, nxt
+            if cur == start:
+                break
+            if cur not in outgoing or len(loop) > len(directed):
+                raise CompileError("degenerate_surface", "a face boundary does not close")
+            loop.append(cur)
+        loops.append(loop)
+    return loops
+
+
+def _kind(normal: np.ndarray) -> int:
+    if normal[2] > 0.5:
+        return ROOF
+    if normal[2] < -0.5:
+        return GROUND
+    return WALL
+
+
+def merge_coplanar(raw: RawMesh) -> MergedMesh:
+    """Merge the raw union into minimal polygonal surfaces and re-triangulate them."""
+    import mapbox_earcut
+
+    v, f = raw.vertices, raw.faces
+    cluster, normals = cluster_planes(raw)
+    pairs = np.unique(np.stack([f.ravel(), np.repeat(cluster, 3)], axis=1), axis=0)
+    touch = np.bincount(pairs[:, 0], minlength=len(v))
+    keep = touch >= 3
+    areas = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+
+    found = []  # (layer, kind, cluster, exterior, holes, triangles)
+    for c in range(len(normals)):
+        members = np.flatnonzero(cluster == c)
+        normal = normals[c]
+        i, j = _projection(normal)
+        p2_of = lambda k: v[k, [i, j]]  # noqa: E731
+        rings = []
+        for loop in _boundary_loops(f[members], p2_of):
+            ring = [k for k in loop if keep[k]]
+            if len(ring) < 3:
+                raise CompileError("degenerate_surface", f"a face ring keeps only {len(ring)} vertices")
+            rings.append(ring)
+        ring_area = [_ring_area(v[r][:, [i, j]]) for r in rings]
+        outer = int(np.argmax(np.abs(ring_area)))
+        exterior = rings[outer]
+        holes = [r for k, r in enumerate(rings) if k != outer]
+        order = [exterior] + holes
+        flat = np.concatenate(order)
+        pts2 = v[flat][:, [i, j]]
+        ends = np.cumsum([len(r) for r in order]).astype(np.uint32)
+        idx = np.asarray(mapbox_earcut.triangulate_float64(pts2, ends), dtype=np.int64).reshape(-1, 3)
+        expected = len(flat) + 2 * len(holes) - 2
+        if len(idx) != expected:
+            raise CompileError("triangulation_failed", f"earcut gave {len(idx)} triangles for a face that needs {expected}")
+        tri2 = pts2[idx]
+        signed = np.cross(tri2[:, 1] - tri2[:, 0], tri2[:, 2] - tri2[:, 0])
+        idx[signed < 0] = idx[signed < 0][:, ::-1]
+        layer_area = np.bincount(raw.tri_layer[members], weights=areas[members])
+        found.append((int(np.argmax(layer_area)), _kind(normal), c, exterior, holes, flat[idx]))
+    found.sort(key=lambda s: (s[0], s[1], s[2]))
+
+    new_index = np.cumsum(keep) - 1
+    surfaces, faces, kinds, layers, owner = [], [], [], [], []
+    for s, (layer, kind, _, exterior, holes, tris) in enumerate(found):
+        surfaces.append(Surface(kind, layer, _rotate(new_index[exterior]), tuple(_rotate(new_index[h]) for h in holes)))
+        faces.append(new_index[tris])
+        kinds.append(np.full(len(tris), kind, np.uint8))
+        layers.append(np.full(len(tris), layer, np.int32))
+        owner.append(np.full(len(tris), s, np.int32))
+    return MergedMesh(
+        vertices=v[keep].copy(),
+        faces=np.concatenate(faces).astype(np.int64),
+        face_kind=np.concatenate(kinds),
+        face_layer=np.concatenate(layers),
+        face_surface=np.concatenate(owner),
+        surfaces=tuple(surfaces),
+    )
+
+
+def _rotate(ring: np.ndarray) -> tuple[int, ...]:
+    """The ring started at its smallest vertex index (same cycle, deterministic start)."""
+    k = int(np.argmin(ring))
+    return tuple(int(x) for x in np.roll(ring, -k))

@@ -1,0 +1,72 @@
+"""Post-conditions every compiled building must meet (checked on every compile).
+
+The expected volume is computed independently of the boolean kernel: the program is cut into
+horizontal slabs between consecutive layer levels, and each slab's cross-section is the shapely
+union of the contours of the layers spanning it. Where no layers overlap this is exactly the sum of
+``area * h``; where siblings or roots overlap it is the true union volume (between the largest
+layer volume and the sum).
+"""
+from __future__ import annotations
+
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+
+from arcpro_geo.dsl import Program
+
+from .errors import CompileError
+from .types import GROUND
+
+_REL_TOL = 1e-7
+
+
+def expected_volume(program: Program) -> float:
+    """Exact volume of the union of the layer prisms (slab decomposition)."""
+    base, top = program.base_z(), program.top_z()
+    levels = sorted(set(base.values()) | set(top.values()))
+    polys = {l.name: Polygon(l.contour) for l in program.layers}
+    total = 0.0
+    for z0, z1 in zip(levels[:-1], levels[1:]):
+        active = [polys[n] for n in polys if base[n] <= z0 and top[n] >= z1]
+        if active:
+            total += shapely.union_all(active).area * (z1 - z0)
+    return total
+
+
+def sum_of_layer_volumes(program: Program) -> float:
+    return sum(abs(l.area) * l.h for l in program.layers)
+
+
+def footprint_area(program: Program) -> float:
+    """Area of the union of the root contours: what the ground surface must cover."""
+    return float(shapely.union_all([Polygon(l.contour) for l in program.roots()]).area)
+
+
+def _tri_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    v = vertices[faces]
+    return 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+
+
+def check_solid(program: Program, vertices, faces, face_kind, scale_m: float) -> float:
+    """Raise :class:`CompileError` unless the mesh is a closed, outward solid of the right volume
+    whose ground surface covers the roots' footprint; return the mesh volume."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    if not mesh.is_watertight:
+        raise CompileError("not_watertight", "the mesh has open or non-manifold edges")
+    if not mesh.is_winding_consistent:
+        raise CompileError("not_watertight", "the mesh's triangles are not consistently wound")
+    v = vertices[faces]
+    volume = float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6.0)
+    want = expected_volume(program)
+    if abs(volume - want) > _REL_TOL * want + 1e-12 * scale_m**3:
+        raise CompileError("volume_mismatch", f"mesh volume {volume:.9g} differs from the program's {want:.9g}")
+    at_ground = np.all(np.abs(v[:, :, 2] - program.ground_z) <= 1e-8 * scale_m, axis=1)
+    ground = float(_tri_areas(vertices, faces)[(face_kind == GROUND) & at_ground].sum())
+    want_fp = footprint_area(program)
+    if abs(ground - want_fp) > _REL_TOL * want_fp + 1e-12 * scale_m**2:
+        raise CompileError(
+            "footprint_mismatch", f"ground surface area {ground:.9g} differs from the roots' footprint {want_fp:.9g}"
+        )
+    return volume
