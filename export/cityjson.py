@@ -1,0 +1,212 @@
+"""CityJSON 2.0 and CityJSONSeq writers: one ``Building`` per record, LOD 2.2 solids with semantic
+surfaces, integer vertices under a ``transform``.
+
+Why the details are as they are:
+
+* vertices are quantised to millimetres (``scale`` 0.001) relative to the city's minimum corner,
+  the same as 3DBAG, and shared between surfaces and buildings after quantisation, so the file is
+  compact and topology is explicit (cjval warns on duplicates);
+* a building whose mesh has several connected parts (disjoint roots) is a ``MultiSolid`` with one
+  solid per part, because a CityJSON ``Solid`` has exactly one exterior shell;
+* one semantic object per (surface kind, layer), carrying the layer name, so a viewer can pick a
+  layer's roof;
+* buildings without a model (skipped, failed) are kept with their verdict and reason and an empty
+  geometry list, so the file accounts for every footprint.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from arcpro_geo.compiler.types import CITY_SURFACE, BuildingModel
+from arcpro_geo.dsl import program_to_json
+
+from .records import BuildingRecord, CityMeta, crs_url, record_attributes
+
+CITYJSON_VERSION = "2.0"
+SCALE = 0.001
+
+
+def city_transform(records: list[BuildingRecord]) -> dict:
+    """``transform`` for ``records``: millimetre scale, translate = the minimum corner (x, y, z)."""
+    lo = _bounds(records)[0]
+    return {"scale": [SCALE, SCALE, SCALE], "translate": [float(v) for v in lo]}
+
+
+def _bounds(records: list[BuildingRecord]) -> tuple[np.ndarray, np.ndarray]:
+    pts = [r.model.vertices for r in records if r.has_geometry]
+    if pts:
+        allp = np.concatenate(pts)
+        return allp.min(0), allp.max(0)
+    feet = [r.footprint.bounds for r in records if r.footprint is not None]
+    if feet:
+        b = np.array(feet)
+        return np.array([b[:, 0].min(), b[:, 1].min(), 0.0]), np.array([b[:, 2].max(), b[:, 3].max(), 0.0])
+    return np.zeros(3), np.zeros(3)
+
+
+class VertexPool:
+    """Integer vertices under a transform, deduplicated: ``index(xyz)`` returns the position of the
+    quantised point in ``vertices``."""
+
+    def __init__(self, transform: dict):
+        self.translate = np.asarray(transform["translate"], dtype=np.float64)
+        self.scale = np.asarray(transform["scale"], dtype=np.float64)
+        self._index: dict[tuple[int, int, int], int] = {}
+        self.vertices: list[list[int]] = []
+
+    def quantise(self, xyz: np.ndarray) -> np.ndarray:
+        return np.rint((np.asarray(xyz, dtype=np.float64) - self.translate) / self.scale).astype(np.int64)
+
+    def add(self, q: tuple[int, int, int]) -> int:
+        i = self._index.get(q)
+        if i is None:
+            i = self._index[q] = len(self.vertices)
+            self.vertices.append(list(q))
+        return i
+
+
+def _components(model: BuildingModel) -> list[list[int]]:
+    """Surface indices grouped by connected part (surfaces sharing a vertex are connected)."""
+    parent = list(range(len(model.vertices)))
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for s in model.surfaces:
+        ring = list(s.exterior) + [v for h in s.holes for v in h]
+        for v in ring[1:]:
+            ra, rb = find(ring[0]), find(v)
+            if ra != rb:
+                parent[rb] = ra
+    groups: dict[int, list[int]] = {}
+    for si, s in enumerate(model.surfaces):
+        groups.setdefault(find(s.exterior[0]), []).append(si)
+    return list(groups.values())
+
+
+def _ring(ids, q: np.ndarray, pool: VertexPool) -> list[int] | None:
+    out: list[int] = []
+    for v in ids:
+        k = pool.add(tuple(int(c) for c in q[v]))
+        if not out or out[-1] != k:
+            out.append(k)
+    while len(out) > 1 and out[0] == out[-1]:
+        out.pop()
+    return out if len(set(out)) >= 3 else None
+
+
+def model_geometry(model: BuildingModel, pool: VertexPool) -> dict:
+    """The LOD2 geometry object of ``model`` (Solid, or MultiSolid for several parts)."""
+    q = pool.quantise(model.vertices)
+    sem_index: dict[tuple[int, int], int] = {}
+    sem_surfaces: list[dict] = []
+    names = [l.name for l in model.program.layers]
+    solids, values = [], []
+    for comp in _components(model):
+        shell, shell_values = [], []
+        for si in comp:
+            s = model.surfaces[si]
+            ext = _ring(s.exterior, q, pool)
+            if ext is None:
+                continue
+            holes = [r for r in (_ring(h, q, pool) for h in s.holes) if r is not None]
+            shell.append([ext, *holes])
+            key = (s.kind, s.layer)
+            if key not in sem_index:
+                sem_index[key] = len(sem_surfaces)
+                sem_surfaces.append({"type": CITY_SURFACE[s.kind], "layer": names[s.layer]})
+            shell_values.append(sem_index[key])
+        solids.append([shell])
+        values.append([shell_values])
+    if len(solids) == 1:
+        geom = {"type": "Solid", "lod": model.lod, "boundaries": solids[0],
+                "semantics": {"surfaces": sem_surfaces, "values": values[0]}}
+    else:
+        geom = {"type": "MultiSolid", "lod": model.lod, "boundaries": solids,
+                "semantics": {"surfaces": sem_surfaces, "values": values}}
+    return geom
+
+
+def city_object(record: BuildingRecord, pool: VertexPool) -> dict:
+    """The ``Building`` city object of ``record`` (attributes always, geometry when modelled)."""
+    attrs = record_attributes(record)
+    if record.program is not None:
+        attrs["program_json"] = program_to_json(record.program)
+    obj: dict = {"type": "Building", "attributes": attrs, "geometry": []}
+    if record.has_geometry:
+        obj["geometry"].append(model_geometry(record.model, pool))
+        lo, hi = record.model.vertices.min(0), record.model.vertices.max(0)
+        obj["geographicalExtent"] = [float(v) for v in (*lo, *hi)]
+    return obj
+
+
+def _metadata(records: list[BuildingRecord], meta: CityMeta) -> dict:
+    lo, hi = _bounds(records)
+    md: dict = {"title": meta.title, "geographicalExtent": [float(v) for v in (*lo, *hi)]}
+    url = crs_url(meta.crs)
+    if url:
+        md["referenceSystem"] = url
+    return md
+
+
+def build_cityjson(records: list[BuildingRecord], meta: CityMeta) -> dict:
+    """The whole CityJSON document (a dict ready for ``json.dump``)."""
+    _check_unique(records)
+    transform = city_transform(records)
+    pool = VertexPool(transform)
+    objects = {r.id: city_object(r, pool) for r in records}
+    return {
+        "type": "CityJSON", "version": CITYJSON_VERSION, "transform": transform,
+        "metadata": _metadata(records, meta), "CityObjects": objects, "vertices": pool.vertices,
+    }
+
+
+def _check_unique(records: list[BuildingRecord]) -> None:
+    seen: set[str] = set()
+    for r in records:
+        if r.id in seen:
+            raise ValueError(f"duplicate building id {r.id!r}: ids must be unique in a city file")
+        seen.add(r.id)
+
+
+def _write_atomic(path: Path, text_chunks) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    with open(tmp, "w", encoding="utf-8") as f:
+        for chunk in text_chunks:
+            f.write(chunk)
+    tmp.replace(path)
+    return path
+
+
+def write_cityjson(records: list[BuildingRecord], meta: CityMeta, path) -> Path:
+    """Write ``path`` (conventionally ``*.city.json``)."""
+    doc = build_cityjson(records, meta)
+    return _write_atomic(path, [json.dumps(doc, separators=(",", ":"), ensure_ascii=False)])
+
+
+def cityjsonseq_lines(records: list[BuildingRecord], meta: CityMeta):
+    """The CityJSONSeq stream: the header object, then one ``CityJSONFeature`` per building with
+    its own vertex list (same transform as the header)."""
+    _check_unique(records)
+    transform = city_transform(records)
+    header = {"type": "CityJSON", "version": CITYJSON_VERSION, "transform": transform,
+              "metadata": _metadata(records, meta), "CityObjects": {}, "vertices": []}
+    yield json.dumps(header, separators=(",", ":"), ensure_ascii=False) + "\n"
+    for r in records:
+        pool = VertexPool(transform)
+        feature = {"type": "CityJSONFeature", "id": r.id, "CityObjects": {r.id: city_object(r, pool)},
+                   "vertices": pool.vertices}
+        yield json.dumps(feature, separators=(",", ":"), ensure_ascii=False) + "\n"
+
+
+def write_cityjsonseq(records: list[BuildingRecord], meta: CityMeta, path) -> Path:
+    """Write ``path`` (conventionally ``*.city.jsonl``)."""
+    return _write_atomic(path, cityjsonseq_lines(records, meta))

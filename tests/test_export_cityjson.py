@@ -1,0 +1,190 @@
+"""CityJSON 2.0 / CityJSONSeq: validity (official cjval when installed, plus the geometric checks
+cjval leaves out), and write -> read round trips of programs and vertex positions."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from arcpro_geo.export.cityjson import build_cityjson, write_cityjson, write_cityjsonseq
+from arcpro_geo.export.read_cityjson import read_cityjson, subset_cityjson
+from arcpro_geo.export.records import CityMeta
+from test_export_fixtures import fixture_records
+
+META = CityMeta(crs="EPSG:7415", title="fixture city", model_id="test-model")
+
+
+def cjval_binary() -> str | None:
+    found = shutil.which("cjval")
+    if found:
+        return found
+    cand = Path(os.path.expanduser("~/.cargo/bin/cjval"))
+    return str(cand) if cand.exists() else None
+
+
+def run_cjval(path: Path, tmp_path: Path) -> tuple[bool, str]:
+    """(valid, output). cjval exits 0 for invalid files too, so the verdict comes from its JSON
+    report's ``valid`` field (``-r``), or from its summary line for versions without reports."""
+    exe = cjval_binary()
+    report = tmp_path / (path.name + ".report.json")
+    seq = str(path).endswith(".jsonl")
+    args = [exe] + ([] if seq else [str(path)]) + ["-r", str(report)]
+    stdin = open(path, "rb") if seq else subprocess.DEVNULL
+    try:
+        proc = subprocess.run(args, stdin=stdin, capture_output=True, timeout=120)
+    finally:
+        if seq:
+            stdin.close()
+    out = proc.stdout.decode(errors="replace") + proc.stderr.decode(errors="replace")
+    if report.exists():
+        rep = json.loads(report.read_text())
+        return bool(rep["valid"]), out + json.dumps(rep, indent=1)
+    if "unexpected argument" in out or "Found argument" in out:  # an old cjval without -r
+        proc = subprocess.run(args[:-2], stdin=open(path, "rb") if seq else subprocess.DEVNULL,
+                              capture_output=True, timeout=120)
+        out = proc.stdout.decode(errors="replace")
+    return ("❌" not in out and "invalid" not in out.lower()), out
+
+
+needs_cjval = pytest.mark.skipif(
+    cjval_binary() is None,
+    reason="cjval (the official CityJSON validator) is not installed: cargo install --locked cjval --features build-binary",
+)
+
+
+# --- checks of our own: what cjval does not check (closed, outward shells) and what it warns on --
+def _check_shell(shell, verts) -> float:
+    """Every directed edge of a closed, consistently oriented shell appears once and its reverse
+    once; returns the enclosed volume (positive when the faces point outwards)."""
+    edges: dict[tuple[int, int], int] = {}
+    vol = 0.0
+    for face in shell:
+        area = np.zeros(3)
+        for ring in face:
+            for a, b in zip(ring, ring[1:] + ring[:1]):
+                edges[(a, b)] = edges.get((a, b), 0) + 1
+                area += np.cross(verts[a], verts[b]) / 2.0
+        vol += verts[face[0][0]] @ area / 3.0
+    for (a, b), n in edges.items():
+        assert n == 1, f"edge {a}-{b} used {n} times in one direction"
+        assert edges.get((b, a)) == 1, f"edge {a}-{b} has no opposite half-edge"
+    return vol
+
+
+def check_document(doc: dict) -> None:
+    verts = np.asarray(doc["vertices"], dtype=np.float64).reshape(-1, 3) * doc["transform"]["scale"]
+    assert all(isinstance(c, int) for v in doc["vertices"] for c in v)
+    assert len({tuple(v) for v in doc["vertices"]}) == len(doc["vertices"]), "duplicate vertices"
+    used: set[int] = set()
+    for oid, obj in doc["CityObjects"].items():
+        for g in obj["geometry"]:
+            solids = [g["boundaries"]] if g["type"] == "Solid" else g["boundaries"]
+            values = [g["semantics"]["values"]] if g["type"] == "Solid" else g["semantics"]["values"]
+            for solid, sv in zip(solids, values, strict=True):
+                for shell, shv in zip(solid, sv, strict=True):
+                    assert len(shell) == len(shv), f"{oid}: semantics values do not match the shell"
+                    assert all(0 <= i < len(g["semantics"]["surfaces"]) for i in shv)
+                    assert _check_shell(shell, verts) > 0, f"{oid}: shell faces point inwards"
+                    used.update(i for face in shell for ring in face for i in ring)
+    assert used == set(range(len(doc["vertices"]))), "unused vertices"
+
+
+def test_document_structure_and_metadata():
+    records = fixture_records()
+    doc = build_cityjson(records, META)
+    check_document(doc)
+    assert doc["type"] == "CityJSON" and doc["version"] == "2.0"
+    assert doc["metadata"]["referenceSystem"] == "https://www.opengis.net/def/crs/EPSG/0/7415"
+    assert doc["transform"]["scale"] == [0.001, 0.001, 0.001]
+    assert set(doc["CityObjects"]) == {r.id for r in records}
+    ext = doc["metadata"]["geographicalExtent"]
+    allv = np.concatenate([r.model.vertices for r in records if r.model is not None])
+    np.testing.assert_allclose(ext, [*allv.min(0), *allv.max(0)])
+    types = {r.id: doc["CityObjects"][r.id]["geometry"] for r in records}
+    pair = next(r for r in records if r.id.endswith("pair"))
+    assert types[pair.id][0]["type"] == "MultiSolid"  # two disjoint roots: two solids
+    box = next(r for r in records if r.id.endswith("box"))
+    assert types[box.id][0]["type"] == "Solid" and types[box.id][0]["lod"] == "2.2"
+    skipped = doc["CityObjects"]["skip me"]
+    assert skipped["geometry"] == [] and skipped["attributes"]["verdict"] == "skipped"
+    assert skipped["attributes"]["reason"] == "too_few_points"
+    tower = doc["CityObjects"][next(r.id for r in records if r.id.endswith("tower"))]["attributes"]
+    assert tower["layers"] == 2 and tower["heights"] == [10.0, 12.5] and tower["max_height"] == 22.5
+    assert tower["ground_z"] == 1.5 and tower["program"].startswith("Φ = SetGround(z=1.5)")
+    assert tower["fit_rmse"] > 0 and tower["model_id"] == "test-model"
+
+
+def test_geometry_has_holes_where_children_stand():
+    records = fixture_records()
+    doc = build_cityjson(records, META)
+    twin = doc["CityObjects"][next(r.id for r in records if r.id.endswith("twin"))]["geometry"][0]
+    sem = twin["semantics"]
+    roofs_with_holes = [face for face, v in zip(twin["boundaries"][0], sem["values"][0])
+                        if sem["surfaces"][v]["type"] == "RoofSurface" and len(face) > 1]
+    assert len(roofs_with_holes) == 1 and len(roofs_with_holes[0]) == 3  # podium roof, two towers
+
+
+@pytest.mark.parametrize("seq", [False, True])
+def test_round_trip_programs_and_vertices(tmp_path, seq):
+    records = fixture_records()
+    path = tmp_path / ("city.city.jsonl" if seq else "city.city.json")
+    (write_cityjsonseq if seq else write_cityjson)(records, META, path)
+    back = read_cityjson(path)
+    assert back.is_seq is seq and back.crs == "EPSG:7415"
+    got = back.by_id()
+    assert list(got) == [r.id for r in records]
+    for r in records:
+        b = got[r.id]
+        assert b.program == r.program
+        assert b.attributes["verdict"] == r.verdict
+        if r.model is None:
+            assert b.surfaces == () and b.geometry_type is None
+            continue
+        assert len(b.surfaces) == len(r.model.surfaces)
+        for s_in, s_out in zip(r.model.surfaces, b.surfaces):
+            assert s_out.kind == s_in.kind and s_out.layer == r.program.layers[s_in.layer].name
+            np.testing.assert_allclose(s_out.exterior, r.model.vertices[list(s_in.exterior)], atol=5e-4)
+            assert len(s_out.holes) == len(s_in.holes)
+
+
+def test_seq_features_are_self_contained(tmp_path):
+    path = write_cityjsonseq(fixture_records(), META, tmp_path / "c.city.jsonl")
+    lines = path.read_text().splitlines()
+    header = json.loads(lines[0])
+    assert header["CityObjects"] == {} and header["vertices"] == []
+    for ln in lines[1:]:
+        feat = json.loads(ln)
+        doc = dict(header, CityObjects=feat["CityObjects"], vertices=feat["vertices"])
+        check_document(doc)
+        assert feat["id"] in feat["CityObjects"]
+
+
+def test_subset_keeps_only_used_vertices():
+    records = fixture_records()
+    doc = build_cityjson(records, META)
+    keep = {records[1].id, records[3].id, "skip me"}
+    sub = subset_cityjson(doc, keep)
+    assert set(sub["CityObjects"]) == keep
+    check_document(sub)
+    assert len(sub["vertices"]) < len(doc["vertices"])
+
+
+def test_duplicate_ids_are_refused():
+    r = fixture_records()[0]
+    with pytest.raises(ValueError, match="duplicate building id"):
+        build_cityjson([r, r], META)
+
+
+@needs_cjval
+@pytest.mark.parametrize("name", ["city.city.json", "city.city.jsonl"])
+def test_cjval_reports_valid(tmp_path, name):
+    path = tmp_path / name
+    writer = write_cityjsonseq if name.endswith("jsonl") else write_cityjson
+    writer(fixture_records(), META, path)
+    valid, out = run_cjval(path, tmp_path)
+    assert valid, out
