@@ -30,13 +30,4 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "$want" > "$stamp"
 fi
 
-# cjval: the official CityJSON validator, built once and cached in ~/.cargo/bin.
-if ! command -v cjval >/dev/null 2>&1 && [ ! -x "$HOME/.cargo/bin/cjval" ]; then
-  if command -v cargo >/dev/null 2>&1; then
-    echo "[setup] building cjval (once; cached in ~/.cargo/bin)"
-    cargo install --quiet --locked cjval --features build-binary || cargo install --quiet cjval --features build-binary
-  else
-    echo "[setup] cargo not found: CityJSON validation tests will be skipped" >&2
-  fi
-fi
 echo "[setup] ready"

@@ -114,6 +114,8 @@ def check_contour(contour, tol: Tolerance = DEFAULT_TOLERANCE, what: str = "cont
     for k in range(n):
         if math.dist(contour[k], contour[(k + 1) % n]) <= tol.length * 1e-3:
             raise ProgramCheckError(f"{what}: vertices {k} and {(k + 1) % n} coincide", where)
+    if not LinearRing(contour).is_simple:
+        raise ProgramCheckError(f"{what} intersects itself", where)
     area = polygon_area(contour)
     if area <= 0:
         raise ProgramCheckError(
@@ -122,7 +124,4 @@ def check_contour(contour, tol: Tolerance = DEFAULT_TOLERANCE, what: str = "cont
         )
     if area < tol.area:
         raise ProgramCheckError(f"{what} has area {area:.3g}, below the minimum {tol.area:g}", where)
-    ring = LinearRing(contour)
-    if not ring.is_simple:
-        raise ProgramCheckError(f"{what} intersects itself", where)
     return Polygon(contour)

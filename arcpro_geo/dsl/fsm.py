@@ -22,8 +22,8 @@ PH_BOS, PH_GROUND, PH_SETGROUND, PH_Z, PH_END_Z, PH_LABEL, PH_CREATE, PH_PARENT,
     PH_X, PH_Y, PH_END_P, PH_AFTER_P, PH_DONE, PH_ERROR = range(16)
 N_PHASES = 16
 
-#: Numeric field of each numeric phase (used by the decoder and the loss).
-FIELD_OF_PHASE = {PH_Z: "z", PH_H: "h", PH_X: "x", PH_Y: "y"}
+#: Numeric field read in each phase that admits numbers (after </p> a number starts the next x).
+FIELD_OF_PHASE = {PH_Z: "z", PH_H: "h", PH_X: "x", PH_Y: "y", PH_AFTER_P: "x"}
 
 
 @dataclass

@@ -133,6 +133,11 @@ class Grammar:
             raise ValueError(f"layer index {i} outside 1..{self.max_layers}")
         return self.layer0 + i - 1
 
+    def label_index(self, token: int) -> int | None:
+        """``k`` for the token ``<Lk>``, None for any other token."""
+        k = token - self.layer0 + 1
+        return k if 1 <= k <= self.max_layers else None
+
     @property
     def num0(self) -> int:
         """Token id of the first numeric bin ``<N0>``."""

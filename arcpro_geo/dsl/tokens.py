@@ -14,7 +14,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ProgramSyntaxError
-from .fsm import PH_ERROR, GrammarFSM
 from .grammar import GRAMMAR, Grammar
 from .program import Layer, Program
 
@@ -182,36 +181,76 @@ def encode(program: Program, grammar: Grammar = GRAMMAR) -> list[int]:
 def decode(tokens, grammar: Grammar = GRAMMAR) -> Program:
     """Program (normalised frame, bin centres) of a token sequence the grammar accepts.
 
-    Raises :class:`ProgramSyntaxError` with the token position for any other sequence. The result
-    is syntactically a program; geometric validity is :func:`repair_program`'s job."""
+    A direct recursive-descent reading of the same rules the FSM masks with (tests check that
+    both accept exactly the same sequences); any other sequence raises
+    :class:`ProgramSyntaxError` naming the token position. The result is syntactically a
+    program; geometric validity is :func:`repair_program`'s job."""
     g = grammar
-    fsm = GrammarFSM(g)
     toks = [int(t) for t in tokens]
     while toks and toks[-1] == g.pad:
         toks.pop()
-    s = fsm.initial(1)
-    for i, t in enumerate(toks):
-        s = fsm.step(s, [t])
-        if s.phase[0] == PH_ERROR:
-            name = g.names[t] if 0 <= t < g.vocab_size else str(t)
-            raise ProgramSyntaxError(f"token {name} not allowed here", f"token {i}")
-    if not s.done[0]:
-        raise ProgramSyntaxError("sequence ends before <EOS>", f"token {len(toks)}")
-    val = lambda field, t: g.dequantize(field, t - g.num0)
-    ground = val("z", toks[3])
+    pos = 0
+
+    def fail(what: str):
+        if pos >= len(toks):
+            raise ProgramSyntaxError(f"sequence ends where {what} was expected", f"token {pos}")
+        t = toks[pos]
+        name = g.names[t] if 0 <= t < g.vocab_size else str(t)
+        raise ProgramSyntaxError(f"token {name} not allowed here; expected {what}", f"token {pos}")
+
+    def take(tok_id: int, what: str) -> None:
+        nonlocal pos
+        if pos >= len(toks) or toks[pos] != tok_id:
+            fail(what)
+        pos += 1
+
+    def number(field: str) -> float:
+        nonlocal pos
+        if pos >= len(toks) or not g.is_numeric(toks[pos]):
+            fail(f"a number ({field})")
+        pos += 1
+        return g.dequantize(field, toks[pos - 1] - g.num0)
+
+    take(g.bos, "<BOS>")
+    take(g.ground, "<Φ>")
+    take(g.set_ground, "<SetGround>")
+    ground = number("z")
+    take(g.end_z, "</z>")
     layers: list[Layer] = []
-    i = 5
-    while toks[i] != g.eos:
-        li = toks[i] - g.layer0 + 1
-        pt = toks[i + 2]
-        parent = None if pt == g.ground else f"L{pt - g.layer0 + 1}"
-        h = val("h", toks[i + 3])
-        i += 5
+    last_parent = 0
+    while True:
+        i = len(layers) + 1
+        if layers and pos < len(toks) and toks[pos] == g.eos:
+            pos += 1
+            break
+        if i > g.max_layers:
+            fail("<EOS> (layer limit reached)")
+        take(g.layer_token(i), f"<L{i}>" + (" or <EOS>" if layers else ""))
+        take(g.create_layer, "<CreateLayer>")
+        t = toks[pos] if pos < len(toks) else -1
+        k = g.label_index(t)
+        if t == g.ground and last_parent == 0:
+            parent, last_parent = None, 0
+        elif k is not None and max(last_parent, 1) <= k <= i - 1:
+            parent, last_parent = f"L{k}", k
+        else:
+            fail(f"a parent defined before L{i} in breadth-first order")
+        pos += 1
+        h = number("h")
+        take(g.end_h, "</h>")
         pts = []
-        while g.is_numeric(toks[i]):
-            pts.append((val("x", toks[i]), val("y", toks[i + 1])))
-            i += 3
-        layers.append(Layer(f"L{li}", parent, h, tuple(pts)))
+        while True:
+            x = number("x")
+            y = number("y")
+            take(g.end_p, "</p>")
+            pts.append((x, y))
+            if len(pts) >= g.max_vertices or pos >= len(toks) or not g.is_numeric(toks[pos]):
+                break
+        if len(pts) < 3:
+            fail("another vertex (a contour needs 3)")
+        layers.append(Layer(f"L{i}", parent, h, tuple(pts)))
+    if pos != len(toks):
+        fail("nothing after <EOS>")
     return Program(ground, tuple(layers))
 
 
