@@ -1,0 +1,206 @@
+"""Footprint reader: GeoJSON, GeoPackage, Shapefile, GeoParquet, SQLite/SpatiaLite.
+
+Policies (documented in docs/tiling.md):
+- ids: ``id_field`` if given (must exist, be non-null and unique), else the first of
+  ``AUTO_ID_FIELDS`` present that is non-null and unique, else the feature index. Ids are strings.
+- invalid polygons are repaired with ``shapely.make_valid``; the repair is recorded on the
+  footprint. Features with no usable polygon are rejected with a reason code.
+- MultiPolygons: ``multipolygon="largest"`` keeps the largest part (recording what was dropped);
+  ``"split"`` makes one footprint per part with ids ``<id>#<k>``.
+- holes are kept (courtyard points are not the building's); z coordinates are dropped.
+- everything is reprojected to the cloud's CRS with pyproj.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pyproj
+import shapely
+
+from .crs import crs_name, parse_crs, reproject_geometries, same_crs
+from .errors import FootprintFileError, TilingConfigError
+from .types import Footprint, RejectedFootprint
+
+log = logging.getLogger(__name__)
+
+#: Attribute names tried, in order, when no id field is given (BGT/BAG, CityJSON, OSM, generic).
+AUTO_ID_FIELDS = ("id", "identificatie", "gml_id", "identificatiebagpnd", "building_id", "osm_id", "fid", "ID")
+
+
+@dataclass(frozen=True)
+class FootprintSet:
+    """Footprints in file order plus the features that were rejected, in one CRS."""
+
+    path: str
+    layer: str | None
+    id_field: str | None  # None when ids are feature indices
+    crs: str | None  # CRS of the footprints after reprojection
+    source_crs: str | None  # CRS as read (before reprojection)
+    source_bounds: tuple[float, float, float, float] | None  # in source_crs
+    footprints: tuple[Footprint, ...]
+    rejected: tuple[RejectedFootprint, ...]
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float] | None:
+        if not self.footprints:
+            return None
+        return tuple(float(v) for v in shapely.total_bounds([f.polygon for f in self.footprints]))
+
+
+def read_footprints(path, *, layer: str | None = None, id_field: str | None = None,
+                    target_crs: pyproj.CRS | None = None, source_crs: str | None = None,
+                    multipolygon: str = "largest", min_area_m2: float = 1.0) -> FootprintSet:
+    """Read, repair and reproject footprints; raises ``FootprintFileError`` for unusable files."""
+    path = os.fspath(path)
+    gdf, layer = _read_frame(path, layer)
+    if len(gdf) == 0:
+        raise FootprintFileError(f"{path}: the footprint file{_layer_note(layer)} has no features", path)
+    crs = parse_crs(source_crs, option="footprints_crs") if source_crs else (
+        pyproj.CRS.from_user_input(gdf.crs) if gdf.crs is not None else None)
+    if crs is None and target_crs is not None:
+        log.warning("%s: footprints have no CRS; assuming the points' CRS %s", path, crs_name(target_crs))
+        crs = target_crs
+    geoms = shapely.force_2d(np.asarray(gdf.geometry.values, dtype=object))
+    valid_geoms = geoms[~shapely.is_missing(geoms) & ~shapely.is_empty(geoms)]
+    source_bounds = tuple(float(v) for v in shapely.total_bounds(valid_geoms)) if len(valid_geoms) else None
+    reprojected = False
+    if target_crs is not None and crs is not None and not same_crs(crs, target_crs):
+        geoms = reproject_geometries(geoms, crs, target_crs)
+        reprojected = True
+    out_crs = target_crs if target_crs is not None else crs
+    ids, id_used = _ids(gdf, id_field, path)
+    columns = [c for c in gdf.columns if c != gdf.geometry.name]
+    records = gdf[columns].to_dict("records")
+    footprints: list[Footprint] = []
+    rejected: list[RejectedFootprint] = []
+    note = f"reprojected {crs_name(crs)} -> {crs_name(target_crs)}" if reprojected else None
+    for i, (fid, geom, rec) in enumerate(zip(ids, geoms, records)):
+        parts, repairs, reason = _polygons(geom, multipolygon, min_area_m2)
+        if reason is not None:
+            rejected.append(RejectedFootprint(fid, i, reason[0], reason[1]))
+            continue
+        attrs = {k: _plain(v) for k, v in rec.items()}
+        extra = (note,) if note else ()
+        if len(parts) == 1:
+            footprints.append(Footprint(fid, parts[0], crs_name(out_crs), i, tuple(repairs) + extra, attrs))
+        else:
+            for k, part in enumerate(parts, start=1):
+                rep = tuple(repairs) + (f"multipolygon split: part {k} of {len(parts)}",) + extra
+                footprints.append(Footprint(f"{fid}#{k}", part, crs_name(out_crs), i, rep, attrs))
+    return FootprintSet(path, layer, id_used, crs_name(out_crs), crs_name(crs), source_bounds,
+                        tuple(footprints), tuple(rejected))
+
+
+def _read_frame(path: str, layer: str | None):
+    import pyogrio
+
+    if not os.path.exists(path):
+        raise FootprintFileError(f"footprint file not found: {path}", path)
+    try:
+        if path.lower().endswith((".parquet", ".geoparquet")):
+            import geopandas
+
+            return geopandas.read_parquet(path), layer
+        layers = pyogrio.list_layers(path)
+        if layer is None and len(layers) > 1:
+            poly = [str(n) for n, t in layers if t is None or "polygon" in str(t).lower()]
+            if len(poly) != 1:
+                names = ", ".join(str(n) for n, _ in layers)
+                raise FootprintFileError(f"{path} has several layers ({names}); choose one with --layer", path)
+            layer = poly[0]
+        if layer is not None and layer not in [str(n) for n, _ in layers]:
+            names = ", ".join(str(n) for n, _ in layers)
+            raise TilingConfigError(f"tiling: option layer: {path} has no layer {layer!r}; layers: {names}")
+        return pyogrio.read_dataframe(path, layer=layer), layer
+    except (pyogrio.errors.DataSourceError, pyogrio.errors.DataLayerError, OSError, ValueError) as e:
+        if isinstance(e, TilingConfigError):
+            raise
+        raise FootprintFileError(f"{path}: not a readable footprint file ({e})", path) from None
+
+
+def _layer_note(layer: str | None) -> str:
+    return f" (layer {layer!r})" if layer else ""
+
+
+def _ids(gdf, id_field: str | None, path: str) -> tuple[list[str], str | None]:
+    if id_field is not None:
+        if id_field not in gdf.columns:
+            raise TilingConfigError(f"tiling: option id_field: {path} has no field {id_field!r}; "
+                                    f"fields: {', '.join(map(str, gdf.columns))}")
+        col = gdf[id_field]
+        if col.isna().any():
+            raise FootprintFileError(f"{path}: id field {id_field!r} is empty for feature "
+                                     f"{int(np.flatnonzero(col.isna().to_numpy())[0])}", path)
+        dup = col[col.duplicated()]
+        if len(dup):
+            raise FootprintFileError(f"{path}: id field {id_field!r} is not unique (e.g. {dup.iloc[0]!r})", path)
+        return [_id_str(v) for v in col], id_field
+    for name in AUTO_ID_FIELDS:
+        if name in gdf.columns:
+            col = gdf[name]
+            if not col.isna().any() and not col.duplicated().any():
+                return [_id_str(v) for v in col], name
+    return [str(i) for i in range(len(gdf))], None
+
+
+def _id_str(v) -> str:
+    if isinstance(v, float) and v.is_integer():
+        return str(int(v))
+    return str(v)
+
+
+def _polygons(geom, multipolygon: str, min_area_m2: float):
+    """(parts, repairs, None) or ([], [], (reason, message)) for one input geometry."""
+    if geom is None or shapely.is_missing(geom) or geom.is_empty:
+        return [], [], ("empty_geometry", "the feature has no geometry")
+    repairs: list[str] = []
+    if not geom.is_valid:
+        why = shapely.is_valid_reason(geom)
+        geom = shapely.make_valid(geom)
+        repairs.append(f"make_valid: {why}")
+    parts = [p for p in _polygon_parts(geom) if p.area > 0]
+    if not parts:
+        reason = "invalid_unrepairable" if repairs else "not_polygonal"
+        return [], [], (reason, f"no polygon area in a {geom.geom_type}" + (f" after {repairs[0]}" if repairs else ""))
+    parts.sort(key=lambda p: -p.area)
+    if len(parts) > 1 and multipolygon == "largest":
+        dropped = sum(p.area for p in parts[1:])
+        repairs.append(f"multipolygon: kept the largest of {len(parts)} parts, dropped {dropped:.2f} m2")
+        parts = parts[:1]
+    kept = [shapely.orient_polygons(p) for p in parts if p.area >= min_area_m2]
+    if not kept:
+        return [], [], ("too_small", f"area {parts[0].area:.3f} m2 is below min_area_m2={min_area_m2}")
+    return kept, repairs, None
+
+
+def _polygon_parts(geom) -> list:
+    if isinstance(geom, shapely.Polygon):
+        return [geom]
+    if isinstance(geom, (shapely.MultiPolygon, shapely.GeometryCollection)):
+        return [p for g in geom.geoms for p in _polygon_parts(g)]
+    return []
+
+
+def _plain(v: Any) -> Any:
+    """A JSON-friendly Python value for an attribute (numpy scalars, NaN, timestamps)."""
+    if v is None:
+        return None
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, (str, int, float, bool)):
+        return v
+    try:
+        import pandas as pd
+
+        if pd.isna(v):
+            return None
+    except (TypeError, ValueError):
+        pass
+    return str(v)

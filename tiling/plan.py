@@ -1,0 +1,287 @@
+"""The tiling stage end to end: ``TilingPlan.prepare`` checks everything, then streams tiles.
+
+``prepare`` opens every point header, resolves the CRS, reads and reprojects the footprints,
+checks that points and footprints overlap and lays the footprints on the tile grid: every
+configuration or input error surfaces here, before any point data is read. Then
+``iter_building_tiles`` streams the points once, chunk by chunk, and yields one ``BuildingTile``
+per footprint (tile by tile, footprint order within a tile). A footprint belongs to exactly the
+tile that holds its anchor (a point inside the polygon), so a building on a tile border is
+processed once, whole; passing ``tiles=`` restricts a pass to some tiles, which is the unit of
+parallel work (each worker streams the files but keeps only its tiles' buildings).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass
+from typing import Callable, Iterable, Iterator
+
+import numpy as np
+import shapely
+
+from .assign import PointAssigner
+from .crs import crs_name, format_bounds
+from .errors import MissingCRSError, NoOverlapError
+from .footprints import FootprintSet, read_footprints
+from .ground import estimate_ground, select_building_points
+from .options import AUTO_BUILDING_CLASSES, TilingOptions
+from .points import PointSource, SourceInfo, open_point_source, resolve_points_crs
+from .types import BuildingTile, Footprint, TileStats
+
+log = logging.getLogger(__name__)
+
+TileKey = tuple[int, int]
+
+
+@dataclass(frozen=True)
+class FootprintStats:
+    """Outcome of tiling for one footprint (also for rejected and empty ones)."""
+
+    id: str
+    index: int
+    tile: TileKey | None
+    status: str  # "ok" | "no_points" | "too_few_points" | "rejected"
+    reason: str | None  # e.g. "outside_cloud", "no_points", "too_few_points", "too_small", ...
+    message: str | None
+    extent: str | None  # "inside" | "partial" | "outside" (None for rejected)
+    n_points: int = 0  # selected points handed to the model
+    n_candidates: int = 0  # points inside the (buffered) footprint before selection
+    ground_z: float = float("nan")
+    ground_method: str | None = None
+    n_files: int = 0
+
+
+@dataclass(frozen=True)
+class FileStats:
+    path: str
+    format: str
+    n_points_header: int
+    n_points_read: int
+    n_nonfinite_dropped: int
+    crs_in_file: str | None
+
+
+@dataclass(frozen=True)
+class TilingSummary:
+    crs: str | None
+    files: tuple[FileStats, ...]
+    footprints: tuple[FootprintStats, ...]  # in footprint file order
+    selection: str  # the class/height rule that was applied
+    n_points_read: int
+    elapsed_s: float
+
+    def counts(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for s in self.footprints:
+            out[s.status] = out.get(s.status, 0) + 1
+        return out
+
+    def ids_with_status(self, status: str) -> list[str]:
+        return [s.id for s in self.footprints if s.status == status]
+
+
+class TilingPlan:
+    """Validated inputs of one tiling run; build it with ``TilingPlan.prepare``."""
+
+    def __init__(self, sources: list[PointSource], footprint_set: FootprintSet, options: TilingOptions,
+                 crs: str | None):
+        self.sources = sources
+        self.footprint_set = footprint_set
+        self.options = options
+        self.crs = crs
+        self.footprints: tuple[Footprint, ...] = footprint_set.footprints
+        self.coverage = _coverage([s.info for s in sources])
+        self.tile_of: dict[str, TileKey] = {f.id: tile_key(f.anchor_xy, options.tile_size_m) for f in self.footprints}
+        self._summary: TilingSummary | None = None
+
+    @classmethod
+    def prepare(cls, point_paths: Iterable, footprints_path, options: TilingOptions | None = None) -> "TilingPlan":
+        options = options or TilingOptions()
+        paths = [os.fspath(p) for p in ([point_paths] if isinstance(point_paths, (str, os.PathLike)) else point_paths)]
+        if not paths:
+            from .errors import TilingConfigError
+
+            raise TilingConfigError("tiling: no point files given")
+        sources = [open_point_source(p, options.nonfinite) for p in paths]
+        crs = resolve_points_crs(sources, options.points_crs)
+        fset = read_footprints(footprints_path, layer=options.layer, id_field=options.id_field,
+                               target_crs=crs, source_crs=options.footprints_crs,
+                               multipolygon=options.multipolygon, min_area_m2=options.min_area_m2)
+        if crs is None:
+            if options.require_crs:
+                hint = (f" (the footprints are in {fset.source_crs}; if the points are too, pass "
+                        f"--points-crs {fset.source_crs})") if fset.source_crs else ""
+                raise MissingCRSError(f"{sources[0].path} has no CRS record and no points CRS was given; pass "
+                                      f"--points-crs EPSG:xxxx (points_crs=...){hint}", sources[0].path)
+            log.warning("points have no CRS; assuming they share the footprints' CRS %s", fset.source_crs)
+        plan = cls(sources, fset, options, crs_name(crs) if crs is not None else fset.crs)
+        plan._check_overlap()
+        return plan
+
+    # -- checks -------------------------------------------------------------------------------
+    def _check_overlap(self) -> None:
+        if not self.footprints or self.coverage is None:
+            return
+        polys = np.array([f.polygon for f in self.footprints], dtype=object)
+        if shapely.intersects(polys, self.coverage).any():
+            return
+        fs = self.footprint_set
+        pts = format_bounds(self.coverage.bounds, self.crs)
+        read = format_bounds(fs.source_bounds, fs.source_crs) if fs.source_bounds else "?"
+        moved = f", i.e. {format_bounds(fs.bounds, fs.crs)} after reprojection" if fs.source_crs != fs.crs else ""
+        raise NoOverlapError(
+            f"points and footprints do not overlap: points {pts} "
+            f"({', '.join(os.path.basename(s.path) for s in self.sources)}); footprints {read}{moved} "
+            f"({os.path.basename(fs.path)}). One of the CRSs is probably wrong: check --points-crs / "
+            "--footprints-crs", fs.path)
+
+    def extent_of(self, f: Footprint) -> str:
+        if self.coverage is None:
+            return "outside"
+        if f.polygon.within(self.coverage):
+            return "inside"
+        return "partial" if f.polygon.intersects(self.coverage) else "outside"
+
+    # -- tiles ----------------------------------------------------------------------------------
+    def tiles(self) -> dict[TileKey, tuple[str, ...]]:
+        """Tile key -> ids of the footprints it owns, in footprint order (keys ascending)."""
+        out: dict[TileKey, list[str]] = {}
+        for f in self.footprints:
+            out.setdefault(self.tile_of[f.id], []).append(f.id)
+        return {k: tuple(out[k]) for k in sorted(out)}
+
+    def iter_building_tiles(self, tiles: Iterable[TileKey] | None = None,
+                            progress: Callable[[int, int], None] | None = None) -> Iterator[BuildingTile]:
+        """Stream the points once and yield the buildings of ``tiles`` (all tiles by default).
+
+        After the generator is exhausted, ``summary`` describes every footprint of those tiles.
+        """
+        t0 = time.perf_counter()
+        opts = self.options
+        wanted = None if tiles is None else {tuple(t) for t in tiles}
+        chosen = [f for f in self.footprints if wanted is None or self.tile_of[f.id] in wanted]
+        assigner = PointAssigner(chosen, opts.buffer_m, opts.ground_ring_m)
+        files = self._stream(assigner, chosen, progress)
+        classes, selection = self._resolve_classes(assigner)
+        stats: dict[int, FootprintStats] = {}
+        order = sorted(range(len(chosen)), key=lambda i: (self.tile_of[chosen[i].id], i))
+        for fi in order:
+            f = chosen[fi]
+            tile, st = self._finish(f, assigner, fi, classes)
+            stats[fi] = st
+            if tile is not None:
+                yield tile
+        rejected = [FootprintStats(r.id, r.index, None, "rejected", r.reason, r.message, None)
+                    for r in self.footprint_set.rejected if wanted is None]
+        all_stats = sorted(list(stats.values()) + rejected, key=lambda s: (s.index, s.id))
+        self._summary = TilingSummary(self.crs, tuple(files), tuple(all_stats), selection,
+                                      assigner.n_points, time.perf_counter() - t0)
+
+    @property
+    def summary(self) -> TilingSummary:
+        if self._summary is None:
+            raise RuntimeError("TilingPlan.summary is available once iter_building_tiles() has been consumed")
+        return self._summary
+
+    def _stream(self, assigner: PointAssigner, chosen: list[Footprint], progress) -> list[FileStats]:
+        opts = self.options
+        reach = max(opts.buffer_m, opts.ground_ring_m)
+        area = (shapely.box(*shapely.total_bounds([f.polygon for f in chosen])).buffer(reach)
+                if chosen else None)
+        total = sum(s.info.count for s in self.sources)
+        done, files = 0, []
+        for s in self.sources:
+            read = dropped = 0
+            skip = area is None or s.info.bounds is None or not shapely.box(*s.info.bounds).intersects(area)
+            if not skip:
+                for chunk in s.iter_chunks(opts.chunk_size, self.crs):
+                    assigner.add(chunk)
+                    read += len(chunk)
+                    dropped += chunk.n_nonfinite_dropped
+                    if progress is not None:
+                        progress(done + read + dropped, total)
+            done += s.info.count
+            if dropped:
+                log.warning("%s: dropped %d point(s) with NaN/inf coordinates", s.path, dropped)
+            files.append(FileStats(s.path, s.info.format, s.info.count, read, dropped, crs_name(s.info.crs)))
+        return files
+
+    def _resolve_classes(self, assigner: PointAssigner) -> tuple[tuple[int, ...], str]:
+        opts = self.options
+        height = f"height>{opts.min_height_above_ground_m:g}m above ground"
+        if opts.classes is None:
+            found = [c for c in AUTO_BUILDING_CLASSES if assigner.class_totals.get(c, 0) > 0]
+            if assigner.classified and found:
+                return tuple(found), "auto: classes=" + ",".join(map(str, found))
+            return (), f"auto: no building class in the cloud, {height}"
+        if opts.classes and not assigner.classified:
+            log.warning("classes=%s asked for, but the cloud has no classification: using %s", opts.classes, height)
+            return (), f"unclassified cloud, {height}"
+        if not opts.classes:
+            return (), height
+        return opts.classes, "classes=" + ",".join(map(str, opts.classes))
+
+    def _finish(self, f: Footprint, assigner: PointAssigner, fi: int, classes):
+        opts = self.options
+        pts = assigner.take(fi)
+        extent = self.extent_of(f)
+        key = self.tile_of[f.id]
+        ground = estimate_ground(pts, opts.ground_classes, opts.ground_percentile, opts.min_ground_points)
+        mask, rule = select_building_points(pts, ground, classes, opts.min_height_above_ground_m)
+        n_sel = int(np.count_nonzero(mask))
+        base = dict(id=f.id, index=f.index, tile=key, extent=extent, n_points=n_sel,
+                    n_candidates=int(pts.xyz.shape[0]), ground_z=ground.z, ground_method=ground.method,
+                    n_files=pts.n_files)
+        if pts.xyz.shape[0] == 0 or n_sel == 0:
+            reason = "outside_cloud" if extent == "outside" else "no_points"
+            msg = ("the footprint lies outside the point cloud" if extent == "outside"
+                   else f"no points selected inside the footprint ({pts.xyz.shape[0]} candidates, rule {rule})")
+            return None, FootprintStats(status="no_points", reason=reason, message=msg, **base)
+        if n_sel < max(opts.min_points, 1):
+            return None, FootprintStats(status="too_few_points", reason="too_few_points",
+                                        message=f"{n_sel} points < min_points={opts.min_points}", **base)
+        xyz = pts.xyz[mask]
+        cls = pts.classification[mask] if pts.classification is not None else None
+        gz = ground.z if math.isfinite(ground.z) else float(xyz[:, 2].min())
+        origin = np.array([*f.anchor_xy, gz], dtype=np.float64)
+        counts = ()
+        if cls is not None:
+            v, c = np.unique(cls, return_counts=True)
+            counts = tuple(zip(v.tolist(), c.tolist()))
+        st = TileStats(n_points=n_sel, class_counts=counts, density_per_m2=n_sel / max(f.area_m2, 1e-9),
+                       n_candidates=int(pts.xyz.shape[0]), n_files=pts.n_files, extent=extent, selection=rule,
+                       z_min=float(xyz[:, 2].min()), z_max=float(xyz[:, 2].max()))
+        tile = BuildingTile(footprint=f, tile=key, origin=origin, xyz_local=(xyz - origin).astype(np.float32),
+                            classification=cls, ground=ground, stats=st, crs=self.crs)
+        return tile, FootprintStats(status="ok", reason=None, message=None, **base)
+
+
+def tile_key(xy: tuple[float, float], tile_size_m: float) -> TileKey:
+    """The grid tile (column, row) holding point ``xy``; the grid is anchored at the CRS origin."""
+    return (int(math.floor(xy[0] / tile_size_m)), int(math.floor(xy[1] / tile_size_m)))
+
+
+def _coverage(infos: list[SourceInfo]):
+    boxes = [shapely.box(*i.bounds) for i in infos if i.bounds is not None]
+    return shapely.union_all(boxes) if boxes else None
+
+
+def iter_building_tiles(point_paths, footprints_path, options: TilingOptions | None = None, *,
+                        tiles: Iterable[TileKey] | None = None) -> Iterator[BuildingTile]:
+    """Convenience: ``TilingPlan.prepare(...).iter_building_tiles(tiles)``.
+
+    Errors in the inputs are raised when the generator is first advanced; use ``TilingPlan``
+    directly to check inputs eagerly and to read the summary afterwards.
+    """
+    plan = TilingPlan.prepare(point_paths, footprints_path, options)
+    yield from plan.iter_building_tiles(tiles)
+
+
+def tile_buildings(point_paths, footprints_path, options: TilingOptions | None = None, *,
+                   tiles: Iterable[TileKey] | None = None) -> tuple[list[BuildingTile], TilingSummary]:
+    """All tiles as a list plus the summary (for tests and small jobs)."""
+    plan = TilingPlan.prepare(point_paths, footprints_path, options)
+    out = list(plan.iter_building_tiles(tiles))
+    return out, plan.summary

@@ -1,0 +1,268 @@
+"""Point cloud readers: LAS/LAZ streamed in chunks, PLY/PCD via open3d, plain-text XYZ via numpy.
+
+Every reader is a ``PointSource``: opening it reads only the header (so missing, foreign or
+corrupt files fail before any work is done), ``bounds`` gives the x/y extent, and
+``iter_chunks(n)`` yields ``PointChunk``s of at most ``n`` points. LAS/LAZ and XYZ stream, so a
+file larger than memory never has to fit; PLY/PCD are read whole by open3d (they have no chunked
+reader) and then handed out in chunks like the others.
+"""
+from __future__ import annotations
+
+import itertools
+import logging
+import os
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+import pyproj
+
+from .crs import crs_name
+from .errors import NonFiniteCoordinatesError, PointFileError
+from .types import PointChunk
+
+log = logging.getLogger(__name__)
+
+LAS_SUFFIXES = (".las", ".laz")
+OPEN3D_SUFFIXES = (".ply", ".pcd")
+TEXT_SUFFIXES = (".xyz", ".txt")
+SUPPORTED = LAS_SUFFIXES + OPEN3D_SUFFIXES + TEXT_SUFFIXES
+
+
+@dataclass(frozen=True)
+class SourceInfo:
+    """What the header (or a scan) says about a point file."""
+
+    path: str
+    format: str
+    count: int
+    bounds: tuple[float, float, float, float] | None  # x/y extent, None if the file is empty
+    crs: pyproj.CRS | None  # as recorded in the file
+
+
+def open_point_source(path, nonfinite: str = "drop") -> "PointSource":
+    """Open a point file by its suffix; raises ``PointFileError`` naming the file on any problem."""
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise PointFileError(f"point file not found: {path}", path)
+    suffix = os.path.splitext(path)[1].lower()
+    if suffix in LAS_SUFFIXES:
+        return LasSource(path, nonfinite)
+    if suffix in OPEN3D_SUFFIXES:
+        return Open3dSource(path, nonfinite)
+    if suffix in TEXT_SUFFIXES:
+        return TextXyzSource(path, nonfinite)
+    raise PointFileError(f"{path}: unsupported point format {suffix!r}; supported: {', '.join(SUPPORTED)}", path)
+
+
+class PointSource:
+    """Base class: ``info`` (header facts) and ``iter_chunks``."""
+
+    info: SourceInfo
+
+    def __init__(self, path: str, nonfinite: str):
+        self.path = path
+        self.nonfinite = nonfinite
+
+    def iter_chunks(self, chunk_size: int, crs: str | None) -> Iterator[PointChunk]:
+        raise NotImplementedError
+
+    def _make_chunk(self, xyz: tuple[np.ndarray, np.ndarray, np.ndarray], offset: int, crs: str | None,
+                    **extra) -> PointChunk:
+        """Drop (or refuse) non-finite coordinates, then build the chunk."""
+        x, y, z = (np.ascontiguousarray(a, dtype=np.float64) for a in xyz)
+        finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
+        n_bad = int(finite.size - np.count_nonzero(finite))
+        if n_bad:
+            if self.nonfinite == "error":
+                first = int(offset + np.flatnonzero(~finite)[0])
+                raise NonFiniteCoordinatesError(
+                    f"{self.path}: {n_bad} point(s) with NaN/inf coordinates (first at point {first}); "
+                    "clean the file or let the reader drop them (nonfinite='drop')", self.path)
+            x, y, z = x[finite], y[finite], z[finite]
+            extra = {k: (v[finite] if v is not None else None) for k, v in extra.items()}
+        return PointChunk(x=x, y=y, z=z, crs=crs, source=self.path, offset=offset,
+                          n_nonfinite_dropped=n_bad, **extra)
+
+
+class LasSource(PointSource):
+    """LAS/LAZ 1.2-1.4 via laspy (lazrs backend), streamed with ``chunk_iterator``."""
+
+    def __init__(self, path: str, nonfinite: str):
+        super().__init__(path, nonfinite)
+        import laspy
+
+        try:
+            with laspy.open(path) as reader:
+                h = reader.header
+                crs = self._header_crs(h)
+                count = int(h.point_count)
+                bounds = (float(h.mins[0]), float(h.mins[1]), float(h.maxs[0]), float(h.maxs[1])) if count else None
+                self._dims = set(h.point_format.dimension_names)
+                version = f"{h.version.major}.{h.version.minor}"
+        except (laspy.errors.LaspyException, OSError, ValueError, RuntimeError) as e:
+            raise PointFileError(f"{path}: not a readable LAS/LAZ file ({e})", path) from None
+        self.info = SourceInfo(path, f"LAS {version}", count, bounds, crs)
+
+    def _header_crs(self, header) -> pyproj.CRS | None:
+        try:
+            return header.parse_crs()
+        except Exception as e:  # laspy raises various types for malformed GeoTIFF/WKT VLRs
+            log.warning("%s: CRS record present but unreadable (%s); treating the file as having no CRS",
+                        self.path, e)
+            return None
+
+    def iter_chunks(self, chunk_size: int, crs: str | None) -> Iterator[PointChunk]:
+        import laspy
+
+        offset = 0
+        try:
+            with laspy.open(self.path) as reader:
+                for pts in reader.chunk_iterator(chunk_size):
+                    n = len(pts)
+                    extra = {"classification": np.asarray(pts.classification, dtype=np.uint8),
+                             "intensity": np.asarray(pts.intensity) if "intensity" in self._dims else None,
+                             "return_number": np.asarray(pts.return_number, dtype=np.uint8),
+                             "number_of_returns": np.asarray(pts.number_of_returns, dtype=np.uint8)}
+                    yield self._make_chunk((pts.x, pts.y, pts.z), offset, crs, **extra)
+                    offset += n
+        except (laspy.errors.LaspyException, OSError, RuntimeError, ValueError) as e:
+            # lazrs reports truncation as a RuntimeError ("failed to fill whole buffer")
+            raise PointFileError(
+                f"{self.path}: corrupt or truncated point data after {offset} of {self.info.count} points ({e})",
+                self.path) from None
+        if offset < self.info.count:
+            raise PointFileError(f"{self.path}: truncated: header promises {self.info.count} points, "
+                                 f"only {offset} could be read", self.path)
+
+
+class Open3dSource(PointSource):
+    """PLY / PCD via open3d's tensor API (keeps float64 and a ``classification`` attribute)."""
+
+    def __init__(self, path: str, nonfinite: str):
+        super().__init__(path, nonfinite)
+        xyz, cls = self._read()
+        finite = np.isfinite(xyz).all(axis=1)
+        bounds = None
+        if finite.any():
+            f = xyz[finite]
+            bounds = (float(f[:, 0].min()), float(f[:, 1].min()), float(f[:, 0].max()), float(f[:, 1].max()))
+        self._xyz, self._cls = xyz, cls
+        self.info = SourceInfo(path, os.path.splitext(path)[1].lower()[1:].upper(), int(xyz.shape[0]), bounds, None)
+
+    def _read(self) -> tuple[np.ndarray, np.ndarray | None]:
+        import open3d as o3d
+
+        pcd = o3d.t.io.read_point_cloud(self.path)
+        if "positions" not in pcd.point:
+            # open3d does not raise: it logs a warning and returns an empty cloud
+            raise PointFileError(f"{self.path}: open3d could not read any points (corrupt or not a point "
+                                 "cloud file)", self.path)
+        xyz = pcd.point.positions.numpy().astype(np.float64)
+        cls = None
+        for key in ("classification", "scalar_Classification", "class"):
+            if key in pcd.point:
+                cls = pcd.point[key].numpy().reshape(-1).astype(np.uint8)
+                break
+        return xyz, cls
+
+    def iter_chunks(self, chunk_size: int, crs: str | None) -> Iterator[PointChunk]:
+        n = self._xyz.shape[0]
+        for start in range(0, n, chunk_size):
+            block = self._xyz[start:start + chunk_size]
+            cls = self._cls[start:start + chunk_size] if self._cls is not None else None
+            yield self._make_chunk((block[:, 0], block[:, 1], block[:, 2]), start, crs, classification=cls)
+
+
+class TextXyzSource(PointSource):
+    """Plain-text ``x y z [class]`` (whitespace or comma separated, '#' comments), streamed.
+
+    A fourth column, if every row has one, is read as the LAS classification. The bounds come
+    from one streaming scan at open time, so the overlap check can run before any work.
+    """
+
+    def __init__(self, path: str, nonfinite: str):
+        super().__init__(path, nonfinite)
+        count, bounds, ncols = 0, None, None
+        mins, maxs = np.full(2, np.inf), np.full(2, -np.inf)
+        for block, _ in self._blocks(200_000):
+            ncols = block.shape[1] if ncols is None else ncols
+            count += block.shape[0]
+            ok = np.isfinite(block[:, :3]).all(axis=1)
+            if ok.any():
+                mins = np.minimum(mins, block[ok, :2].min(axis=0))
+                maxs = np.maximum(maxs, block[ok, :2].max(axis=0))
+        if np.isfinite(mins).all():
+            bounds = (float(mins[0]), float(mins[1]), float(maxs[0]), float(maxs[1]))
+        self._has_class = bool(ncols and ncols >= 4)
+        self.info = SourceInfo(path, "XYZ", count, bounds, None)
+
+    def _blocks(self, rows: int) -> Iterator[tuple[np.ndarray, int]]:
+        delimiter, offset, lineno = None, 0, 0
+        try:
+            with open(self.path, "r", encoding="utf-8", errors="strict") as fh:
+                data = (ln for ln in fh if ln.strip() and not ln.lstrip().startswith(("#", "//")))
+                while True:
+                    lines = list(itertools.islice(data, rows))
+                    if not lines:
+                        return
+                    if delimiter is None:
+                        delimiter = "," if "," in lines[0] else None
+                        if not _is_numeric_row(lines[0], delimiter):  # a header line such as "x y z"
+                            lines = lines[1:]
+                    lineno += len(lines)
+                    if not lines:
+                        continue
+                    block = np.loadtxt(lines, delimiter=delimiter, ndmin=2, dtype=np.float64)
+                    if block.shape[1] < 3:
+                        raise ValueError(f"needs at least 3 columns (x y z), found {block.shape[1]}")
+                    yield block, offset
+                    offset += block.shape[0]
+        except (ValueError, UnicodeDecodeError) as e:
+            raise PointFileError(f"{self.path}: not a readable XYZ text file near data row {offset + 1}-"
+                                 f"{lineno}: {e}", self.path) from None
+
+    def iter_chunks(self, chunk_size: int, crs: str | None) -> Iterator[PointChunk]:
+        for block, offset in self._blocks(chunk_size):
+            cls = block[:, 3].astype(np.uint8) if self._has_class and block.shape[1] >= 4 else None
+            yield self._make_chunk((block[:, 0], block[:, 1], block[:, 2]), offset, crs, classification=cls)
+
+
+def _is_numeric_row(line: str, delimiter: str | None) -> bool:
+    try:
+        [float(v) for v in line.split(delimiter)]
+        return True
+    except ValueError:
+        return False
+
+
+def resolve_points_crs(sources: list[PointSource], override: str | None) -> pyproj.CRS | None:
+    """The cloud's CRS: the override if given, else the one CRS all files agree on (or None).
+
+    Files that disagree, or a mix of files with and without a CRS, are an error: silently
+    assuming would put points in the wrong place.
+    """
+    from .crs import parse_crs, same_crs
+    from .errors import CRSMismatchError
+
+    if override is not None:
+        crs = parse_crs(override, option="points_crs")
+        for s in sources:
+            if s.info.crs is not None and not same_crs(s.info.crs, crs):
+                log.warning("%s: file CRS %s overridden by points_crs=%s", s.path, crs_name(s.info.crs), override)
+        return crs
+    with_crs = [s for s in sources if s.info.crs is not None]
+    if not with_crs:
+        return None
+    first = with_crs[0]
+    for s in with_crs[1:]:
+        if not same_crs(s.info.crs, first.info.crs):
+            raise CRSMismatchError(f"point files disagree on their CRS: {first.path} is {crs_name(first.info.crs)}, "
+                                   f"{s.path} is {crs_name(s.info.crs)}; reproject them or pass --points-crs "
+                                   "to force one", s.path)
+    without = [s for s in sources if s.info.crs is None]
+    if without:
+        raise CRSMismatchError(f"{without[0].path} has no CRS record while {first.path} is "
+                               f"{crs_name(first.info.crs)}; pass --points-crs {crs_name(first.info.crs)} "
+                               "if all files share it", without[0].path)
+    return first.info.crs
