@@ -15,6 +15,7 @@ from scipy.spatial import cKDTree
 
 from arcpro_geo.dsl import Program
 
+from .clean import remove_degenerate
 from .errors import CompileError
 
 
@@ -42,18 +43,32 @@ def _frame(program: Program) -> np.ndarray:
     return np.array([centre[0], centre[1], program.ground_z], dtype=np.float64)
 
 
+def _local_base(program: Program) -> dict[str, float]:
+    """Layer name -> bottom z in the local frame (ground 0), summed down the tree.
+
+    Computing local levels as ``world - ground`` would round differently for a parent's top and
+    its child's bottom (48.91 - 45.59 != 3.32 in float64), leaving a 4e-15 m gap that the union
+    keeps as two faces; sums of heights are the same number for both.
+    """
+    base: dict[str, float] = {}
+    by_name = {layer.name: layer for layer in program.layers}
+    for layer in program.bfs():
+        base[layer.name] = 0.0 if layer.parent is None else base[layer.parent] + float(by_name[layer.parent].h)
+    return base
+
+
 def union_prisms(program: Program) -> RawMesh:
     """Extrude every layer, union them with manifold3d and label triangles by source prism."""
     import manifold3d as m3d
 
     origin = _frame(program)
-    base = program.base_z()
+    base = _local_base(program)
     solids, id_to_layer = [], {}
     for i, layer in enumerate(program.layers):
         local = np.asarray(layer.contour, dtype=np.float64) - origin[:2]
         section = m3d.CrossSection([local], m3d.FillRule.Positive)
         solid = m3d.Manifold.extrude(section, float(layer.h))
-        solid = solid.translate((0.0, 0.0, float(base[layer.name] - origin[2]))).as_original()
+        solid = solid.translate((0.0, 0.0, base[layer.name])).as_original()
         id_to_layer[solid.original_id()] = i
         solids.append(solid)
     union = solids[0] if len(solids) == 1 else m3d.Manifold.batch_boolean(solids, m3d.OpType.Add)
@@ -74,7 +89,11 @@ def union_prisms(program: Program) -> RawMesh:
         raise CompileError("boolean_failed", "some triangles have no source prism")
     scale = program_scale(program)
     vertices = _snap_to_candidates(program, local_v, origin, tol=1e-8 * scale)
-    return RawMesh(vertices, faces, tri_layer, scale)
+    faces, tri_layer = remove_degenerate(vertices, faces, tri_layer, eps=1e-8 * scale)
+    used = np.zeros(len(vertices), dtype=bool)
+    used[faces.ravel()] = True
+    remap = np.cumsum(used) - 1
+    return RawMesh(vertices[used], remap[faces], tri_layer, scale)
 
 
 def _snap_to_candidates(program: Program, local_v: np.ndarray, origin: np.ndarray, tol: float) -> np.ndarray:
@@ -84,10 +103,15 @@ def _snap_to_candidates(program: Program, local_v: np.ndarray, origin: np.ndarra
     dist, idx = cKDTree(cand_xy - origin[:2]).query(local_v[:, :2])
     hit = dist <= tol
     world[hit, :2] = cand_xy[idx[hit]]
-    base, top = program.base_z(), program.top_z()
-    levels = np.unique(np.array(list(base.values()) + list(top.values()), dtype=np.float64))
-    dz = np.abs((local_v[:, 2:3] + origin[2]) - levels[None, :])
+    local_base, world_base = _local_base(program), program.base_z()
+    pairs = {}
+    for layer in program.layers:  # local level -> exact world level, bottoms and tops
+        pairs.setdefault(local_base[layer.name], world_base[layer.name])
+        pairs.setdefault(local_base[layer.name] + float(layer.h), world_base[layer.name] + layer.h)
+    local_levels = np.array(list(pairs.keys()), dtype=np.float64)
+    world_levels = np.array(list(pairs.values()), dtype=np.float64)
+    dz = np.abs(local_v[:, 2:3] - local_levels[None, :])
     k = dz.argmin(axis=1)
     zhit = dz[np.arange(len(k)), k] <= tol
-    world[zhit, 2] = levels[k[zhit]]
+    world[zhit, 2] = world_levels[k[zhit]]
     return world

@@ -173,8 +173,6 @@ def _kind(normal: np.ndarray) -> int:
 
 def merge_coplanar(raw: RawMesh) -> MergedMesh:
     """Merge the raw union into minimal polygonal surfaces and re-triangulate them."""
-    import mapbox_earcut
-
     v, f = raw.vertices, raw.faces
     cluster, normals = cluster_planes(raw)
     pairs = np.unique(np.stack([f.ravel(), np.repeat(cluster, 3)], axis=1), axis=0)
@@ -200,17 +198,9 @@ def merge_coplanar(raw: RawMesh) -> MergedMesh:
         holes = [r for k, r in enumerate(rings) if k != outer]
         order = [exterior] + holes
         flat = np.concatenate(order)
-        pts2 = v[flat][:, [i, j]]
-        ends = np.cumsum([len(r) for r in order]).astype(np.uint32)
-        idx = np.asarray(mapbox_earcut.triangulate_float64(pts2, ends), dtype=np.int64).reshape(-1, 3)
-        expected = len(flat) + 2 * len(holes) - 2
-        if len(idx) != expected:
-            raise CompileError("triangulation_failed", f"earcut gave {len(idx)} triangles for a face that needs {expected}")
-        tri2 = pts2[idx]
-        signed = np.cross(tri2[:, 1] - tri2[:, 0], tri2[:, 2] - tri2[:, 0])
-        idx[signed < 0] = idx[signed < 0][:, ::-1]
+        tris = _triangulate(v[:, [i, j]], order, 1e-9 * raw.scale_m)
         layer_area = np.bincount(raw.tri_layer[members], weights=areas[members])
-        found.append((int(np.argmax(layer_area)), _kind(normal), c, exterior, holes, flat[idx]))
+        found.append((int(np.argmax(layer_area)), _kind(normal), c, exterior, holes, tris))
     found.sort(key=lambda s: (s[0], s[1], s[2]))
 
     new_index = np.cumsum(keep) - 1
@@ -229,6 +219,65 @@ def merge_coplanar(raw: RawMesh) -> MergedMesh:
         face_surface=np.concatenate(owner),
         surfaces=tuple(surfaces),
     )
+
+
+def _triangulate(p2: np.ndarray, rings: list[list[int]], tol: float) -> np.ndarray:
+    """Counter-clockwise triangles (vertex ids) of a polygon with holes given as vertex-id rings.
+
+    Earcut drops vertices that lie on a straight edge (they make zero-area ears), but such vertices
+    are needed: a neighbouring face meets there, and leaving them out would open a T-junction. So
+    they are taken out before earcut and put back by splitting the one triangle on their edge.
+    """
+    import mapbox_earcut
+
+    kept_rings, inserts = [], {}  # inserts: directed edge (a, b) -> vertices strictly between
+    for ring in rings:
+        pts = p2[ring]
+        prev, nxt = np.roll(pts, 1, axis=0), np.roll(pts, -1, axis=0)
+        chord = nxt - prev
+        length = np.linalg.norm(chord, axis=1)
+        off_line = np.abs(chord[:, 0] * (pts - prev)[:, 1] - chord[:, 1] * (pts - prev)[:, 0]) / np.maximum(length, 1e-300)
+        between = np.einsum("ij,ij->i", pts - prev, chord) > 0
+        collinear = (off_line <= tol) & between & (np.einsum("ij,ij->i", nxt - pts, chord) > 0)
+        if collinear.all() or (~collinear).sum() < 3:
+            raise CompileError("degenerate_surface", "a face ring has fewer than 3 corners")
+        kept = [k for k, c in zip(ring, collinear) if not c]
+        start = int(np.flatnonzero(~collinear)[0])
+        cycle = ring[start:] + ring[:start]
+        anchor, pending = cycle[0], []
+        for k in cycle[1:] + cycle[:1]:
+            if collinear[ring.index(k)]:
+                pending.append(k)
+            else:
+                if pending:
+                    inserts[(anchor, k)] = pending
+                anchor, pending = k, []
+        kept_rings.append(kept)
+    flat = np.concatenate(kept_rings)
+    pts2 = p2[flat]
+    ends = np.cumsum([len(r) for r in kept_rings]).astype(np.uint32)
+    idx = np.asarray(mapbox_earcut.triangulate_float64(pts2, ends), dtype=np.int64).reshape(-1, 3)
+    expected = len(flat) + 2 * (len(kept_rings) - 1) - 2
+    if len(idx) != expected:
+        raise CompileError("triangulation_failed", f"earcut gave {len(idx)} triangles for a face that needs {expected}")
+    tri2 = pts2[idx]
+    signed = np.cross(tri2[:, 1] - tri2[:, 0], tri2[:, 2] - tri2[:, 0])
+    idx[signed < 0] = idx[signed < 0][:, ::-1]
+    tris = [tuple(t) for t in flat[idx].tolist()]
+    if not inserts:
+        return np.asarray(tris, dtype=np.int64)
+    out = []
+    for a, b, c in tris:
+        for x, y, z in ((a, b, c), (b, c, a), (c, a, b)):
+            if (x, y) in inserts:
+                chain = [x, *inserts.pop((x, y)), y]
+                out.extend((chain[k], chain[k + 1], z) for k in range(len(chain) - 1))
+                break
+        else:
+            out.append((a, b, c))
+    if inserts:
+        raise CompileError("triangulation_failed", "a straight-edge vertex found no triangle on its edge")
+    return np.asarray(out, dtype=np.int64)
 
 
 def _rotate(ring: np.ndarray) -> tuple[int, ...]:

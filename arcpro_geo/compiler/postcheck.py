@@ -15,16 +15,22 @@ from shapely.geometry import Polygon
 from arcpro_geo.dsl import Program
 
 from .errors import CompileError
-from .types import GROUND
+from .types import GROUND, mesh_volume
 
 _REL_TOL = 1e-7
+
+
+def _local_polygons(program: Program, layers) -> list[Polygon]:
+    """Contours as shapely polygons about the program's first vertex (precise areas at CRS scale)."""
+    x0, y0 = program.layers[0].contour[0]
+    return [Polygon([(x - x0, y - y0) for x, y in l.contour]) for l in layers]
 
 
 def expected_volume(program: Program) -> float:
     """Exact volume of the union of the layer prisms (slab decomposition)."""
     base, top = program.base_z(), program.top_z()
     levels = sorted(set(base.values()) | set(top.values()))
-    polys = {l.name: Polygon(l.contour) for l in program.layers}
+    polys = dict(zip((l.name for l in program.layers), _local_polygons(program, program.layers)))
     total = 0.0
     for z0, z1 in zip(levels[:-1], levels[1:]):
         active = [polys[n] for n in polys if base[n] <= z0 and top[n] >= z1]
@@ -39,12 +45,12 @@ def sum_of_layer_volumes(program: Program) -> float:
 
 def footprint_area(program: Program) -> float:
     """Area of the union of the root contours: what the ground surface must cover."""
-    return float(shapely.union_all([Polygon(l.contour) for l in program.roots()]).area)
+    return float(shapely.union_all(_local_polygons(program, program.roots())).area)
 
 
 def _tri_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     v = vertices[faces]
-    return 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+    return 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)  # edge vectors: no cancellation
 
 
 def check_solid(program: Program, vertices, faces, face_kind, scale_m: float) -> float:
@@ -57,8 +63,8 @@ def check_solid(program: Program, vertices, faces, face_kind, scale_m: float) ->
         raise CompileError("not_watertight", "the mesh has open or non-manifold edges")
     if not mesh.is_winding_consistent:
         raise CompileError("not_watertight", "the mesh's triangles are not consistently wound")
+    volume = mesh_volume(vertices, faces)
     v = vertices[faces]
-    volume = float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6.0)
     want = expected_volume(program)
     if abs(volume - want) > _REL_TOL * want + 1e-12 * scale_m**3:
         raise CompileError("volume_mismatch", f"mesh volume {volume:.9g} differs from the program's {want:.9g}")

@@ -62,5 +62,17 @@ class BuildingModel:
 
     @property
     def volume(self) -> float:
-        v = self.vertices[self.faces]
-        return float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6.0)
+        return mesh_volume(self.vertices, self.faces)
+
+
+def mesh_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Signed volume of a closed triangle mesh (positive when wound outward).
+
+    Computed about the bounding-box centre: with world coordinates of 1e5 m (projected CRSs) the
+    triple products about the origin would cancel catastrophically in float64.
+    """
+    if len(faces) == 0:
+        return 0.0
+    centre = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
+    v = (vertices - centre)[faces]
+    return float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6.0)

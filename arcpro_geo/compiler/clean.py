@@ -1,0 +1,118 @@
+"""Removal of zero-area triangles left by exact snapping.
+
+When a child's vertex lies on its parent's wall up to float rounding (1e-15 m), the boolean union
+keeps a sliver of that width; snapping the vertices to the program's exact coordinates turns it
+into zero-area triangles: needles (an edge of zero length) and caps (a vertex on the opposite
+edge). Needles are removed by collapsing their short edge, caps by flipping their long edge
+towards the neighbouring triangle, which leaves the surface unchanged (the cap has no area) and
+the mesh closed. Both are the standard mesh-cleaning moves of robust boolean kernels.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import CompileError
+
+
+def _edges_of(t):
+    a, b, c = t
+    return ((a, b), (b, c), (c, a))
+
+
+class _Mesh:
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, tri_layer: np.ndarray):
+        self.v = vertices
+        self.faces = [tuple(f) for f in faces.tolist()]
+        self.layer = tri_layer.tolist()
+        self.alive = [True] * len(self.faces)
+        self.owner = {}
+        for t, f in enumerate(self.faces):
+            for e in _edges_of(f):
+                self.owner[e] = t
+
+    def set(self, t: int, f: tuple[int, int, int], layer: int) -> None:
+        for e in _edges_of(self.faces[t]):
+            if self.owner.get(e) == t:
+                del self.owner[e]
+        self.faces[t], self.layer[t] = f, layer
+        for e in _edges_of(f):
+            self.owner[e] = t
+
+    def kill(self, t: int) -> None:
+        for e in _edges_of(self.faces[t]):
+            if self.owner.get(e) == t:
+                del self.owner[e]
+        self.alive[t] = False
+
+
+def _shape(v: np.ndarray, f) -> tuple[float, float, int]:
+    """(shortest edge, height over the longest edge, index of the longest edge) of a triangle."""
+    p = v[list(f)]
+    edges = [p[1] - p[0], p[2] - p[1], p[0] - p[2]]
+    lengths = [float(np.linalg.norm(e)) for e in edges]
+    k = int(np.argmax(lengths))
+    area2 = float(np.linalg.norm(np.cross(edges[0], -edges[2])))
+    return min(lengths), area2 / max(lengths[k], 1e-300), k
+
+
+def remove_degenerate(vertices: np.ndarray, faces: np.ndarray, tri_layer: np.ndarray, eps: float):
+    """Faces and layer ids with every triangle thinner than ``eps`` removed (vertices unchanged)."""
+    short, height = [], []
+    for f in faces.tolist():
+        s, h, _ = _shape(vertices, f)
+        short.append(s)
+        height.append(h)
+    if min(height, default=np.inf) > eps:
+        return faces, tri_layer
+    m = _Mesh(vertices, faces, tri_layer)
+    budget = 20 * len(m.faces) + 100
+    work = [t for t in range(len(m.faces)) if height[t] <= eps]
+    while work:
+        budget -= 1
+        if budget < 0:
+            raise CompileError("degenerate_surface", "zero-area triangles could not be removed")
+        t = work.pop()
+        if not m.alive[t]:
+            continue
+        s, h, k = _shape(vertices, m.faces[t])
+        if h > eps:
+            continue
+        if s <= eps:
+            work.extend(_collapse(m, t))
+        else:
+            work.extend(_flip(m, t, k))
+    keep = [t for t in range(len(m.faces)) if m.alive[t]]
+    return np.asarray([m.faces[t] for t in keep], dtype=np.int64), np.asarray([m.layer[t] for t in keep], dtype=np.int32)
+
+
+def _flip(m: _Mesh, t: int, k: int) -> list[int]:
+    f = m.faces[t]
+    a, b, c = f[k], f[(k + 1) % 3], f[(k + 2) % 3]  # edge a->b is the long one, c lies on it
+    o = m.owner.get((b, a))
+    if o is None or not m.alive[o]:
+        raise CompileError("not_watertight", "a sliver triangle has no neighbour across its long edge")
+    g = m.faces[o]
+    d = next(x for x in g if x not in (a, b))
+    if (c, d) in m.owner or (d, c) in m.owner:
+        raise CompileError("degenerate_surface", "a sliver cannot be flipped away (edge exists)")
+    layer = m.layer[o]
+    m.set(t, (a, d, c), layer)
+    m.set(o, (d, b, c), layer)
+    return [t, o]
+
+
+def _collapse(m: _Mesh, t: int) -> list[int]:
+    f = m.faces[t]
+    lengths = [np.linalg.norm(m.v[f[(i + 1) % 3]] - m.v[f[i]]) for i in range(3)]
+    i = int(np.argmin(lengths))
+    p, q = f[i], f[(i + 1) % 3]  # merge q into p (they are within eps; p's coordinates win)
+    touched = []
+    o = m.owner.get((q, p))
+    m.kill(t)
+    if o is not None and m.alive[o]:
+        m.kill(o)
+    for u, f2 in enumerate(m.faces):
+        if m.alive[u] and q in f2:
+            m.set(u, tuple(p if x == q else x for x in f2), m.layer[u])
+            touched.append(u)
+    return touched
