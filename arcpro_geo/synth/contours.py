@@ -1,0 +1,307 @@
+"""Contour geometry of the synthesiser: the paper's validator, ring clean-up, and child contours.
+
+Contours are ``(n, 2)`` float64 arrays, counter-clockwise, without the closing vertex.
+
+Children (paper §4.2, Fig. 4):
+
+* ``M = 1``: :func:`contract_child` moves selected edges of the parent inward by random distances
+  (each new vertex is the intersection of two moved edge lines, so every child edge stays parallel
+  to its parent edge and unselected edges stay flush with the parent's facade).
+* ``M >= 1``: :func:`cell_children` cuts the parent by lines that extend its edges (the edges at
+  reflex corners cut the interior) and by lines parallel to its edges at random depths, polygonises
+  the arrangement into cells and grows ``M`` disjoint regions of adjacent cells; each region's
+  union is one child.
+
+The validator (paper §5.1) accepts a contour when it is simple, every corner angle lies in
+``[min_angle, max_angle]`` and the longest edge is less than ``max_edge_ratio`` times the shortest;
+a child's area must also be within ``child_area_frac`` of its parent's. We add a clearance rule
+(no vertex closer than 1 % of sqrt(area) to an edge it does not belong to) so that unions of cells
+that meet in a single point, which are simple only up to rounding, are rejected too. For the corner angle we use
+the angle between the two edges meeting at the vertex, ``min(θ, 360° - θ)`` of the interior angle
+``θ``: that makes a right-angled reflex corner (270°, every L-shape has one) count as 90°, and
+rejects both spikes and near-collinear vertices, which is the purpose of the rule.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+
+_COLLINEAR_SIN = 1e-6  # |sin| of a turn below which a vertex counts as collinear
+#: Smallest vertex-to-other-edge distance, of sqrt(area): rejects pinched rings and slivers that
+#: would touch themselves once rounded or quantised.
+MIN_CLEARANCE_FRAC = 0.01
+
+
+def nxt(a: np.ndarray) -> np.ndarray:
+    """``a`` shifted so row i holds row i+1 (cyclic); np.roll is ten times slower on tiny rings."""
+    return np.concatenate([a[1:], a[:1]])
+
+
+def prv(a: np.ndarray) -> np.ndarray:
+    """``a`` shifted so row i holds row i-1 (cyclic)."""
+    return np.concatenate([a[-1:], a[:-1]])
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    return np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])
+
+
+def signed_area(xy: np.ndarray) -> float:
+    x, y = xy[:, 0], xy[:, 1]
+    x1, y1 = nxt(x), nxt(y)
+    return 0.5 * float(x @ y1 - x1 @ y)
+
+
+def clean_ring(xy: np.ndarray, eps: float = 1e-7) -> np.ndarray:
+    """Drop the closing vertex, repeated vertices and collinear vertices; orient counter-clockwise."""
+    xy = np.asarray(xy, dtype=np.float64)
+    if len(xy) > 1 and abs(xy[0, 0] - xy[-1, 0]) <= eps and abs(xy[0, 1] - xy[-1, 1]) <= eps:
+        xy = xy[:-1]
+    changed = True
+    while changed and len(xy) >= 3:
+        changed = False
+        keep = _norm(nxt(xy) - xy) > eps
+        if not keep.all():
+            xy = xy[keep]
+            changed = True
+            continue
+        a = xy - prv(xy)
+        b = nxt(xy) - xy
+        la, lb = _norm(a), _norm(b)
+        cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+        dot = (a * b).sum(axis=1)
+        straight = (np.abs(cross) <= _COLLINEAR_SIN * la * lb) & (dot > 0)
+        if straight.any():
+            xy = xy[~straight]
+            changed = True
+    if len(xy) >= 3 and signed_area(xy) < 0:
+        xy = xy[::-1].copy()
+    return xy
+
+
+def corner_angles_deg(xy: np.ndarray) -> np.ndarray:
+    """Angle between the two edges at each vertex, in [0, 180] (180 = straight on)."""
+    a = prv(xy) - xy  # to the previous vertex
+    b = nxt(xy) - xy  # to the next vertex
+    cos = (a * b).sum(axis=1) / (_norm(a) * _norm(b) + 1e-300)
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def edge_lengths(xy: np.ndarray) -> np.ndarray:
+    return _norm(nxt(xy) - xy)
+
+
+def is_simple(xy: np.ndarray) -> bool:
+    return bool(shapely.is_simple(shapely.linearrings(xy)))
+
+
+def clearance(xy: np.ndarray) -> float:
+    """Smallest distance from a vertex to an edge not incident to it: zero for a ring that
+    touches itself (a pinch), small for parts that nearly touch."""
+    n = len(xy)
+    if n < 4:
+        return math.inf
+    a, b = xy, nxt(xy)  # edge j: a[j] -> b[j]
+    ab = b - a
+    ap = xy[:, None, :] - a[None, :, :]  # (vertex, edge, 2)
+    t = np.clip((ap * ab[None]).sum(-1) / (ab * ab).sum(-1)[None], 0.0, 1.0)
+    d = np.linalg.norm(ap - t[..., None] * ab[None], axis=-1)
+    idx = np.arange(n)
+    d[idx, idx] = np.inf  # edge starting at the vertex
+    d[idx, (idx - 1) % n] = np.inf  # edge ending at the vertex
+    return float(d.min())
+
+
+def valid_contour(xy: np.ndarray, cfg, parent_area: float | None = None) -> bool:
+    """The paper's validator plus the grammar's vertex limit (see the module docstring)."""
+    n = len(xy)
+    if n < 3 or n > cfg.max_vertices:
+        return False
+    area = signed_area(xy)
+    if area <= 0:
+        return False
+    if parent_area is not None:
+        lo, hi = cfg.child_area_frac
+        if not lo * parent_area <= area <= hi * parent_area:
+            return False
+    lengths = edge_lengths(xy)
+    if lengths.min() <= 0 or lengths.max() >= cfg.max_edge_ratio * lengths.min():
+        return False
+    ang = corner_angles_deg(xy)
+    if ang.min() < cfg.min_angle_deg or ang.max() > cfg.max_angle_deg:
+        return False
+    if clearance(xy) < MIN_CLEARANCE_FRAC * math.sqrt(area):
+        return False
+    return is_simple(xy)
+
+
+def inside(child: np.ndarray, parent_poly: Polygon, tol: float) -> bool:
+    return bool(parent_poly.buffer(tol, join_style="mitre").covers(Polygon(child)))
+
+
+# --- M = 1: contract edges ------------------------------------------------------------------------
+def _line_intersections(p: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Vertex i = intersection of line i-1 and line i (lines ``p_k + t d_k``)."""
+    p0, d0 = prv(p), prv(d)
+    cross = d0[:, 0] * d[:, 1] - d0[:, 1] * d[:, 0]
+    w = p - p0
+    t = (w[:, 0] * d[:, 1] - w[:, 1] * d[:, 0]) / np.where(np.abs(cross) < 1e-12, np.nan, cross)
+    return p0 + t[:, None] * d0
+
+
+def contract_child(parent: np.ndarray, rng: np.random.Generator, cfg, min_inset: float) -> np.ndarray | None:
+    """One child by moving a random subset of the parent's edges inward by random distances.
+
+    Half the time every edge moves (a tower set back on all sides), otherwise 1..n-1 edges move
+    (a setback on some facades, the others flush). Returns None when the result fails the
+    validator or leaves its parent; the caller retries.
+    """
+    n = len(parent)
+    area = signed_area(parent)
+    if rng.random() < 0.5:
+        selected = np.ones(n, dtype=bool)
+    else:
+        selected = np.zeros(n, dtype=bool)
+        selected[rng.choice(n, size=int(rng.integers(1, n)), replace=False)] = True
+    scale = math.sqrt(area)
+    dist = np.where(selected, rng.uniform(0.06, 0.4, size=n) * scale, 0.0)
+    dist = np.where(selected, np.maximum(dist, min_inset), 0.0)
+    edge = nxt(parent) - parent
+    direction = edge / _norm(edge)[:, None]
+    inward = np.column_stack([-direction[:, 1], direction[:, 0]])  # left of a CCW edge
+    child = _line_intersections(parent + dist[:, None] * inward, direction)
+    if not np.isfinite(child).all():
+        return None
+    new_edge = nxt(child) - child
+    if ((new_edge * direction).sum(axis=1) <= 1e-9).any():  # an edge flipped or vanished
+        return None
+    child = clean_ring(child)
+    if not valid_contour(child, cfg, parent_area=area):
+        return None
+    if not inside(child, Polygon(parent), 1e-6 * scale):
+        return None
+    return child
+
+
+# --- M >= 1: planar bisection into cells --------------------------------------------------------
+def _cut_lines(parent: np.ndarray, rng: np.random.Generator, span: float, m: int) -> list[np.ndarray]:
+    """Segments long enough to cross the parent: extended edges at reflex corners plus
+    ``m-1 .. m+1`` (at least one) random lines parallel to random edges at 20-80 % of the parent's
+    depth behind that edge."""
+    n = len(parent)
+    edge = nxt(parent) - parent
+    direction = edge / _norm(edge)[:, None]
+    inward = np.column_stack([-direction[:, 1], direction[:, 0]])
+    prev = prv(edge)
+    reflex = (prev[:, 0] * edge[:, 1] - prev[:, 1] * edge[:, 0]) < 0  # vertex i is reflex
+    lines: list[tuple[np.ndarray, np.ndarray]] = []
+    reflex_edges = sorted({int(i) for i in np.flatnonzero(reflex)} | {int(i - 1) % n for i in np.flatnonzero(reflex)})
+    if len(reflex_edges) > 4:
+        reflex_edges = sorted(rng.choice(reflex_edges, size=4, replace=False).tolist())
+    for i in reflex_edges:
+        lines.append((parent[i], direction[i]))
+    for _ in range(int(rng.integers(max(1, m - 1), m + 2))):
+        i = int(rng.integers(n))
+        depth = (parent - parent[i]) @ inward[i]
+        lines.append((parent[i] + rng.uniform(0.2, 0.8) * depth.max() * inward[i], direction[i]))
+    return [np.array([p - span * d, p + span * d]) for p, d in lines]
+
+
+def bisect_cells(parent: np.ndarray, rng: np.random.Generator, m: int = 2) -> list[np.ndarray]:
+    """Cells of the parent cut by :func:`_cut_lines`, as raw rings (any orientation, nodes of
+    neighbouring cells kept, so that adjacent cells share identical segments)."""
+    poly = Polygon(parent)
+    lo, hi = parent.min(axis=0), parent.max(axis=0)
+    span = 2.0 * float(np.linalg.norm(hi - lo)) + 1.0
+    segs = shapely.linestrings(_cut_lines(parent, rng, span, m))
+    clipped = shapely.intersection(segs, poly)
+    noded = shapely.union_all(np.concatenate([[poly.exterior], clipped]))
+    cells = shapely.get_parts(shapely.polygonize(shapely.get_parts(noded)))
+    min_area = 1e-3 * poly.area
+    # raw rings (closing vertex dropped, collinear nodes kept): neighbours share exact segments
+    return [np.asarray(c.exterior.coords)[:-1] for c in cells if c.area > min_area]
+
+
+def _adjacency(cells: list[np.ndarray], digits: int) -> list[set[int]]:
+    """Cells sharing a boundary segment (after noding, shared segments have equal endpoints)."""
+    owner: dict[tuple, list[int]] = {}
+    for k, ring in enumerate(cells):
+        r = np.round(ring, digits)
+        for a, b in zip(r.tolist(), nxt(r).tolist()):
+            a, b = tuple(a), tuple(b)
+            key = (a, b) if a < b else (b, a)
+            owner.setdefault(key, []).append(k)
+    adj: list[set[int]] = [set() for _ in cells]
+    for ks in owner.values():
+        for i in ks:
+            adj[i].update(j for j in ks if j != i)
+    return adj
+
+
+def _grow(cells, areas, adj, m, parent_area, rng, cfg) -> list[list[int]]:
+    """``m`` disjoint regions of adjacent cells grown round-robin from random seeds, each up to a
+    random target area (never past the validator's upper bound)."""
+    lo, hi = cfg.child_area_frac
+    free = np.ones(len(cells), dtype=bool)
+    regions: list[list[int]] = []
+    targets = []
+    for s in rng.permutation(len(cells))[:m].tolist():
+        regions.append([s])
+        free[s] = False
+        targets.append(rng.uniform(lo, min(hi, 0.95 / m)) * parent_area)
+    grown = True
+    while grown:
+        grown = False
+        for r, members in enumerate(regions):
+            area = areas[members].sum()
+            if area >= targets[r]:
+                continue
+            cand = sorted({j for i in members for j in adj[i] if free[j]})
+            cand = [j for j in cand if area + areas[j] <= hi * parent_area]
+            if cand:
+                j = cand[int(rng.integers(len(cand)))]
+                members.append(j)
+                free[j] = False
+                grown = True
+    return regions
+
+
+def _region_contour(cells, members, parent_area, cfg) -> np.ndarray | None:
+    if len(members) == 1:
+        ring = clean_ring(cells[members[0]])
+    else:
+        union = shapely.union_all([Polygon(cells[i]) for i in members])
+        if union.geom_type != "Polygon" or len(union.interiors) > 0:
+            return None
+        ring = clean_ring(np.asarray(union.exterior.coords))
+    return ring if valid_contour(ring, cfg, parent_area=parent_area) else None
+
+
+def cell_children(parent: np.ndarray, m: int, rng: np.random.Generator, cfg, trials: int = 4) -> list[np.ndarray] | None:
+    """``m`` disjoint children, each a union of adjacent cells, all passing the validator.
+
+    One arrangement of cuts is tried with ``trials`` different region growths (the cuts are the
+    expensive part). Returns None when none yields ``m`` valid regions; the caller retries with
+    new cuts or fewer children.
+    """
+    cells = bisect_cells(parent, rng, m)
+    if len(cells) < m:
+        return None
+    parent_area = signed_area(parent)
+    scale = math.sqrt(parent_area)
+    digits = max(0, 6 - int(math.floor(math.log10(scale + 1e-12))))
+    adj = _adjacency(cells, digits)
+    areas = np.abs([signed_area(c) for c in cells])
+    for _ in range(trials):
+        children = []
+        for members in _grow(cells, areas, adj, m, parent_area, rng, cfg):
+            ring = _region_contour(cells, members, parent_area, cfg)
+            if ring is None:
+                break
+            children.append(ring)
+        if len(children) == m:
+            return children
+    return None

@@ -1,0 +1,260 @@
+"""Architectural trees: six modes that cover the building structures a city holds.
+
+=================  =====  ============================================================================
+mode               ratio  tree
+=================  =====  ============================================================================
+``single``         0.20   one layer (a flat-roofed block on any footprint)
+``stacked``        0.20   a chain of 2-4 layers, each a setback of the one below (M = 1 contraction)
+``podium_tower``   0.15   a low podium (1-3 storeys) with one taller tower (contraction or a cell
+                          union), the tower sometimes with its own setback
+``podium_towers``  0.15   a podium with 2-4 sibling towers (M > 1 bisection), some with a setback
+``multi_branch``   0.15   the paper's iterative growth: a leaf (depth < 3) is picked at random and
+                          spawns M = 1..3 children, 2-5 times (depth up to 3, several children)
+``multi_root``     0.15   2-3 roots side by side (annexes touching or overlapping the main
+                          block's facades), each root sometimes with one child
+=================  =====  ============================================================================
+
+Heights are whole storeys (``storey_height_m`` each, jittered by up to 10 %), the highest roof
+within ``total_height_m`` of the ground; the ground z is uniform in ``ground_z_m``. A step that
+fails the validator is retried ``max_attempts`` times and then falls back to fewer children, so
+synthesis always terminates; a mode whose minimum structure cannot be built is retried with a new
+root, and the label finally reports what was built (``single`` for a lone layer).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from shapely.geometry import Polygon
+
+from ..dsl.program import Layer, Program
+from ..dsl.tokens import canonicalize
+from .contours import cell_children, clean_ring, contract_child, valid_contour
+from .footprints import root_footprint
+
+_MIN_INSET_FRAC = 0.03  # smallest setback, of the root's size: keeps children off the parent's bins
+
+
+@dataclass
+class _Node:
+    contour: np.ndarray
+    h: float
+    parent: int | None
+    depth: int
+    children: list[int] = field(default_factory=list)
+
+
+class _Tree:
+    """Mutable builder; :meth:`program` freezes it into a canonical :class:`Program`."""
+
+    def __init__(self, cfg, rng, ground_z: float, size: float, levels: int):
+        self.cfg, self.rng, self.ground_z = cfg, rng, ground_z
+        self.nodes: list[_Node] = []
+        self.min_inset = _MIN_INSET_FRAC * size
+        lo, hi = cfg.total_height_m
+        # highest roof above ground for this sample: room for ``levels`` stacked layers
+        lo = min(max(lo, levels * cfg.storey_height_m[1] * 1.1), hi)
+        self.top_limit = rng.uniform(lo, hi)
+
+    # --- heights -----------------------------------------------------------------------------
+    def storeys(self, lo: int, hi: int) -> float:
+        cfg, rng = self.cfg, self.rng
+        n = int(rng.integers(lo, hi + 1))
+        return float(n * rng.uniform(*cfg.storey_height_m) * rng.uniform(0.95, 1.05))
+
+    def base(self, i: int | None) -> float:
+        z = 0.0
+        while i is not None:
+            z += self.nodes[i].h
+            i = self.nodes[i].parent
+        return z
+
+    def root_h(self, lo: int, hi: int) -> float:
+        return self.fit_height(None, self.storeys(lo, hi)) or float(self.top_limit)
+
+    def fit_height(self, parent: int | None, h: float) -> float | None:
+        """Clip ``h`` so the roof stays within the sample's height limit; None if no room."""
+        room = self.top_limit - self.base(parent)
+        lo = self.cfg.storey_height_m[0] * 0.9
+        if room < lo:
+            return None
+        return float(min(h, room))
+
+    # --- structure ---------------------------------------------------------------------------
+    def room(self) -> int:
+        return self.cfg.max_layers - len(self.nodes)
+
+    def add(self, contour: np.ndarray, h: float, parent: int | None) -> int:
+        depth = 1 if parent is None else self.nodes[parent].depth + 1
+        self.nodes.append(_Node(contour, h, parent, depth))
+        k = len(self.nodes) - 1
+        if parent is not None:
+            self.nodes[parent].children.append(k)
+        return k
+
+    def spawn(self, parent: int, m: int, storeys: tuple[int, int], single: str = "mixed") -> list[int]:
+        """Add ``m`` children to ``parent`` (fewer if the validator keeps failing).
+
+        ``single`` chooses how an M = 1 child is made: "contract", "cells" or "mixed" (70/30).
+        """
+        cfg, rng = self.cfg, self.rng
+        m = min(m, self.room())
+        if m <= 0:
+            return []
+        node = self.nodes[parent]
+        contours = None
+        while m >= 1 and contours is None:
+            for _ in range(cfg.max_attempts):
+                if m == 1:
+                    use_contract = single == "contract" or (single == "mixed" and rng.random() < 0.7)
+                    if use_contract:
+                        c = contract_child(node.contour, rng, cfg, self.min_inset)
+                        contours = None if c is None else [c]
+                    else:
+                        contours = cell_children(node.contour, 1, rng, cfg)
+                else:
+                    contours = cell_children(node.contour, m, rng, cfg)
+                if contours is not None:
+                    break
+            if contours is None:
+                m -= 1
+        out = []
+        for c in contours or []:
+            h = self.fit_height(parent, self.storeys(*storeys))
+            if h is not None:
+                out.append(self.add(c, h, parent))
+        return out
+
+    def program(self) -> Program:
+        layers = []
+        for i, n in enumerate(self.nodes):
+            contour = tuple((round(float(x), 4), round(float(y), 4)) for x, y in n.contour)
+            parent = None if n.parent is None else f"L{n.parent + 1}"
+            layers.append(Layer(f"L{i + 1}", parent, round(float(n.h), 4), contour))
+        return canonicalize(Program(round(float(self.ground_z), 4), tuple(layers)))
+
+
+# --- the six modes ----------------------------------------------------------------------------------
+def _single(t: _Tree, root: np.ndarray) -> bool:
+    t.add(root, t.root_h(1, 15), None)
+    return True
+
+
+def _stacked(t: _Tree, root: np.ndarray) -> bool:
+    k = t.add(root, t.root_h(2, 8), None)
+    for _ in range(int(t.rng.integers(1, 4))):
+        kids = t.spawn(k, 1, (1, 6), single="contract")
+        if not kids:
+            break
+        k = kids[0]
+    return len(t.nodes) >= 2
+
+
+def _podium_tower(t: _Tree, root: np.ndarray) -> bool:
+    podium = t.add(root, t.root_h(1, 3), None)
+    kids = t.spawn(podium, 1, (3, 15))
+    if kids and t.rng.random() < 0.3:
+        t.spawn(kids[0], 1, (1, 5), single="contract")
+    return len(t.nodes) >= 2
+
+
+def _podium_towers(t: _Tree, root: np.ndarray) -> bool:
+    podium = t.add(root, t.root_h(1, 3), None)
+    kids = t.spawn(podium, int(t.rng.integers(2, 5)), (2, 12))
+    for k in kids:
+        if t.rng.random() < 0.25:
+            t.spawn(k, 1, (1, 4), single="contract")
+    return len(kids) >= 2
+
+
+def _multi_branch(t: _Tree, root: np.ndarray) -> bool:
+    rng = t.rng
+    t.add(root, t.root_h(1, 6), None)
+    for _ in range(int(rng.integers(2, 6))):
+        leaves = [i for i, n in enumerate(t.nodes) if not n.children and n.depth < 3]
+        if not leaves or t.room() <= 0:
+            break
+        leaf = leaves[int(rng.integers(len(leaves)))]
+        t.spawn(leaf, int(rng.choice([1, 2, 3], p=[0.4, 0.4, 0.2])), (1, 6))
+    return len(t.nodes) >= 3
+
+
+def _annex(rng, main: np.ndarray, size: float) -> tuple[np.ndarray, float] | None:
+    """A rectangle standing against a random facade of ``main``: flush (touching) or overlapping
+    it by up to 30 % of its depth; returns it and the area it may share with ``main``."""
+    n = len(main)
+    i = int(rng.integers(n))
+    a, b = main[i], main[(i + 1) % n]
+    L = float(np.linalg.norm(b - a))
+    if L < 0.15 * size:
+        return None
+    d = (b - a) / L
+    out = np.array([d[1], -d[0]])  # right of a CCW edge = outside
+    w = rng.uniform(0.3, 0.9) * L
+    s = rng.uniform(0.0, L - w)
+    depth = rng.uniform(0.25, 0.8) * min(L, size)
+    overlap = 0.0 if rng.random() < 0.5 else rng.uniform(0.05, 0.3) * depth
+    p0 = a + s * d - overlap * out
+    return np.array([p0, p0 + w * d, p0 + w * d + depth * out, p0 + depth * out]), overlap * w
+
+
+def _multi_root(t: _Tree, root: np.ndarray) -> bool:
+    rng, cfg = t.rng, t.cfg
+    size = float((root.max(axis=0) - root.min(axis=0)).max())
+    t.add(root, t.root_h(1, 10), None)
+    polys = [Polygon(root)]
+    want = int(rng.integers(1, 3))
+    for _ in range(cfg.max_attempts):
+        if len(polys) > want or t.room() <= 0:
+            break
+        made = _annex(rng, root, size)
+        if made is None:
+            continue
+        c, shared = clean_ring(made[0]), made[1]
+        if not valid_contour(c, cfg):
+            continue
+        pc = Polygon(c)
+        if pc.intersection(polys[0]).area > shared + 1e-6 * pc.area or any(pc.intersection(p).area > 1e-9 * pc.area for p in polys[1:]):
+            continue  # the annex runs into the main block elsewhere, or into another annex
+        t.add(c, t.root_h(1, 6), None)
+        polys.append(pc)
+    roots = [i for i, n in enumerate(t.nodes) if n.parent is None]
+    for r in roots:
+        if rng.random() < 0.4:
+            t.spawn(r, 1, (1, 6))
+    return len(roots) >= 2
+
+
+_LEVELS = {"single": 1, "stacked": 2, "podium_tower": 2, "podium_towers": 2, "multi_branch": 3, "multi_root": 1}
+_MODES = {
+    "single": _single,
+    "stacked": _stacked,
+    "podium_tower": _podium_tower,
+    "podium_towers": _podium_towers,
+    "multi_branch": _multi_branch,
+    "multi_root": _multi_root,
+}
+
+
+def synth_program(rng: np.random.Generator, cfg=None) -> tuple[Program, str]:
+    """A random valid program (world metres, canonical BFS order) and the mode that built it."""
+    from .config import SynthConfig
+
+    cfg = cfg or SynthConfig()
+    names = [k for k, _ in cfg.mode_weights]
+    p = np.array([w for _, w in cfg.mode_weights], float)
+    mode = names[int(rng.choice(len(names), p=p / p.sum()))]
+    ground_z = rng.uniform(*cfg.ground_z_m)
+    tree = None
+    for _ in range(max(2, cfg.max_attempts // 3)):
+        root, _kind = root_footprint(rng, cfg)
+        size = float((root.max(axis=0) - root.min(axis=0)).max())
+        tree = _Tree(cfg, rng, ground_z, size, _LEVELS[mode])
+        if _MODES[mode](tree, root):
+            return tree.program(), mode
+    built = tree.program()
+    return built, ("single" if len(built.layers) == 1 else mode)
+
+
+def mode_names() -> tuple[str, ...]:
+    return tuple(_MODES)
