@@ -55,14 +55,19 @@ def _shape(v: np.ndarray, f) -> tuple[float, float, int]:
     return min(lengths), area2 / max(lengths[k], 1e-300), k
 
 
+def _heights(v: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Height of every triangle over its longest edge (vectorised :func:`_shape`)."""
+    p = v[faces]
+    e = np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 1], p[:, 0] - p[:, 2]], axis=1)
+    longest = np.linalg.norm(e, axis=2).max(axis=1)
+    area2 = np.linalg.norm(np.cross(e[:, 0], -e[:, 2]), axis=1)
+    return area2 / np.maximum(longest, 1e-300)
+
+
 def remove_degenerate(vertices: np.ndarray, faces: np.ndarray, tri_layer: np.ndarray, eps: float):
     """Faces and layer ids with every triangle thinner than ``eps`` removed (vertices unchanged)."""
-    short, height = [], []
-    for f in faces.tolist():
-        s, h, _ = _shape(vertices, f)
-        short.append(s)
-        height.append(h)
-    if min(height, default=np.inf) > eps:
+    height = _heights(vertices, faces)
+    if len(height) == 0 or height.min() > eps:
         return faces, tri_layer
     m = _Mesh(vertices, faces, tri_layer)
     budget = 20 * len(m.faces) + 100

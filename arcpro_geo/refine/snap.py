@@ -1,0 +1,107 @@
+"""Geometry refinement by snapping (paper §4.3).
+
+Decoded programs come from quantised tokens, so a child that should share its parent's wall or
+corner misses it by a bin or so, and the compiled mesh gets slim slivers of roof and stepped walls.
+Snapping walks the tree breadth-first and moves each child vertex onto the nearest parent vertex,
+or failing that the nearest point on a parent edge, when it is within ``threshold``; vertices of
+siblings (and of roots, siblings on the ground) that nearly coincide are then made identical.
+Parents are snapped before their children, so the chain stays consistent all the way up. A layer
+whose snapped contour would break the program's rules keeps its original contour.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from arcpro_geo.dsl import Layer, Program, ProgramError, Tolerance, check_contour
+from shapely.geometry import Polygon
+
+Point2 = tuple[float, float]
+
+
+def _closest_on_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[float, tuple[float, float]]:
+    """Distance from ``p`` to segment ``ab`` and the closest point, exact on axis-aligned edges."""
+    if a[1] == b[1]:  # horizontal edge: keep the vertex's own x, take the edge's y exactly
+        x, y = float(np.clip(p[0], min(a[0], b[0]), max(a[0], b[0]))), float(a[1])
+    elif a[0] == b[0]:  # vertical edge
+        x, y = float(a[0]), float(np.clip(p[1], min(a[1], b[1]), max(a[1], b[1])))
+    else:
+        d = b - a
+        t = float(np.clip(np.dot(p - a, d) / float(np.dot(d, d)), 0.0, 1.0))
+        x, y = float(a[0] + t * d[0]), float(a[1] + t * d[1])
+    return math.hypot(p[0] - x, p[1] - y), (x, y)
+
+
+def snap_point(p: Point2, target: tuple[Point2, ...], threshold: float) -> Point2:
+    """``p`` moved to the nearest vertex of the ring ``target`` within ``threshold``, else to the
+    nearest point on one of its edges within ``threshold``, else unchanged."""
+    t = np.asarray(target, dtype=np.float64)
+    q = np.asarray(p, dtype=np.float64)
+    dv = np.hypot(t[:, 0] - q[0], t[:, 1] - q[1])
+    k = int(np.argmin(dv))
+    if dv[k] <= threshold:
+        return (float(t[k, 0]), float(t[k, 1]))
+    best, point = math.inf, p
+    for i in range(len(t)):
+        dist, c = _closest_on_segment(q, t[i], t[(i + 1) % len(t)])
+        if dist < best:
+            best, point = dist, c
+    return point if best <= threshold else p
+
+
+def _dedupe(contour: list[Point2]) -> tuple[Point2, ...]:
+    """Drop vertices equal to their predecessor (two vertices snapped onto the same corner)."""
+    out: list[Point2] = []
+    for p in contour:
+        if not out or p != out[-1]:
+            out.append(p)
+    while len(out) > 1 and out[0] == out[-1]:
+        out.pop()
+    return tuple(out)
+
+
+def _valid(contour, parent: tuple[Point2, ...] | None, tol: Tolerance) -> bool:
+    try:
+        poly = check_contour(contour, tol)
+    except ProgramError:
+        return False
+    return parent is None or Polygon(parent).buffer(tol.length, join_style="mitre").covers(poly)
+
+
+def snap_program(program: Program, threshold: float, tol: Tolerance | None = None) -> Program:
+    """The program with each child's vertices snapped to its parent's vertices or edges within
+    ``threshold`` (world units), recursively from the roots, and near-coincident sibling vertices
+    merged. Statement order and names are kept; heights are unchanged."""
+    if threshold <= 0:
+        return program
+    if tol is None:
+        pts = [p for layer in program.layers for p in layer.contour]
+        span = max(max(p[0] for p in pts) - min(p[0] for p in pts), max(p[1] for p in pts) - min(p[1] for p in pts))
+        tol = Tolerance.for_scale(span)
+    snapped: dict[str, tuple[Point2, ...]] = {}
+    siblings_done: dict[str | None, list[tuple[Point2, ...]]] = {}
+    for layer in program.bfs():
+        parent = None if layer.parent is None else snapped[layer.parent]
+        contour = [tuple(map(float, p)) for p in layer.contour]
+        if parent is not None:
+            contour = [snap_point(p, parent, threshold) for p in contour]
+        earlier = [p for ring in siblings_done.get(layer.parent, []) for p in ring]
+        if earlier:
+            contour = [_snap_vertex_only(p, earlier, threshold, parent) for p in contour]
+        candidate = _dedupe(contour)
+        snapped[layer.name] = candidate if _valid(candidate, parent, tol) else tuple(layer.contour)
+        siblings_done.setdefault(layer.parent, []).append(snapped[layer.name])
+    layers = tuple(Layer(l.name, l.parent, l.h, snapped[l.name]) for l in program.layers)
+    return Program(program.ground_z, layers)
+
+
+def _snap_vertex_only(p: Point2, candidates: list[Point2], threshold: float, parent) -> Point2:
+    """``p`` moved onto the nearest earlier sibling vertex within ``threshold``; a vertex already
+    sitting on a parent vertex stays (the parent's geometry wins)."""
+    if parent is not None and p in parent:
+        return p
+    c = np.asarray(candidates, dtype=np.float64)
+    d = np.hypot(c[:, 0] - p[0], c[:, 1] - p[1])
+    k = int(np.argmin(d))
+    return (float(c[k, 0]), float(c[k, 1])) if 0 < d[k] <= threshold else p
