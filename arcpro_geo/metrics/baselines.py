@@ -1,0 +1,223 @@
+"""Baselines run on exactly the inputs ArcPro gets: an (N, 3) point array, optionally a footprint
+polygon and a ground height. Each returns a closed ``trimesh.Trimesh`` in the points' frame, or
+None when it cannot produce one (that None is what the success rate R_s counts).
+
+- ``obb_baseline``: the cuboid-abstraction end of the spectrum. By default an *upright* oriented
+  box (minimum-area rectangle of the outline in xy, ground to the highest point), because
+  buildings stand on the ground; ``upright=False`` gives trimesh's full 3D oriented box.
+- ``lod1_baseline``: what 3dfier does for LOD1: the footprint extruded from the ground to a
+  percentile of the roof heights (90th by default). Without a footprint the outline is the
+  points' 2D convex hull (or a concave hull).
+- ``ransac_baseline``: plane detection and assembly, the family of PolyFit/KSR/City3D: planes by
+  iterative RANSAC (open3d ``segment_plane``) with the paper's detection parameters (1.5 m, 10
+  supporting points, 40° normal agreement), roof planes (normal within ~70° of vertical) kept;
+  the outline is split among them by the 2D Voronoi cells of their inliers; each region becomes a
+  prism from the ground up to its plane, and the prisms are unioned (manifold3d). On sparse points
+  the normals and the detection become unreliable and the assembly degrades or fails, which is
+  what the comparison is meant to show.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+
+MIN_POINTS = 4
+
+
+def _check_points(points: Any) -> np.ndarray:
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"expected an (N, 3) point array, got shape {pts.shape}")
+    return pts[np.isfinite(pts).all(axis=1)]
+
+
+def _ground(pts: np.ndarray, ground_z: float | None) -> float:
+    return float(pts[:, 2].min()) if ground_z is None else float(ground_z)
+
+
+def outline(points: np.ndarray, footprint: Any = None, hull: str = "convex", concave_ratio: float = 0.3):
+    """The 2D outline a baseline builds on: the footprint (shapely polygon or an (K, 2)
+    coordinate sequence; made valid, largest part kept) or a hull of the points' xy.
+    None when no polygon with area results."""
+    import shapely
+    from shapely.geometry import MultiPoint, Polygon
+    from shapely.geometry.polygon import orient
+
+    if footprint is not None:
+        poly = footprint if isinstance(footprint, shapely.Geometry) else Polygon(np.asarray(footprint)[:, :2])
+        poly = shapely.make_valid(poly)
+    else:
+        mp = MultiPoint(np.asarray(points)[:, :2])
+        if hull == "convex":
+            poly = mp.convex_hull
+        elif hull == "concave":
+            poly = shapely.concave_hull(mp, ratio=concave_ratio)
+        else:
+            raise ValueError(f"hull must be 'convex' or 'concave', got {hull!r}")
+    polys = [g for g in getattr(poly, "geoms", [poly]) if g.geom_type == "Polygon" and g.area > 0]
+    if not polys:
+        return None
+    return orient(max(polys, key=lambda g: g.area), 1.0)  # counter-clockwise exterior
+
+
+def _extrude(poly, z0: float, z1: float):
+    import trimesh
+
+    if not z1 > z0:
+        return None
+    mesh = trimesh.creation.extrude_polygon(poly, height=z1 - z0)
+    mesh.apply_translation([0.0, 0.0, z0])
+    return mesh
+
+
+def obb_baseline(points: Any, footprint: Any = None, ground_z: float | None = None, upright: bool = True):
+    """Oriented bounding box of the points (see module docstring)."""
+    import trimesh
+
+    pts = _check_points(points)
+    if len(pts) < MIN_POINTS:
+        return None
+    if not upright:
+        transform, extents = trimesh.bounds.oriented_bounds(pts)
+        if not (np.asarray(extents) > 0).all():
+            return None
+        return trimesh.creation.box(extents=extents, transform=np.linalg.inv(transform))
+    poly = outline(pts, footprint)
+    if poly is None:
+        return None
+    return _extrude(poly.minimum_rotated_rectangle, _ground(pts, ground_z), float(pts[:, 2].max()))
+
+
+def lod1_baseline(points: Any, footprint: Any = None, ground_z: float | None = None,
+                  roof_percentile: float = 90.0, hull: str = "convex"):
+    """Footprint extruded to the ``roof_percentile`` of the heights of the points inside it."""
+    import shapely
+
+    pts = _check_points(points)
+    if len(pts) < MIN_POINTS:
+        return None
+    poly = outline(pts, footprint, hull=hull)
+    if poly is None:
+        return None
+    z0 = _ground(pts, ground_z)
+    inside = shapely.contains_xy(poly.buffer(1e-6), pts[:, 0], pts[:, 1]) & (pts[:, 2] > z0)
+    if not inside.any():
+        return None
+    return _extrude(poly, z0, float(np.percentile(pts[inside, 2], roof_percentile)))
+
+
+def detect_planes(pts: np.ndarray, distance_m: float = 1.5, min_support: int = 10, max_planes: int = 20,
+                  normal_angle_deg: float = 40.0, knn: int = 10, iterations: int = 1000, seed: int = 0):
+    """Iterative RANSAC: list of (unit normal (3,), offset d, inlier indices) with n.x + d = 0.
+    An inlier must be within ``distance_m`` of the plane and its estimated normal within
+    ``normal_angle_deg`` of the plane's; a plane with fewer than ``min_support`` such points ends
+    the search."""
+    import open3d as o3d
+
+    o3d.utility.random.seed(int(seed))
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=min(knn, len(pts))))
+    normals = np.asarray(pcd.normals)
+    remaining = np.arange(len(pts))
+    cos_tol = np.cos(np.radians(normal_angle_deg))
+    planes = []
+    while len(remaining) >= max(min_support, 3) and len(planes) < max_planes:
+        sub = pcd.select_by_index(remaining.tolist())
+        model, inl = sub.segment_plane(float(distance_m), 3, int(iterations))
+        n, d = np.asarray(model[:3], dtype=np.float64), float(model[3])
+        norm = np.linalg.norm(n)
+        if norm == 0 or not inl:
+            break
+        n, d = n / norm, d / norm
+        cand = remaining[np.asarray(inl)]
+        agree = np.abs(normals[cand] @ n) >= cos_tol
+        support = cand[agree]
+        if len(support) < min_support:
+            break
+        planes.append((n, d, support))
+        remaining = np.setdiff1d(remaining, support)
+    return planes
+
+
+def _plane_prism(piece, n: np.ndarray, d: float, z0: float, zmax: float):
+    """A prism over ``piece`` from z0 up to the plane (clamped to [z0 + 0.1, zmax])."""
+    mesh = _extrude(piece, 0.0, 1.0)
+    if mesh is None:
+        return None
+    v = np.asarray(mesh.vertices).copy()
+    top = v[:, 2] > 0.5
+    z_plane = -(n[0] * v[:, 0] + n[1] * v[:, 1] + d) / n[2]
+    v[:, 2] = np.where(top, np.clip(z_plane, z0 + 0.1, zmax), z0)
+    mesh.vertices = v
+    return mesh
+
+
+def _union(meshes: list) -> Any:
+    import manifold3d as m3d
+    import trimesh
+
+    solids = []
+    for m in meshes:
+        s = m3d.Manifold(m3d.Mesh64(vert_properties=np.ascontiguousarray(m.vertices, dtype=np.float64),
+                                    tri_verts=np.ascontiguousarray(m.faces, dtype=np.uint64)))
+        if s.status() == m3d.Error.NoError and not s.is_empty():
+            solids.append(s)
+    if not solids:
+        return None
+    u = m3d.Manifold.batch_boolean(solids, m3d.OpType.Add)
+    if u.status() != m3d.Error.NoError or u.is_empty():
+        return None
+    out = u.to_mesh64()
+    return trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts, dtype=np.int64), process=False)
+
+
+def ransac_baseline(points: Any, footprint: Any = None, ground_z: float | None = None,
+                    distance_m: float = 1.5, min_support: int = 10, normal_angle_deg: float = 40.0,
+                    roof_min_nz: float = 0.35, seed: int = 0):
+    """Plane detection + 2.5D assembly (see module docstring)."""
+    import shapely
+    from shapely.geometry import MultiPoint
+
+    pts = _check_points(points)
+    if len(pts) < max(MIN_POINTS, min_support):
+        return None
+    poly = outline(pts, footprint)
+    if poly is None:
+        return None
+    z0, zmax = _ground(pts, ground_z), float(pts[:, 2].max())
+    planes = detect_planes(pts, distance_m, min_support, normal_angle_deg=normal_angle_deg, seed=seed)
+    roofs = [(n if n[2] > 0 else -n, d if n[2] > 0 else -d, idx) for n, d, idx in planes
+             if abs(n[2]) >= roof_min_nz and pts[idx, 2].mean() > z0 + 1.0]
+    if not roofs:
+        return None
+    xy = np.concatenate([pts[idx, :2] for _, _, idx in roofs])
+    owner = np.concatenate([np.full(len(idx), k) for k, (_, _, idx) in enumerate(roofs)])
+    xy, first = np.unique(np.round(xy, 6), axis=0, return_index=True)
+    owner = owner[first]
+    if len(xy) < 3:
+        regions = {int(owner[0]): poly}
+    else:
+        cells = shapely.voronoi_polygons(MultiPoint(xy), extend_to=poly, ordered=True).geoms
+        regions = {k: shapely.union_all([c for c, o in zip(cells, owner) if o == k]).intersection(poly)
+                   for k in np.unique(owner).tolist()}
+    prisms = []
+    for k, region in regions.items():
+        n, d, _ = roofs[k]
+        for piece in getattr(region, "geoms", [region]):
+            if piece.geom_type == "Polygon" and piece.area > 1e-6:
+                prism = _plane_prism(piece, n, d, z0, zmax)
+                if prism is not None:
+                    prisms.append(prism)
+    mesh = _union(prisms) if prisms else None
+    if mesh is None or len(mesh.faces) == 0 or not mesh.is_watertight or mesh.volume <= 0:
+        return None
+    return mesh
+
+
+#: Name -> baseline, all with the signature ``f(points, footprint=None, ground_z=None)``.
+BASELINES: dict[str, Callable[..., Any]] = {
+    "obb": obb_baseline,
+    "lod1": lod1_baseline,
+    "ransac": ransac_baseline,
+}
