@@ -1,0 +1,200 @@
+"""USD stage of a city (usd-core): ``/City`` (default prim) > ``Buildings`` (Scope) > one Xform per
+building with its Mesh, the program attached as ``arcpro:*`` attributes of the applied API schema
+``ArcProProgramAPI`` (a codeless schema in ``usd_schema/``).
+
+Why it is laid out like this:
+
+* CRS coordinates are large (RD, UTM: 10^5-10^6 m) and USD points are float32 (about 3 cm steps at
+  10^6 m): each building Xform carries a double-precision ``xformOp:translate`` to its local origin
+  and the points are local, so geometry keeps millimetres;
+* with tiles, the meshes live in one layer per tile (``tiles/<tile>.usdc``) that the root stage
+  references as per-building payloads, while the building prims and their program attributes stay
+  in the root layer: a viewer can open the city unloaded, query programs, and load only parts;
+* per-face semantics are uniform primvars (``primvars:arcpro:surfaceType`` ground/wall/roof,
+  ``primvars:arcpro:layer``) plus a GeomSubset partition per kind, so material binding and
+  picking work in ordinary tools; ``displayColor`` colours roofs red-ish, walls light, ground grey.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from arcpro_geo.compiler.types import GROUND, KIND_NAMES, ROOF, WALL
+from arcpro_geo.dsl import attributes, format_program, program_to_json
+
+from .records import BuildingRecord, CityMeta
+
+SCHEMA_DIR = Path(__file__).with_name("usd_schema")
+SCHEMA_NAME = "ArcProProgramAPI"
+KIND_COLOR = {GROUND: (0.45, 0.45, 0.45), WALL: (0.9, 0.88, 0.82), ROOF: (0.78, 0.25, 0.2)}
+
+from pxr import Gf, Plug, Sdf, Tf, Usd, UsdGeom, Vt  # noqa: E402  (after PXR_PLUGINPATH_NAME, see __init__)
+
+Plug.Registry().RegisterPlugins(str(SCHEMA_DIR))
+
+
+def schema_registered() -> bool:
+    """Whether ``ArcProProgramAPI`` is known to this process's schema registry (it is not when
+    pxr's registry was built before this module was imported; files are identical either way
+    because every attribute is authored explicitly)."""
+    return Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(SCHEMA_NAME) is not None
+
+
+def prim_name(building_id: str, taken: set[str]) -> str:
+    """A valid, unique prim name for ``building_id`` (the id itself is kept in ``arcpro:id``)."""
+    base = Tf.MakeValidIdentifier(building_id) or "_"
+    name, k = base, 2
+    while name in taken:
+        name, k = f"{base}_{k}", k + 1
+    taken.add(name)
+    return name
+
+
+def building_origin(record: BuildingRecord) -> np.ndarray:
+    """The building's local origin: the floor (whole CRS units) of its minimum corner."""
+    if record.has_geometry:
+        return np.floor(record.model.vertices.min(0))
+    if record.footprint is not None:
+        x0, y0 = record.footprint.bounds[:2]
+        gz = record.program.ground_z if record.program is not None else 0.0
+        return np.floor([x0, y0, gz])
+    return np.zeros(3)
+
+
+def program_values(record: BuildingRecord) -> dict:
+    """``arcpro:*`` attribute name -> (Sdf type, value) for ``record``; unknown values are left out."""
+    out = {"arcpro:id": (Sdf.ValueTypeNames.String, record.id),
+           "arcpro:verdict": (Sdf.ValueTypeNames.Token, record.verdict)}
+    p = record.program
+    if p is not None:
+        a = attributes(p)
+        out.update({
+            "arcpro:program": (Sdf.ValueTypeNames.String, format_program(p)),
+            "arcpro:programJson": (Sdf.ValueTypeNames.String, json.dumps(program_to_json(p))),
+            "arcpro:layerCount": (Sdf.ValueTypeNames.Int, a["layers"]),
+            "arcpro:rootCount": (Sdf.ValueTypeNames.Int, a["roots"]),
+            "arcpro:depth": (Sdf.ValueTypeNames.Int, a["depth"]),
+            "arcpro:vertexCount": (Sdf.ValueTypeNames.Int, a["vertices"]),
+            "arcpro:heights": (Sdf.ValueTypeNames.DoubleArray, Vt.DoubleArray([float(h) for h in a["heights"]])),
+            "arcpro:groundZ": (Sdf.ValueTypeNames.Double, float(a["ground_z"])),
+            "arcpro:maxHeight": (Sdf.ValueTypeNames.Double, float(a["max_height"])),
+            "arcpro:footprintArea": (Sdf.ValueTypeNames.Double, float(a["footprint_area"])),
+        })
+    for key, attr, typ in (("reason", "arcpro:reason", Sdf.ValueTypeNames.String),
+                           ("fit_rmse", "arcpro:fitRmse", Sdf.ValueTypeNames.Double),
+                           ("fit_p90", "arcpro:fitP90", Sdf.ValueTypeNames.Double),
+                           ("model_id", "arcpro:modelId", Sdf.ValueTypeNames.String),
+                           ("tile", "arcpro:tile", Sdf.ValueTypeNames.String)):
+        v = getattr(record, key)
+        if v is not None:
+            out[attr] = (typ, float(v) if typ == Sdf.ValueTypeNames.Double else str(v))
+    return out
+
+
+def _author_program(prim: Usd.Prim, record: BuildingRecord) -> None:
+    prim.AddAppliedSchema(SCHEMA_NAME)
+    mirror = {}
+    for name, (typ, value) in program_values(record).items():
+        prim.CreateAttribute(name, typ, custom=False).Set(value)
+        mirror[name.split(":", 1)[1]] = list(value) if isinstance(value, Vt.DoubleArray) else value
+    prim.SetCustomDataByKey("arcpro", mirror)  # convenience copy; the attributes are the truth
+
+
+def _author_mesh(stage: Usd.Stage, path: Sdf.Path, record: BuildingRecord, origin: np.ndarray) -> None:
+    m = record.model
+    mesh = UsdGeom.Mesh.Define(stage, path)
+    local = (m.vertices - origin).astype(np.float32)
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(local))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(m.faces), 3, dtype=np.int32)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(m.faces.astype(np.int32).ravel()))
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    mesh.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)  # faces CCW seen from outside
+    mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, local.min(0))), Gf.Vec3f(*map(float, local.max(0)))]))
+    pv = UsdGeom.PrimvarsAPI(mesh)
+    kinds = m.face_kind.astype(int)
+    colors = np.array([KIND_COLOR[k] for k in range(3)], dtype=np.float32)[kinds]
+    disp = mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.uniform)
+    disp.Set(Vt.Vec3fArray.FromNumpy(colors))
+    pv.CreatePrimvar("arcpro:surfaceType", Sdf.ValueTypeNames.TokenArray, UsdGeom.Tokens.uniform).Set(
+        Vt.TokenArray([KIND_NAMES[k] for k in kinds]))
+    pv.CreatePrimvar("arcpro:layer", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.uniform).Set(
+        Vt.IntArray.FromNumpy(m.face_layer.astype(np.int32)))
+    pv.CreatePrimvar("arcpro:surface", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.uniform).Set(
+        Vt.IntArray.FromNumpy(m.face_surface.astype(np.int32)))
+    for k in (GROUND, WALL, ROOF):
+        idx = np.flatnonzero(kinds == k).astype(np.int32)
+        if len(idx):
+            UsdGeom.Subset.CreateGeomSubset(mesh, KIND_NAMES[k], UsdGeom.Tokens.face, Vt.IntArray.FromNumpy(idx),
+                                            "arcpro:surfaceType", UsdGeom.Tokens.partition)
+
+
+def _new_stage(path: Path) -> Usd.Stage:
+    if path.exists():
+        path.unlink()
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    return stage
+
+
+def write_usd(records: list[BuildingRecord], meta: CityMeta, path, tiles: bool | None = None) -> Path:
+    """Write the city stage ``path`` (``.usda`` or ``.usdc``). ``tiles``: put meshes in per-tile
+    payload layers under ``<path's folder>/tiles/`` (default: when any record names a tile)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if tiles is None:
+        tiles = any(r.tile for r in records)
+    stage = _new_stage(path)
+    city = UsdGeom.Xform.Define(stage, "/City")
+    stage.SetDefaultPrim(city.GetPrim())
+    UsdGeom.Scope.Define(stage, "/City/Buildings")
+    origins = [building_origin(r) for r in records]
+    city_origin = np.min(origins, axis=0) if origins else np.zeros(3)
+    layer_data = {"arcpro:title": meta.title, "arcpro:origin": Gf.Vec3d(*map(float, city_origin))}
+    if meta.crs:
+        layer_data["arcpro:crs"] = meta.crs
+        city.GetPrim().CreateAttribute("arcpro:crs", Sdf.ValueTypeNames.String, custom=True).Set(meta.crs)
+    if meta.model_id:
+        layer_data["arcpro:modelId"] = meta.model_id
+    stage.GetRootLayer().customLayerData = layer_data
+    city.GetPrim().CreateAttribute("arcpro:origin", Sdf.ValueTypeNames.Double3, custom=True).Set(
+        Gf.Vec3d(*map(float, city_origin)))
+    tile_stages: dict[str, Usd.Stage] = {}
+    taken: set[str] = set()
+    for rec, origin in zip(records, origins):
+        name = prim_name(rec.id, taken)
+        bpath = Sdf.Path("/City/Buildings").AppendChild(name)
+        xf = UsdGeom.Xform.Define(stage, bpath)
+        xf.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble).Set(Gf.Vec3d(*map(float, origin)))
+        _author_program(xf.GetPrim(), rec)
+        if not rec.has_geometry:
+            continue
+        if not tiles:
+            _author_mesh(stage, bpath.AppendChild("Mesh"), rec, origin)
+            continue
+        tname = Tf.MakeValidIdentifier(rec.tile or "untiled")
+        if tname not in tile_stages:
+            (path.parent / "tiles").mkdir(exist_ok=True)
+            tile_stages[tname] = _new_stage(path.parent / "tiles" / f"{tname}.usdc")
+        ts = tile_stages[tname]
+        holder = Sdf.Path("/").AppendChild(name)
+        UsdGeom.Xform.Define(ts, holder)
+        _author_mesh(ts, holder.AppendChild("Mesh"), rec, origin)
+        xf.GetPrim().GetPayloads().AddPayload(Sdf.Payload(f"./tiles/{tname}.usdc", holder))
+    for ts in tile_stages.values():
+        ts.GetRootLayer().Save()
+    stage.GetRootLayer().Save()
+    return path
+
+
+def validate_stage(stage_or_path) -> list:
+    """Run every registered ``pxr.UsdValidation`` validator on the stage (payloads loaded) and
+    return the errors (an empty list for a valid stage)."""
+    from pxr import UsdValidation
+
+    stage = stage_or_path if isinstance(stage_or_path, Usd.Stage) else Usd.Stage.Open(str(stage_or_path), Usd.Stage.LoadAll)
+    reg = UsdValidation.ValidationRegistry()
+    ctx = UsdValidation.ValidationContext(reg.GetOrLoadAllValidators())
+    return list(ctx.Validate(stage))
