@@ -1,0 +1,140 @@
+"""Loss, overfitting, checkpoints and exact resume on the tiny config."""
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from arcpro_geo.dsl import GRAMMAR, Grammar
+from arcpro_geo.model.checkpoint import CheckpointError, build_metadata, export_fp16, load_model, read_metadata, save_checkpoint
+from arcpro_geo.model.config import RunConfig, TrainConfig, load_run_config, model_config
+from arcpro_geo.model.data import SynthBatches, collate, make_example
+from arcpro_geo.model.decode import generate
+from arcpro_geo.model.net import ArcProModel, smoothed_cross_entropy
+from arcpro_geo.model.train import lr_at, train
+from model_synth import make_sample
+
+TINY = model_config("tiny")
+
+
+def examples(n, start=0):
+    return [make_example(s.program, s.points, TINY) for s in (make_sample(i) for i in range(start, start + n))]
+
+
+def test_label_smoothing_targets():
+    g = GRAMMAR
+    V = g.vocab_size
+    tgt = torch.tensor([[g.num0 + 5, g.num0, g.eos, g.pad]])
+    # logits proportional to log of a distribution q: loss = cross-entropy(p, q)
+    q = torch.full((4, V), 1e-9)
+    q[0, g.num0 + 4:g.num0 + 7] = torch.tensor([0.25, 0.5, 0.25])
+    q[1, g.num0:g.num0 + 2] = torch.tensor([0.75, 0.25])
+    q[2] = 0.05 / (V - 1)
+    q[2, g.eos] = 0.95
+    q = q / q.sum(1, keepdim=True)
+    loss, floor = smoothed_cross_entropy(q.log()[None], tgt, g)
+    # at the optimum the loss is close to its floor, the mean entropy of the three targets
+    h_num = -(0.5 * math.log(0.5) + 2 * 0.25 * math.log(0.25))
+    h_edge = -(0.75 * math.log(0.75) + 0.25 * math.log(0.25))
+    h_nn = -(0.95 * math.log(0.95) + 0.05 * math.log(0.05 / (V - 1)))
+    assert float(floor) == pytest.approx((h_num + h_edge + h_nn) / 3, rel=1e-6)
+    assert float(loss) == pytest.approx(float(floor), abs=0.02)
+    worse, _ = smoothed_cross_entropy(torch.zeros(1, 4, V), tgt, g)
+    assert float(worse) > float(loss) + 1
+
+
+def test_lr_schedule():
+    t = TrainConfig(steps=100, warmup_steps=10, lr_peak=1e-3, lr_start=1e-7, lr_min=1e-7)
+    assert lr_at(0, t) == pytest.approx(1e-7)
+    assert lr_at(10, t) == pytest.approx(1e-3)
+    assert lr_at(55, t) == pytest.approx(0.5 * (1e-3 + 1e-7), rel=1e-6)
+    assert lr_at(100, t) == pytest.approx(1e-7)
+
+
+def test_overfitting_a_handful_reaches_the_floor_and_reproduces_tokens():
+    torch.manual_seed(0)
+    ex = examples(4)
+    batch = collate(ex)
+    model = ArcProModel(TINY)
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3, weight_decay=0.0)
+    for _ in range(400):
+        _, loss = model(batch, batch["targets"])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    model.eval()
+    with torch.no_grad():
+        logits, _ = model(batch)
+        loss, floor = smoothed_cross_entropy(logits, batch["targets"], GRAMMAR)
+        out = generate(model, *model.encode(batch))
+    assert float(loss) - float(floor) < 0.05, (float(loss), float(floor))
+    for e, cands in zip(ex, out):
+        assert cands[0] == e.tokens.tolist()
+
+
+def test_checkpoint_round_trip_fp16_export_and_grammar_mismatch(tmp_path):
+    torch.manual_seed(1)
+    model = ArcProModel(TINY).eval()
+    batch = collate(examples(3))
+    path = tmp_path / "m.safetensors"
+    save_checkpoint(path, model, build_metadata(model, step=7, samples_seen=56))
+    loaded, meta = load_model(path)
+    assert meta["step"] == 7 and meta["vocab_hash"] == GRAMMAR.vocab_hash and loaded.cfg == TINY
+    with torch.no_grad():
+        assert torch.equal(model(batch)[0], loaded(batch)[0])
+    half = tmp_path / "half.safetensors"
+    export_fp16(path, half)
+    assert half.stat().st_size < 0.6 * path.stat().st_size
+    m16, meta16 = load_model(half)
+    assert meta16["exported_fp16"] is True
+    with torch.no_grad():
+        torch.testing.assert_close(m16(batch)[0], model(batch)[0], atol=0.05, rtol=0.05)
+    with pytest.raises(CheckpointError, match="grammar"):
+        load_model(path, grammar=Grammar(n_bins=50))
+    with pytest.raises(CheckpointError, match="not found"):
+        load_model(tmp_path / "missing.safetensors")
+    (tmp_path / "junk.safetensors").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError):
+        read_metadata(tmp_path / "junk.safetensors")
+
+
+def run_config(steps):
+    t = TrainConfig(steps=steps, batch_size=4, warmup_steps=2, log_every_steps=2, val_every_steps=4, val_size=4,
+                    val_hd_size=2, num_workers=0, generator="model_synth:make_sample", checkpoint_minutes=60)
+    return RunConfig(TINY, t, "tiny")
+
+
+def test_resume_continues_exactly(tmp_path):
+    train(run_config(6), tmp_path / "a", progress=False)
+    rec = train(run_config(3), tmp_path / "b", progress=False)
+    assert rec["step"] == 3
+    train(run_config(6), tmp_path / "b", resume=True, progress=False)
+    a, meta_a = load_model(tmp_path / "a" / "last.safetensors")
+    b, meta_b = load_model(tmp_path / "b" / "last.safetensors")
+    assert meta_a["step"] == meta_b["step"] == 6 and meta_b["samples_seen"] == 24
+    for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.equal(va, vb), k
+    events = [json.loads(line)["event"] for line in (tmp_path / "b" / "log.jsonl").read_text().splitlines()]
+    assert "resume" in events and events[-1] == "checkpoint"
+    with pytest.raises(FileExistsError):
+        train(run_config(6), tmp_path / "a", progress=False)
+
+
+def test_data_stream_is_a_function_of_the_step():
+    ds = SynthBatches("model_synth:make_sample", {}, TINY, batch_size=3, run_seed=5)
+    assert torch.equal(ds[4]["tokens"], ds[4]["tokens"])
+    assert not torch.equal(ds[4]["feats"][:10], ds[5]["feats"][:10])
+    val = ds.validation_examples(3)
+    assert all(e.seed >= 2 ** 31 for e in val)
+
+
+def test_config_file(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_text('[model]\npreset = "tiny"\nd_model = 32\n[train]\nsteps = 5\n[train.synth]\nnoise_m = 0.1\n')
+    rc = load_run_config(p)
+    assert rc.model.d_model == 32 and rc.train.steps == 5 and rc.train.synth == {"noise_m": 0.1}
+    p.write_text('[train]\nstepz = 5\n')
+    with pytest.raises(ValueError, match="stepz"):
+        load_run_config(p)
