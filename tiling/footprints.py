@@ -79,8 +79,9 @@ def read_footprints(path, *, layer: str | None = None, id_field: str | None = No
     footprints: list[Footprint] = []
     rejected: list[RejectedFootprint] = []
     note = f"reprojected {crs_name(crs)} -> {crs_name(target_crs)}" if reprojected else None
+    area = _area_function(out_crs)
     for i, (fid, geom, rec) in enumerate(zip(ids, geoms, records)):
-        parts, repairs, reason = _polygons(geom, multipolygon, min_area_m2)
+        parts, repairs, reason = _polygons(geom, multipolygon, min_area_m2, area)
         if reason is not None:
             rejected.append(RejectedFootprint(fid, i, reason[0], reason[1]))
             continue
@@ -154,7 +155,15 @@ def _id_str(v) -> str:
     return str(v)
 
 
-def _polygons(geom, multipolygon: str, min_area_m2: float):
+def _area_function(crs: pyproj.CRS | None):
+    """Area in m2: planar in a projected (or unknown) CRS, geodesic in a geographic one."""
+    if crs is not None and crs.is_geographic:
+        geod = (crs.get_geod() or pyproj.Geod(ellps="WGS84"))
+        return lambda g: abs(geod.geometry_area_perimeter(g)[0])
+    return lambda g: float(g.area)
+
+
+def _polygons(geom, multipolygon: str, min_area_m2: float, area=lambda g: float(g.area)):
     """(parts, repairs, None) or ([], [], (reason, message)) for one input geometry."""
     if geom is None or shapely.is_missing(geom) or geom.is_empty:
         return [], [], ("empty_geometry", "the feature has no geometry")
@@ -169,12 +178,12 @@ def _polygons(geom, multipolygon: str, min_area_m2: float):
         return [], [], (reason, f"no polygon area in a {geom.geom_type}" + (f" after {repairs[0]}" if repairs else ""))
     parts.sort(key=lambda p: -p.area)
     if len(parts) > 1 and multipolygon == "largest":
-        dropped = sum(p.area for p in parts[1:])
+        dropped = sum(area(p) for p in parts[1:])
         repairs.append(f"multipolygon: kept the largest of {len(parts)} parts, dropped {dropped:.2f} m2")
         parts = parts[:1]
-    kept = [shapely.orient_polygons(p) for p in parts if p.area >= min_area_m2]
+    kept = [shapely.orient_polygons(p) for p in parts if area(p) >= min_area_m2]
     if not kept:
-        return [], [], ("too_small", f"area {parts[0].area:.3f} m2 is below min_area_m2={min_area_m2}")
+        return [], [], ("too_small", f"area {area(parts[0]):.3f} m2 is below min_area_m2={min_area_m2}")
     return kept, repairs, None
 
 

@@ -23,7 +23,7 @@ import shapely
 
 from .assign import PointAssigner
 from .crs import crs_name, format_bounds
-from .errors import MissingCRSError, NoOverlapError
+from .errors import FootprintFileError, MissingCRSError, NoOverlapError
 from .footprints import FootprintSet, read_footprints
 from .ground import estimate_ground, select_building_points
 from .options import AUTO_BUILDING_CLASSES, TilingOptions
@@ -122,12 +122,18 @@ class TilingPlan:
 
     # -- checks -------------------------------------------------------------------------------
     def _check_overlap(self) -> None:
-        if not self.footprints or self.coverage is None:
+        fs = self.footprint_set
+        if not self.footprints:
+            reasons: dict[str, int] = {}
+            for r in fs.rejected:
+                reasons[r.reason] = reasons.get(r.reason, 0) + 1
+            raise FootprintFileError(f"{fs.path}: none of its {len(fs.rejected)} features is a usable footprint "
+                                     f"(rejected: {reasons}; first: {fs.rejected[0].message})", fs.path)
+        if self.coverage is None:
             return
         polys = np.array([f.polygon for f in self.footprints], dtype=object)
         if shapely.intersects(polys, self.coverage).any():
             return
-        fs = self.footprint_set
         pts = format_bounds(self.coverage.bounds, self.crs)
         read = format_bounds(fs.source_bounds, fs.source_crs) if fs.source_bounds else "?"
         moved = f", i.e. {format_bounds(fs.bounds, fs.crs)} after reprojection" if fs.source_crs != fs.crs else ""
@@ -263,9 +269,21 @@ def tile_key(xy: tuple[float, float], tile_size_m: float) -> TileKey:
     return (int(math.floor(xy[0] / tile_size_m)), int(math.floor(xy[1] / tile_size_m)))
 
 
+COVERAGE_GAP_M = 1.0  # file extents closer than twice this merge into one covered area
+
+
 def _coverage(infos: list[SourceInfo]):
+    """The area the cloud covers: the union of the files' x/y boxes.
+
+    Adjacent tiles are usually cut a few millimetres apart (Delft: 84999.999 | 85000.001), so the
+    union is closed morphologically (grown, then shrunk by ``COVERAGE_GAP_M``, mitred joins keep
+    the corners): such slivers vanish without the coverage growing outward.
+    """
     boxes = [shapely.box(*i.bounds) for i in infos if i.bounds is not None]
-    return shapely.union_all(boxes) if boxes else None
+    if not boxes:
+        return None
+    grown = shapely.union_all([b.buffer(COVERAGE_GAP_M, join_style="mitre") for b in boxes])
+    return grown.buffer(-COVERAGE_GAP_M, join_style="mitre")
 
 
 def iter_building_tiles(point_paths, footprints_path, options: TilingOptions | None = None, *,
