@@ -1,0 +1,190 @@
+"""CityGML 3.0 writer and reader (xml.etree): ``bldg:Building`` with its boundary surfaces
+(``con:GroundSurface`` / ``con:WallSurface`` / ``con:RoofSurface``, each an LOD2 MultiSurface of
+polygons with holes) and an ``lod2Solid`` whose shell references those polygons by ``xlink:href``,
+so every polygon is written once. The program and the flat attributes are generic attributes.
+
+Coordinates are written in full CRS precision (shortest round-trip decimal), rings closed as GML
+requires. A building with several disjoint parts gets a ``gml:CompositeSolid`` of one solid per
+part. Buildings without a model keep their attributes and have no geometry.
+"""
+from __future__ import annotations
+
+import json
+import re
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+from arcpro_geo.compiler.types import CITY_SURFACE
+
+from .cityjson import _components
+from .read_cityjson import SEMANTIC_KIND, CityJSONSurface, program_from_attributes
+from .records import BuildingRecord, CityMeta, record_attributes
+
+NS = {
+    "core": "http://www.opengis.net/citygml/3.0",
+    "bldg": "http://www.opengis.net/citygml/building/3.0",
+    "con": "http://www.opengis.net/citygml/construction/3.0",
+    "gen": "http://www.opengis.net/citygml/generics/3.0",
+    "gml": "http://www.opengis.net/gml/3.2",
+    "xlink": "http://www.w3.org/1999/xlink",
+}
+for _p, _u in NS.items():
+    ET.register_namespace(_p, _u)
+
+
+def _q(tag: str) -> str:
+    prefix, name = tag.split(":")
+    return f"{{{NS[prefix]}}}{name}"
+
+
+def _sub(parent, tag: str, text: str | None = None, **attrib) -> ET.Element:
+    el = ET.SubElement(parent, _q(tag), {(_q(k.replace("__", ":")) if "__" in k else k): v for k, v in attrib.items()})
+    if text is not None:
+        el.text = text
+    return el
+
+
+def gml_id(raw: str, taken: set[str]) -> str:
+    """A unique NCName for ``raw`` (gml:id values must be NCNames)."""
+    base = re.sub(r"[^A-Za-z0-9_.-]", "_", raw)
+    if not re.match(r"[A-Za-z_]", base):
+        base = "id_" + base
+    name, k = base, 2
+    while name in taken:
+        name, k = f"{base}_{k}", k + 1
+    taken.add(name)
+    return name
+
+
+def _poslist(points: np.ndarray) -> str:
+    closed = np.vstack([points, points[:1]])
+    return " ".join(repr(float(v)) for v in closed.ravel())
+
+
+def _generic(parent, name: str, value) -> None:
+    if isinstance(value, bool):
+        kind, text = "gen:StringAttribute", "true" if value else "false"
+    elif isinstance(value, int):
+        kind, text = "gen:IntAttribute", str(value)
+    elif isinstance(value, float):
+        kind, text = "gen:DoubleAttribute", repr(value)
+    elif isinstance(value, (list, tuple)):
+        kind, text = "gen:StringAttribute", json.dumps(list(value))
+    else:
+        kind, text = "gen:StringAttribute", str(value)
+    ga = _sub(parent, "core:genericAttribute")
+    attr = _sub(ga, kind)
+    _sub(attr, "gen:name", name)
+    _sub(attr, "gen:value", text)
+
+
+def _building(parent, record: BuildingRecord, taken: set[str]) -> None:
+    bid = gml_id(record.id, taken)
+    member = _sub(parent, "core:cityObjectMember")
+    b = _sub(member, "bldg:Building", gml__id=bid)
+    _sub(b, "gml:name", record.id)
+    for k, v in record_attributes(record).items():
+        _generic(b, k, v)
+    if not record.has_geometry:
+        return
+    m = record.model
+    names = [l.name for l in m.program.layers]
+    poly_ids: list[str] = []
+    for si, s in enumerate(m.surfaces):
+        bound = _sub(b, "core:boundary")
+        surf = _sub(bound, f"con:{CITY_SURFACE[s.kind]}", gml__id=gml_id(f"{bid}_s{si}", taken))
+        _sub(surf, "gml:description", f"layer {names[s.layer]}")
+        ms = _sub(_sub(surf, "core:lod2MultiSurface"), "gml:MultiSurface")
+        pid = gml_id(f"{bid}_p{si}", taken)
+        poly = _sub(_sub(ms, "gml:surfaceMember"), "gml:Polygon", gml__id=pid)
+        ring = _sub(_sub(poly, "gml:exterior"), "gml:LinearRing")
+        _sub(ring, "gml:posList", _poslist(m.vertices[list(s.exterior)]), srsDimension="3")
+        for h in s.holes:
+            ring = _sub(_sub(poly, "gml:interior"), "gml:LinearRing")
+            _sub(ring, "gml:posList", _poslist(m.vertices[list(h)]), srsDimension="3")
+        poly_ids.append(pid)
+    comps = _components(m)
+    holder = _sub(b, "core:lod2Solid")
+    if len(comps) > 1:
+        holder = _sub(holder, "gml:CompositeSolid", gml__id=gml_id(f"{bid}_solid", taken))
+    for ci, comp in enumerate(comps):
+        into = _sub(holder, "gml:solidMember") if len(comps) > 1 else holder
+        solid = _sub(into, "gml:Solid", gml__id=gml_id(f"{bid}_solid{ci}", taken))
+        shell = _sub(_sub(solid, "gml:exterior"), "gml:Shell")
+        for si in comp:
+            _sub(shell, "gml:surfaceMember", xlink__href=f"#{poly_ids[si]}")
+
+
+def build_citygml(records: list[BuildingRecord], meta: CityMeta) -> ET.ElementTree:
+    root = ET.Element(_q("core:CityModel"))
+    _sub(root, "gml:name", meta.title)
+    pts = [r.model.vertices for r in records if r.has_geometry]
+    if pts:
+        allp = np.concatenate(pts)
+        attrs = {"srsDimension": "3"}
+        if meta.crs:
+            attrs["srsName"] = meta.crs
+        env = _sub(_sub(root, "gml:boundedBy"), "gml:Envelope", **attrs)
+        _sub(env, "gml:lowerCorner", " ".join(repr(float(v)) for v in allp.min(0)))
+        _sub(env, "gml:upperCorner", " ".join(repr(float(v)) for v in allp.max(0)))
+    taken: set[str] = set()
+    for r in records:
+        _building(root, r, taken)
+    return ET.ElementTree(root)
+
+
+def write_citygml(records: list[BuildingRecord], meta: CityMeta, path) -> Path:
+    """Write a CityGML 3.0 file (``*.gml``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tree = build_citygml(records, meta)
+    ET.indent(tree, space=" ")
+    tmp = path.with_name(path.name + ".part")
+    tree.write(tmp, encoding="utf-8", xml_declaration=True)
+    tmp.replace(path)
+    return path
+
+
+def _value(attr: ET.Element):
+    text = attr.find(_q("gen:value")).text or ""
+    tag = attr.tag.split("}")[1]
+    if tag == "IntAttribute":
+        return int(text)
+    if tag == "DoubleAttribute":
+        return float(text)
+    return text
+
+
+def _ring(el: ET.Element) -> np.ndarray:
+    v = np.array(el.find(_q("gml:posList")).text.split(), dtype=np.float64).reshape(-1, 3)
+    return v[:-1]
+
+
+def read_citygml(path) -> list[dict]:
+    """Buildings of a file written by ``write_citygml``: dicts with ``id``, ``attributes``,
+    ``program`` and ``surfaces`` (``CityJSONSurface`` values, CRS units) and ``solid_refs``."""
+    root = ET.parse(path).getroot()
+    out = []
+    for b in root.iter(_q("bldg:Building")):
+        attrs = {}
+        for ga in b.findall(_q("core:genericAttribute")):
+            for attr in ga:
+                attrs[attr.find(_q("gen:name")).text] = _value(attr)
+        if isinstance(attrs.get("heights"), str):
+            attrs["heights"] = json.loads(attrs["heights"])
+        surfaces = []
+        for bound in b.findall(_q("core:boundary")):
+            for surf in bound:
+                kind = SEMANTIC_KIND[surf.tag.split("}")[1]]
+                desc = surf.find(_q("gml:description"))
+                layer = desc.text.split()[-1] if desc is not None else None
+                for poly in surf.iter(_q("gml:Polygon")):
+                    ext = _ring(poly.find(_q("gml:exterior")).find(_q("gml:LinearRing")))
+                    holes = tuple(_ring(i.find(_q("gml:LinearRing"))) for i in poly.findall(_q("gml:interior")))
+                    surfaces.append(CityJSONSurface(kind, layer, ext, holes))
+        refs = [m.get(_q("xlink:href")) for m in b.iter(_q("gml:surfaceMember")) if m.get(_q("xlink:href"))]
+        out.append({"id": b.find(_q("gml:name")).text, "gml_id": b.get(_q("gml:id")), "attributes": attrs,
+                    "program": program_from_attributes(attrs), "surfaces": surfaces, "solid_refs": refs})
+    return out

@@ -1,0 +1,89 @@
+"""The building index: one row per building (footprint polygon, id, verdict, reason, program text
+and the flat program attributes) as a GeoPackage or GeoParquet in the run's CRS, so QGIS users can
+style and query the city by program attributes without reading any 3D file.
+
+Lists cannot be columns in a GeoPackage, so ``heights`` is stored as JSON text; counts are
+nullable integers (missing for buildings without a program), measures are floats (NaN = missing).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from arcpro_geo.dsl import program_to_json
+
+from .records import BuildingRecord, CityMeta, program_attributes
+
+INT_COLUMNS = ("layers", "roots", "depth", "vertices", "max_children")
+FLOAT_COLUMNS = ("ground_z", "max_height", "footprint_area", "total_area", "min_layer_height",
+                 "max_layer_height", "fit_rmse", "fit_p90")
+TEXT_COLUMNS = ("id", "verdict", "reason", "model_id", "tile", "program", "program_json", "heights")
+LAYER = "buildings"
+
+
+def _footprint(record: BuildingRecord):
+    if record.footprint is not None:
+        return record.footprint
+    if record.program is not None:
+        from shapely.geometry import Polygon
+        from shapely.ops import unary_union
+
+        return unary_union([Polygon(l.contour) for l in record.program.roots()])
+    return None
+
+
+def _row(record: BuildingRecord) -> dict:
+    a = program_attributes(record.program)
+    row = {k: None for k in (*TEXT_COLUMNS, *INT_COLUMNS, *FLOAT_COLUMNS)}
+    row.update({k: a[k] for k in (*INT_COLUMNS, *FLOAT_COLUMNS) if k in a})
+    row.update(id=record.id, verdict=record.verdict, reason=record.reason, model_id=record.model_id, tile=record.tile,
+               fit_rmse=record.fit_rmse, fit_p90=record.fit_p90)
+    if record.program is not None:
+        row.update(program=a["program"], program_json=json.dumps(program_to_json(record.program)),
+                   heights=json.dumps(a["heights"]))
+    return row
+
+
+def index_frame(records: list[BuildingRecord], meta: CityMeta):
+    """The index as a GeoDataFrame (geometry: the footprint, in ``meta.crs``)."""
+    import geopandas as gpd
+    import pandas as pd
+
+    rows = [_row(r) for r in records]
+    df = pd.DataFrame(rows, columns=[*TEXT_COLUMNS[:5], *INT_COLUMNS, *FLOAT_COLUMNS, *TEXT_COLUMNS[5:]])
+    for c in INT_COLUMNS:
+        df[c] = df[c].astype("Int64")
+    for c in FLOAT_COLUMNS:
+        df[c] = df[c].astype("float64")
+    return gpd.GeoDataFrame(df, geometry=[_footprint(r) for r in records], crs=meta.crs)
+
+
+def write_gpkg(records: list[BuildingRecord], meta: CityMeta, path) -> Path:
+    """Write the index as a GeoPackage (layer ``buildings``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part.gpkg")
+    tmp.unlink(missing_ok=True)
+    index_frame(records, meta).to_file(tmp, layer=LAYER, driver="GPKG", engine="pyogrio")
+    tmp.replace(path)
+    return path
+
+
+def write_parquet(records: list[BuildingRecord], meta: CityMeta, path) -> Path:
+    """Write the index as GeoParquet."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    index_frame(records, meta).to_parquet(tmp)
+    tmp.replace(path)
+    return path
+
+
+def read_index(path):
+    """Read an index written by ``write_gpkg`` or ``write_parquet`` (a GeoDataFrame)."""
+    import geopandas as gpd
+
+    path = Path(path)
+    if path.suffix.lower() in (".parquet", ".geoparquet"):
+        return gpd.read_parquet(path)
+    return gpd.read_file(path, layer=LAYER, engine="pyogrio")
