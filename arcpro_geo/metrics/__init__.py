@@ -4,7 +4,25 @@ Mesh metrics: ``mesh_distances`` (HD, Chamfer), ``mesh_counts`` (#V, #F, #P), ``
 fit to the input points: ``point_fit``; Light Field Distance: ``arcpro_geo.metrics.lfd``;
 baselines: ``arcpro_geo.metrics.baselines``; datasets: ``arcpro_geo.metrics.datasets``.
 """
+from arcpro_geo.metrics.baselines import BASELINES, lod1_baseline, obb_baseline, ransac_baseline
+from arcpro_geo.metrics.datasets import (
+    REFERENCE_DATASETS,
+    BuildingCloud,
+    ReferenceBuilding,
+    ReferenceDataset,
+    load_building_clouds,
+    load_reference_dataset,
+    read_reference_buildings,
+    shared_data_root,
+)
 from arcpro_geo.metrics.fit import PointFit, fit_rmse, point_fit
+from arcpro_geo.metrics.lfd import (
+    LightFieldDescriptor,
+    descriptor_distance,
+    light_field_descriptor,
+    light_field_distance,
+)
+from arcpro_geo.metrics.sampling import SparseSampling
 from arcpro_geo.metrics.mesh import (
     DEFAULT_PLANE_ANGLE_DEG,
     DEFAULT_SAMPLES,
@@ -25,6 +43,23 @@ from arcpro_geo.metrics.mesh import (
 )
 
 __all__ = [
+    "BASELINES",
+    "REFERENCE_DATASETS",
+    "BuildingCloud",
+    "LightFieldDescriptor",
+    "ReferenceBuilding",
+    "ReferenceDataset",
+    "SparseSampling",
+    "descriptor_distance",
+    "light_field_descriptor",
+    "light_field_distance",
+    "load_building_clouds",
+    "load_reference_dataset",
+    "lod1_baseline",
+    "obb_baseline",
+    "ransac_baseline",
+    "read_reference_buildings",
+    "shared_data_root",
     "DEFAULT_PLANE_ANGLE_DEG",
     "DEFAULT_SAMPLES",
     "MeshCounts",
