@@ -55,31 +55,37 @@ def signed_area(xy: np.ndarray) -> float:
     return 0.5 * float(x @ y1 - x1 @ y)
 
 
-def clean_ring(xy: np.ndarray, eps: float = 1e-7) -> np.ndarray:
-    """Drop the closing vertex, repeated vertices and collinear vertices; orient counter-clockwise."""
-    xy = np.asarray(xy, dtype=np.float64)
-    if len(xy) > 1 and abs(xy[0, 0] - xy[-1, 0]) <= eps and abs(xy[0, 1] - xy[-1, 1]) <= eps:
-        xy = xy[:-1]
+def clean_ring(xy, eps: float = 1e-7) -> np.ndarray:
+    """Drop the closing vertex, repeated vertices and collinear vertices; orient counter-clockwise.
+
+    Plain Python on purpose: rings have a handful of vertices, where numpy's per-call overhead
+    dominates."""
+    pts = np.asarray(xy, dtype=np.float64).tolist()
+    if len(pts) > 1 and abs(pts[0][0] - pts[-1][0]) <= eps and abs(pts[0][1] - pts[-1][1]) <= eps:
+        pts.pop()
     changed = True
-    while changed and len(xy) >= 3:
+    while changed and len(pts) >= 3:
         changed = False
-        keep = _norm(nxt(xy) - xy) > eps
-        if not keep.all():
-            xy = xy[keep]
-            changed = True
+        dedup = [p for k, p in enumerate(pts)
+                 if abs(p[0] - pts[k - 1][0]) > eps or abs(p[1] - pts[k - 1][1]) > eps]
+        if len(dedup) != len(pts):
+            pts, changed = dedup, True
             continue
-        a = xy - prv(xy)
-        b = nxt(xy) - xy
-        la, lb = _norm(a), _norm(b)
-        cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-        dot = (a * b).sum(axis=1)
-        straight = (np.abs(cross) <= _COLLINEAR_SIN * la * lb) & (dot > 0)
-        if straight.any():
-            xy = xy[~straight]
-            changed = True
-    if len(xy) >= 3 and signed_area(xy) < 0:
-        xy = xy[::-1].copy()
-    return xy
+        n = len(pts)
+        out = []
+        for k in range(n):
+            (x0, y0), (x1, y1), (x2, y2) = pts[k - 1], pts[k], pts[(k + 1) % n]
+            ax, ay, bx, by = x1 - x0, y1 - y0, x2 - x1, y2 - y1
+            cross = ax * by - ay * bx
+            if abs(cross) <= _COLLINEAR_SIN * math.hypot(ax, ay) * math.hypot(bx, by) and ax * bx + ay * by > 0:
+                continue
+            out.append(pts[k])
+        if len(out) != n:
+            pts, changed = out, True
+    ring = np.array(pts, dtype=np.float64).reshape(-1, 2)
+    if len(ring) >= 3 and signed_area(ring) < 0:
+        ring = ring[::-1].copy()
+    return ring
 
 
 def corner_angles_deg(xy: np.ndarray) -> np.ndarray:
@@ -108,31 +114,45 @@ def clearance(xy: np.ndarray) -> float:
     ab = b - a
     ap = xy[:, None, :] - a[None, :, :]  # (vertex, edge, 2)
     t = np.clip((ap * ab[None]).sum(-1) / (ab * ab).sum(-1)[None], 0.0, 1.0)
-    d = np.linalg.norm(ap - t[..., None] * ab[None], axis=-1)
+    r = ap - t[..., None] * ab[None]
+    d = r[..., 0] * r[..., 0] + r[..., 1] * r[..., 1]  # squared
     idx = np.arange(n)
     d[idx, idx] = np.inf  # edge starting at the vertex
     d[idx, (idx - 1) % n] = np.inf  # edge ending at the vertex
-    return float(d.min())
+    return math.sqrt(float(d.min()))
 
 
 def valid_contour(xy: np.ndarray, cfg, parent_area: float | None = None) -> bool:
-    """The paper's validator plus the grammar's vertex limit (see the module docstring)."""
+    """The paper's validator plus the grammar's vertex limit (see the module docstring).
+
+    The per-vertex rules run as one plain-Python pass (cheap, and most rejections happen
+    there); clearance and simplicity, the costly ones, run last."""
     n = len(xy)
     if n < 3 or n > cfg.max_vertices:
         return False
-    area = signed_area(xy)
-    if area <= 0:
+    pts = xy.tolist()
+    area2 = 0.0
+    lmin, lmax = math.inf, 0.0
+    cos_hi = math.cos(math.radians(cfg.min_angle_deg))  # angle >= min  <=>  cos <= cos_hi
+    cos_lo = math.cos(math.radians(cfg.max_angle_deg))
+    for k in range(n):
+        (x0, y0), (x1, y1), (x2, y2) = pts[k - 1], pts[k], pts[(k + 1) % n]
+        area2 += x1 * y2 - x2 * y1
+        ax, ay, bx, by = x0 - x1, y0 - y1, x2 - x1, y2 - y1
+        la, lb = math.hypot(ax, ay), math.hypot(bx, by)
+        if lb <= 0.0:
+            return False
+        lmin, lmax = min(lmin, lb), max(lmax, lb)
+        c = (ax * bx + ay * by) / (la * lb)
+        if c > cos_hi or c < cos_lo:
+            return False
+    area = 0.5 * area2
+    if area <= 0 or lmax >= cfg.max_edge_ratio * lmin:
         return False
     if parent_area is not None:
         lo, hi = cfg.child_area_frac
         if not lo * parent_area <= area <= hi * parent_area:
             return False
-    lengths = edge_lengths(xy)
-    if lengths.min() <= 0 or lengths.max() >= cfg.max_edge_ratio * lengths.min():
-        return False
-    ang = corner_angles_deg(xy)
-    if ang.min() < cfg.min_angle_deg or ang.max() > cfg.max_angle_deg:
-        return False
     if clearance(xy) < MIN_CLEARANCE_FRAC * math.sqrt(area):
         return False
     return is_simple(xy)
@@ -161,68 +181,93 @@ def contract_child(parent: np.ndarray, rng: np.random.Generator, cfg, min_inset:
     """
     n = len(parent)
     area = signed_area(parent)
-    if rng.random() < 0.5:
-        selected = np.ones(n, dtype=bool)
-    else:
-        selected = np.zeros(n, dtype=bool)
-        selected[rng.choice(n, size=int(rng.integers(1, n)), replace=False)] = True
     scale = math.sqrt(area)
-    dist = np.where(selected, rng.uniform(0.06, 0.4, size=n) * scale, 0.0)
-    dist = np.where(selected, np.maximum(dist, min_inset), 0.0)
     edge = nxt(parent) - parent
     direction = edge / _norm(edge)[:, None]
     inward = np.column_stack([-direction[:, 1], direction[:, 0]])  # left of a CCW edge
-    child = _line_intersections(parent + dist[:, None] * inward, direction)
-    if not np.isfinite(child).all():
-        return None
-    new_edge = nxt(child) - child
-    if ((new_edge * direction).sum(axis=1) <= 1e-9).any():  # an edge flipped or vanished
-        return None
-    child = clean_ring(child)
-    if not valid_contour(child, cfg, parent_area=area):
-        return None
-    if not inside(child, Polygon(parent), 1e-6 * scale):
-        return None
-    return child
+    # depth of the parent behind each edge: distances are fractions of it, so that thin and
+    # elongated parents get proportionate setbacks
+    depth = ((parent[None, :, :] - parent[:, None, :]) * inward[:, None, :]).sum(-1).max(axis=1)
+    if rng.random() < 0.5:
+        selected = np.ones(n, dtype=bool)
+        frac = rng.uniform(0.05, 0.3, size=n)
+    else:
+        selected = np.zeros(n, dtype=bool)
+        selected[rng.choice(n, size=int(rng.integers(1, n)), replace=False)] = True
+        frac = rng.uniform(0.15, 0.65, size=n)
+    dist = np.where(selected, np.maximum(frac * depth, min_inset), 0.0)
+    poly = None
+    for shrink in (1.0, 0.6, 0.35):  # an edge that vanished asks for smaller setbacks, not new ones
+        d = dist * shrink if shrink < 1.0 else dist
+        d = np.where(selected, np.maximum(d, min_inset), 0.0)
+        child = _line_intersections(parent + d[:, None] * inward, direction)
+        if not np.isfinite(child).all():
+            return None
+        new_edge = nxt(child) - child
+        if ((new_edge * direction).sum(axis=1) <= 1e-9).any():  # an edge flipped or vanished
+            continue
+        child = clean_ring(child)
+        if len(child) >= 3 and signed_area(child) < cfg.child_area_frac[0] * area:
+            continue
+        if not valid_contour(child, cfg, parent_area=area):
+            return None
+        poly = poly or Polygon(parent)
+        return child if inside(child, poly, 1e-6 * scale) else None
+    return None
 
 
 # --- M >= 1: planar bisection into cells --------------------------------------------------------
 def _cut_lines(parent: np.ndarray, rng: np.random.Generator, span: float, m: int) -> list[np.ndarray]:
-    """Segments long enough to cross the parent: extended edges at reflex corners plus
-    ``m-1 .. m+1`` (at least one) random lines parallel to random edges at 20-80 % of the parent's
-    depth behind that edge."""
+    """Segments long enough to cross the parent.
+
+    The parent's edges at reflex corners, extended (they cut the interior; up to four), plus one
+    or two families of lines parallel to parent edges (a random edge chosen by length, and the
+    edge most across it), spaced evenly with jitter through the parent's depth, so that ``m``
+    children find cells of balanced size."""
     n = len(parent)
     edge = nxt(parent) - parent
-    direction = edge / _norm(edge)[:, None]
+    length = _norm(edge)
+    direction = edge / length[:, None]
     inward = np.column_stack([-direction[:, 1], direction[:, 0]])
     prev = prv(edge)
-    reflex = (prev[:, 0] * edge[:, 1] - prev[:, 1] * edge[:, 0]) < 0  # vertex i is reflex
+    reflex = np.flatnonzero((prev[:, 0] * edge[:, 1] - prev[:, 1] * edge[:, 0]) < 0)  # vertex i
     lines: list[tuple[np.ndarray, np.ndarray]] = []
-    reflex_edges = sorted({int(i) for i in np.flatnonzero(reflex)} | {int(i - 1) % n for i in np.flatnonzero(reflex)})
+    reflex_edges = sorted({int(i) for i in reflex} | {int(i - 1) % n for i in reflex})
     if len(reflex_edges) > 4:
         reflex_edges = sorted(rng.choice(reflex_edges, size=4, replace=False).tolist())
     for i in reflex_edges:
         lines.append((parent[i], direction[i]))
-    for _ in range(int(rng.integers(max(1, m - 1), m + 2))):
-        i = int(rng.integers(n))
-        depth = (parent - parent[i]) @ inward[i]
-        lines.append((parent[i] + rng.uniform(0.2, 0.8) * depth.max() * inward[i], direction[i]))
+    a = int(rng.choice(n, p=length / length.sum()))
+    b = int(np.argmax(np.abs(direction[:, 0] * direction[a, 1] - direction[:, 1] * direction[a, 0])))
+    k_a = int(rng.integers(max(1, m - 1), m + 1))
+    k_b = int(rng.integers(0, 2 if m <= 2 else 3))
+    if (k_a + 1) * (k_b + 1) < m + (1 if reflex_edges else 0):
+        k_b += 1
+    for e, k in ((a, k_a), (b, k_b)):
+        depth = float(((parent - parent[e]) @ inward[e]).max())
+        for j in range(1, k + 1):
+            t = (j + rng.uniform(-0.3, 0.3)) / (k + 1)
+            lines.append((parent[e] + t * depth * inward[e], direction[e]))
     return [np.array([p - span * d, p + span * d]) for p, d in lines]
 
 
-def bisect_cells(parent: np.ndarray, rng: np.random.Generator, m: int = 2) -> list[np.ndarray]:
-    """Cells of the parent cut by :func:`_cut_lines`, as raw rings (any orientation, nodes of
-    neighbouring cells kept, so that adjacent cells share identical segments)."""
+def bisect_cells(parent: np.ndarray, rng: np.random.Generator, m: int = 2) -> tuple[list[np.ndarray], np.ndarray]:
+    """Cells of the parent cut by :func:`_cut_lines`: raw rings (any orientation, nodes of
+    neighbouring cells kept, so that adjacent cells share identical segments) and the shapely
+    polygons themselves."""
     poly = Polygon(parent)
     lo, hi = parent.min(axis=0), parent.max(axis=0)
     span = 2.0 * float(np.linalg.norm(hi - lo)) + 1.0
     segs = shapely.linestrings(_cut_lines(parent, rng, span, m))
-    clipped = shapely.intersection(segs, poly)
-    noded = shapely.union_all(np.concatenate([[poly.exterior], clipped]))
+    # node the whole lines with the ring (clipping first leaves end points a rounding error off
+    # the ring, and polygonize drops such dangles); keep the faces inside the parent
+    noded = shapely.union_all(np.concatenate([[poly.exterior], segs]))
     cells = shapely.get_parts(shapely.polygonize(shapely.get_parts(noded)))
-    min_area = 1e-3 * poly.area
+    cells = cells[shapely.area(cells) > 1e-3 * poly.area]
+    shapely.prepare(poly)
+    cells = cells[shapely.contains_xy(poly, *shapely.get_coordinates(shapely.point_on_surface(cells)).T)]
     # raw rings (closing vertex dropped, collinear nodes kept): neighbours share exact segments
-    return [np.asarray(c.exterior.coords)[:-1] for c in cells if c.area > min_area]
+    return [np.asarray(c.exterior.coords)[:-1] for c in cells], cells
 
 
 def _adjacency(cells: list[np.ndarray], digits: int) -> list[set[int]]:
@@ -241,6 +286,12 @@ def _adjacency(cells: list[np.ndarray], digits: int) -> list[set[int]]:
     return adj
 
 
+def _seeds(areas, m, parent_area, cfg, rng) -> list[int]:
+    """``m`` random seed cells, never one already larger than a child may be."""
+    ok = np.flatnonzero(areas <= cfg.child_area_frac[1] * parent_area)
+    return rng.permutation(ok)[:m].tolist()
+
+
 def _grow(cells, areas, adj, m, parent_area, rng, cfg) -> list[list[int]]:
     """``m`` disjoint regions of adjacent cells grown round-robin from random seeds, each up to a
     random target area (never past the validator's upper bound)."""
@@ -248,7 +299,7 @@ def _grow(cells, areas, adj, m, parent_area, rng, cfg) -> list[list[int]]:
     free = np.ones(len(cells), dtype=bool)
     regions: list[list[int]] = []
     targets = []
-    for s in rng.permutation(len(cells))[:m].tolist():
+    for s in _seeds(areas, m, parent_area, cfg, rng):
         regions.append([s])
         free[s] = False
         targets.append(rng.uniform(lo, min(hi, 0.95 / m)) * parent_area)
@@ -269,11 +320,13 @@ def _grow(cells, areas, adj, m, parent_area, rng, cfg) -> list[list[int]]:
     return regions
 
 
-def _region_contour(cells, members, parent_area, cfg) -> np.ndarray | None:
+def _region_contour(cells, polys, areas, members, parent_area, cfg) -> np.ndarray | None:
+    if areas[members].sum() < cfg.child_area_frac[0] * parent_area:
+        return None
     if len(members) == 1:
         ring = clean_ring(cells[members[0]])
     else:
-        union = shapely.union_all([Polygon(cells[i]) for i in members])
+        union = shapely.union_all(polys[members])
         if union.geom_type != "Polygon" or len(union.interiors) > 0:
             return None
         ring = clean_ring(np.asarray(union.exterior.coords))
@@ -287,18 +340,18 @@ def cell_children(parent: np.ndarray, m: int, rng: np.random.Generator, cfg, tri
     expensive part). Returns None when none yields ``m`` valid regions; the caller retries with
     new cuts or fewer children.
     """
-    cells = bisect_cells(parent, rng, m)
+    cells, polys = bisect_cells(parent, rng, m)
     if len(cells) < m:
         return None
     parent_area = signed_area(parent)
     scale = math.sqrt(parent_area)
     digits = max(0, 6 - int(math.floor(math.log10(scale + 1e-12))))
     adj = _adjacency(cells, digits)
-    areas = np.abs([signed_area(c) for c in cells])
+    areas = shapely.area(polys)
     for _ in range(trials):
         children = []
         for members in _grow(cells, areas, adj, m, parent_area, rng, cfg):
-            ring = _region_contour(cells, members, parent_area, cfg)
+            ring = _region_contour(cells, polys, areas, members, parent_area, cfg)
             if ring is None:
                 break
             children.append(ring)

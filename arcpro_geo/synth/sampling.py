@@ -44,12 +44,16 @@ class Surfaces:
     wall_n: np.ndarray  # (W, 2) outward unit normal
     wall_z: np.ndarray  # (W, 2) base, top
     wall_layer: np.ndarray  # (W,) layer index
+    wall_len: np.ndarray  # (W,) edge length
+    wall_start: np.ndarray  # (L + 1,) first wall row of each layer
     # roofs: one row per earcut triangle
     tri: np.ndarray  # (T, 3, 2)
     tri_z: np.ndarray  # (T,)
     tri_layer: np.ndarray  # (T,)
     tri_area: np.ndarray  # (T,)
+    tri_start: np.ndarray  # (L + 1,) first triangle row of each layer
     roof_area: np.ndarray  # (L,) per layer
+    covered_area: np.ndarray  # (L,) roof area under the layer's children (hidden)
     # prisms for the visibility test
     polys: tuple  # (L,) prepared shapely polygons
     bbox: np.ndarray  # (L, 6) xmin, ymin, zmin, xmax, ymax, zmax
@@ -96,14 +100,28 @@ def surfaces(program: Program) -> Surfaces:
         touch = np.all(bbox[:, :3] <= bbox[k, 3:] + eps, axis=1) & np.all(bbox[:, 3:] >= bbox[k, :3] - eps, axis=1)
         touch[k] = False
         hiders.append(tuple(np.flatnonzero(touch).tolist()))
-    return Surfaces(extent, np.concatenate(wp0), np.concatenate(wd), np.concatenate(wn), np.concatenate(wz),
-                    np.concatenate(wl), tri, np.concatenate(tz), tri_layer, tri_area, roof_area,
+    wall_layer = np.concatenate(wl)
+    wall_d = np.concatenate(wd)
+    n_layers = len(layers)
+    wall_start = np.searchsorted(wall_layer, np.arange(n_layers + 1))
+    tri_start = np.searchsorted(tri_layer, np.arange(n_layers + 1))
+    index = {l.name: k for k, l in enumerate(layers)}
+    covered = np.zeros(n_layers)
+    for l in layers:
+        if l.parent is not None:
+            covered[index[l.parent]] += abs(polys[index[l.name]].area)
+    return Surfaces(extent, np.concatenate(wp0), wall_d, np.concatenate(wn), np.concatenate(wz),
+                    wall_layer, np.sqrt((wall_d ** 2).sum(axis=1)), wall_start, tri, np.concatenate(tz),
+                    tri_layer, tri_area, tri_start, roof_area, np.minimum(covered, roof_area),
                     tuple(polys), bbox, tuple(hiders))
 
 
-def _draw(s: Surfaces, count: int, face_w: tuple[np.ndarray, np.ndarray], rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``count`` points on the faces (density ∝ area x weight); returns points, normals, layers."""
-    wall_area = np.sqrt((s.wall_d ** 2).sum(axis=1)) * (s.wall_z[:, 1] - s.wall_z[:, 0])
+def _draw(s: Surfaces, count: int, face_w: tuple[np.ndarray, np.ndarray], rng):
+    """``count`` points on the faces (density ∝ area x weight).
+
+    Returns points, outward normals and, per layer, the index ranges of its wall and roof points
+    (faces are stored layer by layer, so each layer's points are two contiguous runs)."""
+    wall_area = s.wall_len * (s.wall_z[:, 1] - s.wall_z[:, 0])
     p = np.concatenate([wall_area * face_w[0], s.tri_area * face_w[1]])
     total = p.sum()
     if total <= 0:
@@ -114,37 +132,39 @@ def _draw(s: Surfaces, count: int, face_w: tuple[np.ndarray, np.ndarray], rng) -
     wi = np.repeat(np.arange(nw), counts[:nw])
     ti = np.repeat(np.arange(len(s.tri)), counts[nw:])
     # walls: uniform along the edge and in height
-    t = rng.random(len(wi))
-    u = rng.random(len(wi))
+    tu = rng.random((len(wi), 2))
     z0, z1 = s.wall_z[wi, 0], s.wall_z[wi, 1]
-    wxy = s.wall_p0[wi] + t[:, None] * s.wall_d[wi]
-    wall_pts = np.column_stack([wxy, z0 + u * (z1 - z0)])
-    wall_nrm = np.column_stack([s.wall_n[wi], np.zeros(len(wi))])
+    pts = np.empty((len(wi) + len(ti), 3))
+    pts[: len(wi), :2] = s.wall_p0[wi] + tu[:, :1] * s.wall_d[wi]
+    pts[: len(wi), 2] = z0 + tu[:, 1] * (z1 - z0)
     # roof triangles: uniform barycentric
-    r1, r2 = rng.random(len(ti)), rng.random(len(ti))
-    flip = r1 + r2 > 1
-    r1, r2 = np.where(flip, 1 - r1, r1), np.where(flip, 1 - r2, r2)
+    r = rng.random((len(ti), 2))
+    flip = r.sum(axis=1) > 1
+    r[flip] = 1 - r[flip]
     tr = s.tri[ti]
-    rxy = tr[:, 0] + r1[:, None] * (tr[:, 1] - tr[:, 0]) + r2[:, None] * (tr[:, 2] - tr[:, 0])
-    roof_pts = np.column_stack([rxy, s.tri_z[ti]])
-    roof_nrm = np.tile([0.0, 0.0, 1.0], (len(ti), 1))
-    pts = np.concatenate([wall_pts, roof_pts])
-    nrm = np.concatenate([wall_nrm, roof_nrm])
-    layer = np.concatenate([s.wall_layer[wi], s.tri_layer[ti]])
-    return pts, nrm, layer
+    pts[len(wi):, :2] = tr[:, 0] + r[:, :1] * (tr[:, 1] - tr[:, 0]) + r[:, 1:] * (tr[:, 2] - tr[:, 0])
+    pts[len(wi):, 2] = s.tri_z[ti]
+    nrm = np.zeros_like(pts)
+    nrm[: len(wi), :2] = s.wall_n[wi]
+    nrm[len(wi):, 2] = 1.0
+    cw = np.concatenate([[0], np.cumsum(counts[:nw])])[s.wall_start]
+    ct = len(wi) + np.concatenate([[0], np.cumsum(counts[nw:])])[s.tri_start]
+    runs = [(cw[k], cw[k + 1], ct[k], ct[k + 1]) for k in range(len(s.polys))]
+    return pts, nrm, runs
 
 
-def visible(s: Surfaces, pts: np.ndarray, nrm: np.ndarray, layer: np.ndarray) -> np.ndarray:
+def visible(s: Surfaces, pts: np.ndarray, nrm: np.ndarray, runs) -> np.ndarray:
     """Mask of points not hidden inside another prism (tested a hair outside their face)."""
     q = pts + (1e-5 * s.extent) * nrm
     keep = np.ones(len(pts), dtype=bool)
     for k, hiders in enumerate(s.hiders):
         if not hiders:
             continue
-        idx = np.flatnonzero(layer == k)
-        if len(idx) == 0:
-            continue
+        w0, w1, t0, t1 = runs[k]
+        idx = np.concatenate([np.arange(w0, w1), np.arange(t0, t1)])
         for j in hiders:
+            if len(idx) == 0:
+                break
             b = s.bbox[j]
             qi = q[idx]
             m = ((qi[:, 0] > b[0]) & (qi[:, 0] < b[3]) & (qi[:, 1] > b[1]) & (qi[:, 1] < b[4])
@@ -152,33 +172,39 @@ def visible(s: Surfaces, pts: np.ndarray, nrm: np.ndarray, layer: np.ndarray) ->
             if not m.any():
                 continue
             cand = idx[m]
-            inside = shapely.contains_xy(s.polys[j], q[cand, 0], q[cand, 1])
-            keep[cand[inside]] = False
-            idx = idx[~np.isin(idx, cand[inside])] if inside.any() else idx
+            hidden = shapely.contains_xy(s.polys[j], q[cand, 0], q[cand, 1])
+            if hidden.any():
+                keep[cand[hidden]] = False
+                idx = idx[keep[idx]]
     return keep
 
 
 def surface_points(s: Surfaces, count: int, rng, cfg) -> np.ndarray:
-    """``count`` visible surface points with random per-face density (at most 4 top-up rounds;
-    the last round pads by repeating points if the visible share was tiny)."""
-    nw, nt = len(s.wall_p0), len(s.tri)
+    """``count`` visible surface points with random per-face density.
+
+    The first draw is enlarged by the expected hidden share (roof under children); at most three
+    top-up draws follow, and in the degenerate case of a tiny visible share, points repeat."""
+    nw = len(s.wall_p0)
     wall_factor = rng.uniform(*cfg.wall_weight)
     w_wall = rng.uniform(*cfg.face_weight, size=nw) * wall_factor
     roof_w = rng.uniform(*cfg.face_weight, size=len(s.roof_area))
     face_w = (w_wall, roof_w[s.tri_layer])
+    wall_area = s.wall_len * (s.wall_z[:, 1] - s.wall_z[:, 0])
+    total = float(wall_area @ w_wall + s.roof_area @ roof_w)
+    share = 1.0 - float(s.covered_area @ roof_w) / total if total > 0 else 1.0
     got: list[np.ndarray] = []
     have = 0
-    draw = count
+    draw = int(math.ceil(count / max(share, 0.05) * 1.03)) + 8
     for _ in range(4):
-        pts, nrm, layer = _draw(s, draw, face_w, rng)
-        pts = pts[visible(s, pts, nrm, layer)]
+        pts, nrm, runs = _draw(s, draw, face_w, rng)
+        pts = pts[visible(s, pts, nrm, runs)]
         got.append(pts)
         have += len(pts)
         if have >= count:
             break
         share = max(len(pts) / max(draw, 1), 0.05)
-        draw = int(math.ceil((count - have) / share * 1.1))
-    out = np.concatenate(got)
+        draw = int(math.ceil((count - have) / share * 1.1)) + 8
+    out = np.concatenate(got) if len(got) > 1 else got[0]
     if len(out) >= count:
         return out[:count]
     if len(out) == 0:  # cannot happen for valid programs (roots' walls are always visible)
@@ -187,19 +213,21 @@ def surface_points(s: Surfaces, count: int, rng, cfg) -> np.ndarray:
 
 
 def drop_holes(pts: np.ndarray, ratio: float, anchors: int, rng) -> np.ndarray:
-    """Remove ``ratio`` of the points in holes around ``anchors`` random points."""
+    """Remove ``ratio`` of the points in holes around ``anchors`` random points.
+
+    Each anchor gets a random relative radius; the points nearest to any anchor in that
+    anisotropic sense (distance / radius) go, so holes differ in size."""
     n_drop = int(round(ratio * len(pts)))
     if n_drop <= 0:
         return pts
+    centres = pts[rng.integers(0, len(pts), size=anchors)]
+    radius = rng.uniform(0.5, 1.5, size=anchors)
+    d = np.full(len(pts), np.inf)
+    for c, r in zip(centres, radius):
+        diff = pts - c
+        np.minimum(d, np.einsum("ij,ij->i", diff, diff) / (r * r), out=d)
     keep = np.ones(len(pts), dtype=bool)
-    centres = pts[rng.choice(len(pts), size=anchors, replace=False)]
-    share = np.diff(np.round(np.linspace(0, n_drop, anchors + 1)).astype(int))
-    for c, k in zip(centres, share):
-        alive = np.flatnonzero(keep)
-        if k <= 0 or len(alive) <= k:
-            continue
-        d = ((pts[alive] - c) ** 2).sum(axis=1)
-        keep[alive[np.argpartition(d, k - 1)[:k]]] = False
+    keep[np.argpartition(d, n_drop - 1)[:n_drop]] = False
     return pts[keep]
 
 
