@@ -1,0 +1,111 @@
+"""Load a finished run directory into records: ``programs.jsonl`` (one line per footprint) and
+``report.json`` (docs/formats.md, "Run directory"). Programs are recompiled to models, so a
+re-export needs no model and no point cloud.
+"""
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+from arcpro_geo.compiler import CompileError, compile_program
+from arcpro_geo.dsl import ProgramError, program_from_json
+
+from .records import VERDICTS, BuildingRecord, CityMeta
+
+log = logging.getLogger(__name__)
+
+PROGRAMS = "programs.jsonl"
+REPORT = "report.json"
+
+
+class RunDirError(ValueError):
+    """The run directory is missing a file or has a malformed line (the message says where)."""
+
+
+def _footprint(wkt: str | None, where: str):
+    if not wkt:
+        return None
+    from shapely import wkt as shapely_wkt
+
+    try:
+        return shapely_wkt.loads(wkt)
+    except Exception as e:  # shapely raises GEOSException subclasses of several kinds
+        raise RunDirError(f"{where}: footprint_wkt is not valid WKT ({e})") from e
+
+
+def record_from_line(doc: dict, where: str, compile_models: bool = True) -> BuildingRecord:
+    """One ``programs.jsonl`` object -> a record (the program compiled when present)."""
+    if not isinstance(doc, dict) or not isinstance(doc.get("id"), (str, int)):
+        raise RunDirError(f"{where}: each line must be a JSON object with an 'id'")
+    bid = str(doc["id"])
+    verdict = doc.get("verdict", "ok")
+    if verdict not in VERDICTS:
+        raise RunDirError(f"{where}: verdict must be one of {VERDICTS}, got {verdict!r}")
+    reason = doc.get("reason")
+    program = model = None
+    if doc.get("program") is not None:
+        try:
+            program = program_from_json(doc["program"])
+        except ProgramError as e:
+            raise RunDirError(f"{where}: building {bid}: program: {e}") from e
+        if compile_models:
+            try:
+                model = compile_program(program, bid)
+            except CompileError as e:
+                log.warning("building %s: program does not compile on re-export: %s", bid, e)
+                verdict, reason = "failed", f"export_compile_error: {e}"
+    num = {k: (float(doc[k]) if doc.get(k) is not None else None) for k in ("fit_rmse", "fit_p90")}
+    return BuildingRecord(
+        id=bid, footprint=_footprint(doc.get("footprint_wkt"), where), verdict=verdict, reason=reason,
+        model=model, program=program, model_id=doc.get("model_id"), tile=doc.get("tile"), **num,
+    )
+
+
+def load_run(run_dir, compile_models: bool = True) -> tuple[list[BuildingRecord], CityMeta]:
+    """Records and city metadata of the finished run in ``run_dir``."""
+    run_dir = Path(run_dir)
+    path = run_dir / PROGRAMS
+    if not path.is_file():
+        raise RunDirError(f"{run_dir}: no {PROGRAMS}; is this a finished arcpro run directory?")
+    report = {}
+    if (run_dir / REPORT).is_file():
+        try:
+            report = json.loads((run_dir / REPORT).read_text(encoding="utf-8"))
+        except json.JSONDecodeError as e:
+            raise RunDirError(f"{run_dir / REPORT}: not valid JSON ({e})") from e
+    records, crs = [], report.get("crs")
+    with open(path, encoding="utf-8") as f:
+        for n, line in enumerate(f, start=1):
+            if not line.strip():
+                continue
+            where = f"{path}:{n}"
+            try:
+                doc = json.loads(line)
+            except json.JSONDecodeError as e:
+                raise RunDirError(f"{where}: not valid JSON ({e.msg}, column {e.colno})") from e
+            crs = crs or doc.get("crs")
+            records.append(record_from_line(doc, where, compile_models))
+    model = report.get("model")
+    model_id = report.get("model_id") or (model.get("id") or model.get("hash") if isinstance(model, dict) else None)
+    meta = CityMeta(crs=crs, title=report.get("title", run_dir.name), model_id=model_id, source=str(run_dir))
+    return records, meta
+
+
+def write_run_programs(records: list[BuildingRecord], meta: CityMeta, path) -> Path:
+    """Write ``programs.jsonl`` in the run-directory format (what the run command writes; used by
+    tests and by tools that produce programs outside ``arcpro run``)."""
+    import shapely
+
+    from arcpro_geo.dsl import program_to_json
+
+    path = Path(path)
+    lines = []
+    for r in records:
+        doc = {"id": r.id, "verdict": r.verdict, "reason": r.reason,
+               "program": program_to_json(r.program) if r.program is not None else None,
+               "fit_rmse": r.fit_rmse, "fit_p90": r.fit_p90, "model_id": r.model_id, "tile": r.tile,
+               "footprint_wkt": shapely.to_wkt(r.footprint, rounding_precision=-1) if r.footprint is not None else None, "crs": meta.crs}
+        lines.append(json.dumps(doc, ensure_ascii=False))
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
