@@ -95,3 +95,20 @@ def test_fit_on_surface_is_zero_and_offset_is_offset():
     assert fit.rmse_m == pytest.approx(0.07) and fit.p90_m == pytest.approx(0.07)
     with pytest.raises(ValueError):
         point_fit(np.zeros((0, 3)), cube)
+
+
+def test_score_and_summary_rows():
+    from arcpro_geo.metrics.evaluate import score_building, summarise
+
+    ref = unit_cube()
+    pts = sample_surface(ref, 200, seed=2)
+    moved = unit_cube()
+    moved.apply_translation([0.1, 0, 0])
+    same = score_building(unit_cube(), ref, pts, scale=2.0, samples=1000)
+    off = score_building(moved, ref, pts, scale=2.0, samples=1000, with_lfd=False)
+    assert same.hd_m < 1e-9 and same.lfd == 0.0 and same.fit_rmse_m < 1e-9
+    assert off.hd_unit == pytest.approx(0.05) and np.isnan(off.lfd) and (off.n_faces, off.n_planes) == (12, 6)
+    table = summarise([same, None, off, None])
+    assert table["success_rate"] == 0.5 and table["n"] == 4
+    assert table["hd_m"] == pytest.approx(0.05)
+    assert np.isnan(summarise([None])["hd_m"])

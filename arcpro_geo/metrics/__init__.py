@@ -15,6 +15,7 @@ from arcpro_geo.metrics.datasets import (
     read_reference_buildings,
     shared_data_root,
 )
+from arcpro_geo.metrics.evaluate import BuildingScore, score_building, summarise
 from arcpro_geo.metrics.fit import PointFit, fit_rmse, point_fit
 from arcpro_geo.metrics.lfd import (
     LightFieldDescriptor,
@@ -46,6 +47,9 @@ __all__ = [
     "BASELINES",
     "REFERENCE_DATASETS",
     "BuildingCloud",
+    "BuildingScore",
+    "score_building",
+    "summarise",
     "LightFieldDescriptor",
     "ReferenceBuilding",
     "ReferenceDataset",
