@@ -1,0 +1,44 @@
+"""``BuildingResult``: the verdict every building ends with (ok / degraded / skipped / failed)."""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+STATUSES = ("ok", "degraded", "skipped", "failed")
+
+
+@dataclass(frozen=True)
+class BuildingResult:
+    """Outcome of one footprint. ``program`` is the core's JSON form (a dict) or None.
+
+    ``reason`` is a short machine code (e.g. ``too_few_points``, ``decode_failed``); ``stage``
+    names where it was decided; ``timings_s`` maps stage name -> seconds.
+    """
+
+    id: str
+    status: str
+    reason: str | None = None
+    stage: str | None = None
+    message: str | None = None
+    program: Mapping[str, Any] | None = field(default=None, hash=False)
+    timings_s: Mapping[str, float] = field(default_factory=dict, hash=False)
+
+    def __post_init__(self) -> None:
+        if self.status not in STATUSES:
+            raise ValueError(f"BuildingResult {self.id!r}: status must be one of {STATUSES}, got {self.status!r}")
+        if self.status != "ok" and not self.reason:
+            raise ValueError(f"BuildingResult {self.id!r}: status {self.status!r} needs a reason code")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"id": self.id, "status": self.status, "reason": self.reason, "stage": self.stage,
+                "message": self.message, "program": None if self.program is None else dict(self.program),
+                "timings_s": dict(self.timings_s)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "BuildingResult":
+        return cls(id=str(d["id"]), status=d["status"], reason=d.get("reason"), stage=d.get("stage"),
+                   message=d.get("message"), program=d.get("program"), timings_s=d.get("timings_s") or {})
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
