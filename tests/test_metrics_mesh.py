@@ -112,3 +112,17 @@ def test_score_and_summary_rows():
     assert table["success_rate"] == 0.5 and table["n"] == 4
     assert table["hd_m"] == pytest.approx(0.05)
     assert np.isnan(summarise([None])["hd_m"])
+
+
+def test_counts_agree_with_compiled_building_surfaces():
+    from arcpro_geo.compiler import compile_program
+    from arcpro_geo.dsl import Layer, Program
+
+    program = Program(0.0, (
+        Layer("L1", None, 10.0, ((0, 0), (20, 0), (20, 10), (10, 10), (10, 20), (0, 20))),
+        Layer("L2", "L1", 5.0, ((2, 2), (8, 2), (8, 8), (2, 8))),
+    ))
+    model = compile_program(program)
+    counts = mesh_counts(model)  # a BuildingModel is accepted directly
+    assert (counts.n_vertices, counts.n_faces, counts.n_planes) == (model.n_vertices, model.n_faces, model.n_planes)
+    assert counts.n_planes == 13  # L: 2 caps + 6 walls; tower: roof + 4 walls (its base is inside)
