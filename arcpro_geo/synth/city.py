@@ -1,7 +1,7 @@
 """The built-in demo city: a small synthetic town written as real GIS files, with known answers.
 
 ``make_demo_city(out_dir)`` lays out a jittered street grid (with one oblique avenue when the town
-is at least three blocks wide), places buildings from the synthesiser along the streets inside the
+is at least two blocks wide), places buildings from the synthesiser along the streets inside the
 blocks (rotated to face the street, set back from it, never overlapping, with a gap), puts them on
 a smooth NAP-like terrain (0-6 m) in EPSG:28992 near Delft, and scans the town like an airborne
 LiDAR survey (flight strips along x with a forward- and a backward-looking channel):
@@ -56,7 +56,7 @@ _STREAMS = ("layout", "programs", "cases", "clutter", "scan", "noise")
 
 
 def _city_synth() -> SynthConfig:
-    return SynthConfig(footprint_size_m=(8.0, 40.0), total_height_m=(3.0, 30.0), max_layers=8)
+    return SynthConfig(footprint_size_m=(8.0, 40.0), total_height_m=(3.0, 20.0), max_layers=8)
 
 
 @dataclass(frozen=True)
@@ -170,7 +170,7 @@ class _Grid:
         self.y = oy
         self.rows = [self._nodes(oy)]
         self.avenue = None
-        if cols >= 3:
+        if cols >= 2:
             a = math.radians(rng.uniform(55.0, 70.0))
             p0 = np.array([self.xs[0] + rng.uniform(0.25, 0.5) * (self.xs[-1] - self.xs[0]), oy])
             d = np.array([math.cos(a), math.sin(a)]) * 20000.0
@@ -242,13 +242,35 @@ def _compiled(bld: _Building) -> bool:
     return True
 
 
-def _fit(program: Program, a, d, nrm, s: float, room_u: float, room_v: float, setback: float, along: bool):
-    """Rotate ``program`` so its footprint's long (or short) axis runs along the street direction
-    ``d``, shrink it (xy only) to fit the room left on the edge, and place it at ``s`` along the edge
-    starting at ``a``, ``setback`` inward. Returns the xy map and the used length along the edge."""
-    fp = _footprint(program)
-    if fp is None:
-        return None
+class _Pool:
+    """A few synthesised programs waiting for a plot. A program that fits no plot now may fit the
+    next one, so it is kept (up to ``max_tries`` plots) instead of synthesising anew every time."""
+
+    def __init__(self, rng, synth: SynthConfig, size: int = 6, max_tries: int = 25):
+        self.rng, self.synth, self.size, self.max_tries = rng, synth, size, max_tries
+        self.items: list[list] = []  # [program, mode, local footprint, tries]
+
+    def candidates(self):
+        while len(self.items) < self.size:
+            program, mode = synth_program(self.rng, self.synth)
+            fp = _footprint(program)
+            if fp is not None:
+                self.items.append([program, mode, fp, 0])
+        return list(self.items)
+
+    def take(self, item) -> None:
+        self.items.remove(item)
+
+    def age(self) -> None:
+        for item in self.items:
+            item[3] += 1
+        self.items = [it for it in self.items if it[3] < self.max_tries]
+
+
+def _fit(fp: Polygon, a, d, nrm, s: float, room_u: float, room_v: float, setback: float, along: bool):
+    """Rotate a footprint so its long (or short) axis runs along the street direction ``d``, shrink
+    it (xy only) to fit the room left on the edge, and place it at ``s`` along the edge starting at
+    ``a``, ``setback`` inward. Returns the xy map and the length used along the edge, or None."""
     rect = np.asarray(fp.minimum_rotated_rectangle.exterior.coords)[:3]
     e1, e2 = rect[1] - rect[0], rect[2] - rect[1]
     axis = e1 if (np.linalg.norm(e1) >= np.linalg.norm(e2)) == along else e2
@@ -263,15 +285,32 @@ def _fit(program: Program, a, d, nrm, s: float, room_u: float, room_v: float, se
     t = a + d * (s - k * u.min()) + nrm * (setback - k * v.min())
 
     def fn(x, y):
-        px, py = k * (c * x - sn * y), k * (sn * x + c * y)
-        return t[0] + px, t[1] + py
+        return t[0] + k * (c * x - sn * y), t[1] + k * (sn * x + c * y)
 
     return fn, k * w
 
 
-def _fill_block(block: Polygon, bi: int, start_id: int, want: int, rngs, cfg: CityConfig, terrain) -> list[_Building]:
+def _try_plot(item, block, placed, a, d, nrm, s, length, room_v, rng, cfg, terrain, bid, bi):
+    """The building made from a pool ``item`` at this plot, or None when it does not fit."""
+    program, mode, fp, _ = item
+    setback, gap = rng.uniform(*cfg.setback_m), rng.uniform(*cfg.gap_m)
+    made = _fit(fp, a, d, nrm, s, length - s, room_v - setback, setback, rng.random() < 0.7)
+    if made is None:
+        return None
+    fn, used = made
+    wfp = shapely.transform(fp, lambda p: np.column_stack(fn(p[:, 0], p[:, 1])))
+    if not block.contains(wfp) or any(wfp.distance(o.footprint) < gap for o in placed):
+        return None
+    c = wfp.centroid
+    wp = _world_program(program, fn, terrain(c.x, c.y))
+    bld = _Building(bid, wp, mode, _footprint(wp), bi)
+    if bld.footprint is None or not _compiled(bld):
+        return None
+    return bld, used + gap
+
+
+def _fill_block(block: Polygon, bi: int, start_id: int, want: int, pool: _Pool, rng, cfg: CityConfig, terrain) -> list[_Building]:
     """Buildings along every edge of ``block`` (counter-clockwise ring: the interior is on the left)."""
-    rng, prng = rngs["layout"], rngs["programs"]
     ring = np.asarray(block.exterior.coords)
     lo, hi = np.asarray(block.bounds[:2]), np.asarray(block.bounds[2:])
     room_v = cfg.max_depth_frac * float(min(hi - lo))
@@ -280,29 +319,21 @@ def _fill_block(block: Polygon, bi: int, start_id: int, want: int, rngs, cfg: Ci
         length = float(np.linalg.norm(b - a))
         d = (b - a) / max(length, 1e-9)
         nrm = np.array([-d[1], d[0]])
-        s, fails = rng.uniform(0.0, 3.0), 0
+        s = rng.uniform(0.0, 3.0)
         while s < length - 8.0 and len(placed) < want:
-            program, mode = synth_program(prng, cfg.synth)
-            setback, gap = rng.uniform(*cfg.setback_m), rng.uniform(*cfg.gap_m)
-            made = _fit(program, a, d, nrm, s, length - s, room_v - setback, setback, rng.random() < 0.7)
-            bld = None
-            if made is not None:
-                fn, used = made
-                fp = shapely.orient_polygons(shapely.transform(_footprint(program), lambda p: np.column_stack(fn(p[:, 0], p[:, 1]))))
-                if block.contains(fp) and all(fp.distance(o.footprint) >= gap for o in placed):
-                    c = fp.centroid
-                    wp = _world_program(program, fn, terrain(c.x, c.y))
-                    bld = _Building(f"demo-{start_id + len(placed):04d}", wp, mode, _footprint(wp), bi)
-                    if bld.footprint is None or not _compiled(bld):
-                        bld = None
-            if bld is None:
-                fails += 1
-                if fails == 3:  # nothing fits here: move on along the street
-                    s, fails = s + 6.0, 0
+            made = None
+            for item in pool.candidates():
+                made = _try_plot(item, block, placed, a, d, nrm, s, length, room_v, rng, cfg, terrain,
+                                 f"demo-{start_id + len(placed):04d}", bi)
+                if made is not None:
+                    pool.take(item)
+                    break
+            pool.age()
+            if made is None:  # nothing fits here: move on along the street
+                s += 6.0
                 continue
-            placed.append(bld)
-            s += used + gap
-            fails = 0
+            placed.append(made[0])
+            s += made[1]
     return placed
 
 
@@ -337,6 +368,7 @@ def _layout(n: int, rngs, cfg: CityConfig, terrain):
     n_street = n - 1 if cfg.hard_cases else n
     cols = max(1, round(math.sqrt(max(n_street, 1) / 12.0)))
     grid = _Grid(rngs["layout"], cfg, cols)
+    pool = _Pool(rngs["programs"], cfg.synth)
     blocks: list[Polygon] = []
     buildings: list[_Building] = []
     while len(buildings) < n_street:
@@ -344,13 +376,18 @@ def _layout(n: int, rngs, cfg: CityConfig, terrain):
             raise RuntimeError(f"demo city: could not place {n_street} buildings in {len(blocks)} blocks")
         for block in grid.next_row():
             blocks.append(block)
-            buildings += _fill_block(block, len(blocks) - 1, len(buildings) + 1, n_street - len(buildings), rngs, cfg, terrain)
+            buildings += _fill_block(block, len(blocks) - 1, len(buildings) + 1, n_street - len(buildings), pool,
+                                     rngs["layout"], cfg, terrain)
     if cfg.hard_cases:
         shed = _shed(blocks, buildings, len(buildings) + 1, rngs, cfg, terrain)
         if shed is None:
             raise RuntimeError("demo city: found no backyard for the tiny shed")
         buildings.append(shed)
-    return blocks, grid.segments(), buildings
+    used = {b.block for b in buildings}  # empty blocks at the end of the last row are dropped
+    blocks = [blk for i, blk in enumerate(blocks) if i in used]
+    area = shapely.union_all(blocks).envelope.buffer(8.0, join_style="mitre")
+    segments = [s for g in grid.segments() for s in _parts(g.intersection(area), LineString) if s.length > 5.0]
+    return blocks, area, segments, buildings
 
 
 def _assign_cases(buildings: list[_Building], cfg: CityConfig, rng) -> float | None:
@@ -479,29 +516,42 @@ def _surface_points(buildings, y_first: float, rng, cfg: CityConfig):
     return xyz, owner[idx], (np.abs(n[:, 2]) < 0.5)[idx]
 
 
-def _inside_any(x, y, polygons) -> np.ndarray:
-    """Point-in-polygon for many polygons: x-sorted slices per polygon bbox, then shapely."""
-    order = np.argsort(x, kind="stable")
-    xs = x[order]
+def _ground(x0, y0, x1, y1, density: float, rng, cell_m: float = 10.0):
+    """Uniform random ground xy, generated column by column (``cell_m`` wide) so the points come out
+    sorted into columns: footprint tests then slice instead of sorting millions of points."""
+    edges = np.append(np.arange(x0, x1, cell_m), x1)
+    counts = rng.poisson(density * np.diff(edges) * (y1 - y0))
+    col = np.repeat(np.arange(len(counts)), counts)
+    x = edges[col] + rng.random(len(col)) * np.diff(edges)[col]
+    y = rng.uniform(y0, y1, len(col))
+    return x, y, edges, np.concatenate([[0], np.cumsum(counts)])
+
+
+def _inside_any(x, y, polygons, edges=None, starts=None) -> np.ndarray:
+    """Point-in-polygon for many polygons; with column ``edges``/``starts`` from :func:`_ground`,
+    each polygon only looks at the columns its bounding box touches."""
     hit = np.zeros(len(x), bool)
     for poly in polygons:
-        x0, y0, x1, y1 = poly.bounds
-        lo, hi = np.searchsorted(xs, [x0, x1])
-        cand = order[lo:hi]
-        cand = cand[(y[cand] >= y0) & (y[cand] <= y1)]
+        bx0, by0, bx1, by1 = poly.bounds
+        if edges is None:
+            cand = np.flatnonzero((x >= bx0) & (x <= bx1) & (y >= by0) & (y <= by1))
+        else:
+            c0 = max(int(np.searchsorted(edges, bx0, side="right")) - 1, 0)
+            c1 = min(int(np.searchsorted(edges, bx1, side="right")), len(starts) - 1)
+            cand = np.arange(starts[c0], starts[c1])
+            cand = cand[(x[cand] >= bx0) & (x[cand] <= bx1) & (y[cand] >= by0) & (y[cand] <= by1)]
         hit[cand[shapely.contains_xy(poly, x[cand], y[cand])]] = True
     return hit
 
 
-def _scan(blocks, segments, buildings, terrain, rngs, cfg: CityConfig):
+def _scan(blocks, area, segments, buildings, terrain, rngs, cfg: CityConfig):
     """All points: xyz (float64), class, return number, number of returns, is-wall flag."""
     rng, nrng = rngs["scan"], rngs["noise"]
-    x0, y0, x1, y1 = shapely.union_all(blocks).buffer(8.0).bounds
+    x0, y0, x1, y1 = area.bounds
     y_first = y0 + cfg.strip_spacing_m / 2
     bxyz, _, wall = _surface_points(buildings, y_first, rng, cfg)
-    n_ground = rng.poisson(cfg.ground_density_m2 * (x1 - x0) * (y1 - y0))
-    gx, gy = rng.uniform(x0, x1, n_ground), rng.uniform(y0, y1, n_ground)
-    keep = ~_inside_any(gx, gy, [b.footprint for b in buildings])
+    gx, gy, edges, starts = _ground(x0, y0, x1, y1, cfg.ground_density_m2, rng)
+    keep = ~_inside_any(gx, gy, [b.footprint for b in buildings], edges, starts)
     gxyz = np.column_stack([gx[keep], gy[keep], terrain(gx[keep], gy[keep])])
     shed = next((b for b in buildings if b.case == "tiny_shed"), None)
     txyz, tret, tnret = _tree_points(_trees(segments, blocks, buildings, rngs["clutter"], cfg, shed), terrain, rng, cfg)
@@ -556,8 +606,9 @@ def _scan_attributes(xyz, cls, is_wall, y_first, rng, cfg: CityConfig) -> dict:
     along = np.where(k % 2 == 0, xyz[:, 0] - x0, x1 - xyz[:, 0])
     gps = 400000.0 + k * 1200.0 + along / 60.0 + rng.uniform(0, 1e-3, len(xyz))
     angle = np.degrees(np.arctan2(xyz[:, 1] - y_line, cfg.flight_height_m))
-    base = {GROUND_CLASS: 450, BUILDING_CLASS: 1100, VEGETATION_CLASS: 350, UNCLASSIFIED_CLASS: 900, NOISE_CLASS: 150}
-    inten = np.vectorize(base.get)(cls) * np.where(is_wall, 0.5, 1.0) * rng.uniform(0.75, 1.25, len(xyz))
+    base = np.zeros(256)
+    base[[GROUND_CLASS, BUILDING_CLASS, VEGETATION_CLASS, UNCLASSIFIED_CLASS, NOISE_CLASS]] = [450, 1100, 350, 900, 150]
+    inten = base[cls] * np.where(is_wall, 0.5, 1.0) * rng.uniform(0.75, 1.25, len(xyz))
     return {"gps_time": gps, "scan_angle": np.round(angle / 0.006).astype(np.int16),
             "point_source_id": (k + 1).astype(np.uint16), "intensity": np.clip(inten, 0, 65535).astype(np.uint16)}
 
@@ -615,9 +666,9 @@ def make_demo_city(out_dir, n_buildings: int = 60, seed: int = 0, *, config: Cit
     out.mkdir(parents=True, exist_ok=True)
     rngs = {name: np.random.default_rng(s) for name, s in zip(_STREAMS, np.random.SeedSequence(seed).spawn(len(_STREAMS)))}
     terrain = _Terrain(rngs["layout"], cfg)
-    blocks, segments, buildings = _layout(n_buildings, rngs, cfg, terrain)
+    blocks, area, segments, buildings = _layout(n_buildings, rngs, cfg, terrain)
     split = _assign_cases(buildings, cfg, rngs["cases"])
-    xyz, cls, ret, nret, is_wall, y_first, nrng = _scan(blocks, segments, buildings, terrain, rngs, cfg)
+    xyz, cls, ret, nret, is_wall, y_first, nrng = _scan(blocks, area, segments, buildings, terrain, rngs, cfg)
     extra = _scan_attributes(xyz, cls, is_wall, y_first, nrng, cfg)
     order = np.argsort(extra["gps_time"], kind="stable")
     offsets = np.array([math.floor(xyz[:, 0].min() / 1000) * 1000, math.floor(xyz[:, 1].min() / 1000) * 1000, 0.0])

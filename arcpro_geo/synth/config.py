@@ -153,7 +153,7 @@ def _check_weights(name, pairs, known) -> None:
 #: segmented: ground around the footprint, trees/cars/scattered outliers).
 PRESETS: dict[str, SynthConfig] = {
     "paper": SynthConfig(),
-    "airborne": SynthConfig(wall_weight=(0.03, 0.3), noise_scale=0.01),
+    "airborne": SynthConfig(wall_weight=(0.01, 0.12), noise_scale=0.01),
     "sfm": SynthConfig(ground_prob=0.9, outlier_prob=0.8),
 }
 

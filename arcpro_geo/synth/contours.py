@@ -261,7 +261,10 @@ def bisect_cells(parent: np.ndarray, rng: np.random.Generator, m: int = 2) -> tu
     segs = shapely.linestrings(_cut_lines(parent, rng, span, m))
     # node the whole lines with the ring (clipping first leaves end points a rounding error off
     # the ring, and polygonize drops such dangles); keep the faces inside the parent
-    noded = shapely.union_all(np.concatenate([[poly.exterior], segs]))
+    # snap-rounded noding on a fine grid: a cut through a vertex would otherwise be noded a
+    # rounding error away from it, giving cells with near-duplicate vertices that GEOS then
+    # unions wrongly
+    noded = shapely.union_all(np.concatenate([[poly.exterior], segs]), grid_size=1e-9 * span)
     cells = shapely.get_parts(shapely.polygonize(shapely.get_parts(noded)))
     cells = cells[shapely.area(cells) > 1e-3 * poly.area]
     shapely.prepare(poly)
