@@ -70,10 +70,11 @@ class ModelConfig:
 MODEL_CONFIGS: dict[str, ModelConfig] = {
     # ArcPro paper (supplement "Network structures"): 128^3 -> 4^3 x 512, 12 x 8 x 512 x 2048.
     "paper": ModelConfig(),
-    # CPU training: 32^3 voxels, three stages down to 4^3, a 4-layer d-256 decoder.
+    # CPU training (see configs/small.toml for the measurement behind the sizes): 32^3 voxels,
+    # three stages down to 4^3, a 3-layer d-192 decoder; 2.3 M parameters.
     "small": ModelConfig(
-        voxel_resolution=32, encoder_channels=(32, 64, 128), encoder_blocks=(1, 1, 1), stem_channels=16,
-        d_model=256, n_heads=4, n_layers=4, d_ff=1024, dropout=0.0, max_points=2048, canonical_frame=True,
+        voxel_resolution=32, encoder_channels=(16, 32, 64), encoder_blocks=(1, 1, 1), stem_channels=16,
+        d_model=192, n_heads=4, n_layers=3, d_ff=768, dropout=0.0, max_points=2048, canonical_frame=True,
     ),
     # Tests: seconds to build, run and overfit.
     "tiny": ModelConfig(

@@ -99,6 +99,8 @@ def resolve_generator(path: str, synth_kwargs: dict) -> tuple[Callable, object]:
     except (ImportError, AttributeError) as e:
         raise ValueError(f"cannot load the sample generator {path!r}: {e}") from e
     cfg_cls = getattr(mod, "SynthConfig", None)
+    as_tuple = lambda v: tuple(as_tuple(x) for x in v) if isinstance(v, list) else v  # TOML arrays
+    synth_kwargs = {k: as_tuple(v) for k, v in synth_kwargs.items()}
     try:
         cfg = cfg_cls(**synth_kwargs) if cfg_cls is not None else dict(synth_kwargs)
     except TypeError as e:

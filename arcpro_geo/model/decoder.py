@@ -68,9 +68,10 @@ class SelfAttention(nn.Module):
         self.out = nn.Linear(cfg.d_model, cfg.d_model)
         self.dropout = cfg.dropout
 
-    def forward(self, x: torch.Tensor, cache: LayerCache | None) -> torch.Tensor:
-        B, T, d = x.shape
-        q, k, v = self.qkv(x).view(B, T, 3, self.h, d // self.h).permute(2, 0, 3, 1, 4)  # 3 x (B, H, T, dh)
+    def forward(self, x: torch.Tensor, layout: "Layout", cache: LayerCache | None) -> torch.Tensor:
+        B, T, d = layout.B, layout.T, x.shape[-1]
+        qkv = layout.unpack(self.qkv(x))                                   # (B, T, 3d)
+        q, k, v = qkv.view(B, T, 3, self.h, d // self.h).permute(2, 0, 3, 1, 4)  # 3 x (B, H, T, dh)
         p = self.dropout if self.training else 0.0
         if cache is None or cache.len == 0:
             if cache is not None:
@@ -84,7 +85,7 @@ class SelfAttention(nn.Module):
                 j = torch.arange(past + T, device=x.device)
                 mask = j[None, :] <= (past + torch.arange(T, device=x.device))[:, None]
             y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=p)
-        return self.out(y.transpose(1, 2).reshape(B, T, d))
+        return self.out(layout.pack(y.transpose(1, 2)))
 
 
 class CrossAttention(nn.Module):
@@ -96,10 +97,10 @@ class CrossAttention(nn.Module):
         self.out = nn.Linear(cfg.d_model, cfg.d_model)
         self.dropout = cfg.dropout
 
-    def forward(self, x, memory, mem_mask, cache: LayerCache | None) -> torch.Tensor:
-        B, T, d = x.shape
+    def forward(self, x, layout: "Layout", memory, mem_mask, cache: LayerCache | None) -> torch.Tensor:
+        B, T, d = layout.B, layout.T, x.shape[-1]
         dh = d // self.h
-        q = self.q(x).view(B, T, self.h, dh).transpose(1, 2)
+        q = layout.unpack(self.q(x)).view(B, T, self.h, dh).transpose(1, 2)
         if cache is not None and cache.cross_k is not None:
             k, v = cache.cross_k, cache.cross_v
         else:
@@ -109,7 +110,27 @@ class CrossAttention(nn.Module):
                 cache.cross_k, cache.cross_v = k, v
         p = self.dropout if self.training else 0.0
         y = F.scaled_dot_product_attention(q, k, v, attn_mask=mem_mask[:, None, None, :], dropout_p=p)
-        return self.out(y.transpose(1, 2).reshape(B, T, d))
+        return self.out(layout.pack(y.transpose(1, 2)))
+
+
+class Layout:
+    """Where the real tokens of a padded (B, T) batch are: blocks run their projections and MLPs
+    on the packed (N, d) real tokens only (padding is half of a random batch's positions) and
+    unpack to (B, T, d) just for attention."""
+
+    def __init__(self, B: int, T: int, index: torch.Tensor | None):
+        self.B, self.T, self.index = B, T, index            # index: flat positions of real tokens
+
+    def unpack(self, x: torch.Tensor) -> torch.Tensor:
+        if self.index is None:
+            return x.view(self.B, self.T, -1)
+        out = x.new_zeros(self.B * self.T, x.shape[-1])
+        out[self.index] = x
+        return out.view(self.B, self.T, -1)
+
+    def pack(self, x: torch.Tensor) -> torch.Tensor:
+        x = x.reshape(self.B * self.T, -1)
+        return x if self.index is None else x[self.index]
 
 
 class DecoderBlock(nn.Module):
@@ -121,9 +142,10 @@ class DecoderBlock(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(cfg.d_model, cfg.d_ff), nn.GELU(), nn.Linear(cfg.d_ff, cfg.d_model))
         self.drop = nn.Dropout(cfg.dropout)
 
-    def forward(self, x, memory, mem_mask, cache: LayerCache | None = None):
-        x = x + self.drop(self.self_attn(self.ln1(x), cache))
-        x = x + self.drop(self.cross_attn(self.ln2(x), memory, mem_mask, cache))
+    def forward(self, x, layout: Layout, memory, mem_mask, cache: LayerCache | None = None):
+        """x: packed real tokens (N, d)."""
+        x = x + self.drop(self.self_attn(self.ln1(x), layout, cache))
+        x = x + self.drop(self.cross_attn(self.ln2(x), layout, memory, mem_mask, cache))
         return x + self.drop(self.mlp(self.ln3(x)))
 
 
@@ -146,9 +168,10 @@ class Decoder(nn.Module):
         self.ln = nn.LayerNorm(d)
         self.head = nn.Linear(d, vocab_size, bias=False)
 
-    def forward(self, tokens, state, memory, mem_mask, cache: KVCache | None = None) -> torch.Tensor:
-        """tokens (B, T), state (B, T, 3) = [phase, n_vert, n_layers] after each token -> logits (B, T, V)."""
-        T = tokens.shape[1]
+    def forward(self, tokens, state, memory, mem_mask, cache: KVCache | None = None, pad: int | None = None) -> torch.Tensor:
+        """tokens (B, T), state (B, T, 3) = [phase, n_vert, n_layers] after each token -> logits
+        (B, T, V). With ``pad``, positions holding that token are skipped (their logits are 0)."""
+        B, T = tokens.shape
         pos0 = cache.len if cache is not None else 0
         if pos0 + T > self.max_len:
             raise ValueError(f"sequence of {pos0 + T} tokens exceeds the decoder's {self.max_len} positions")
@@ -156,7 +179,13 @@ class Decoder(nn.Module):
         x = self.tok(tokens) + self.pos(pos)[None]
         if self.cfg.fsm_embeddings:
             x = x + self.phase(state[..., 0]) + self.vert(state[..., 1]) + self.layer_idx(state[..., 2])
-        x = self.drop(x)
+        index = None
+        if pad is not None and cache is None:
+            real = (tokens != pad).reshape(-1)
+            if not bool(real.all()):
+                index = torch.nonzero(real)[:, 0]
+        layout = Layout(B, T, index)
+        x = layout.pack(self.drop(x))
         for i, block in enumerate(self.blocks):
-            x = block(x, memory, mem_mask, None if cache is None else cache.layers[i])
-        return self.head(self.ln(x))
+            x = block(x, layout, memory, mem_mask, None if cache is None else cache.layers[i])
+        return layout.unpack(self.head(self.ln(x)))

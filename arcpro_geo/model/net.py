@@ -101,7 +101,7 @@ class ArcProModel(nn.Module):
         """batch: coords (N, 4), feats (N, F), batch_size, tokens (B, T), state (B, T, 3).
         Returns logits (B, T, V) and the smoothed loss (None without targets)."""
         memory, mem_mask = self.encode(batch)
-        logits = self.decoder(batch["tokens"], batch["state"], memory, mem_mask)
+        logits = self.decoder(batch["tokens"], batch["state"], memory, mem_mask, pad=self.grammar.pad)
         if targets is None:
             return logits, None
         loss, _ = smoothed_cross_entropy(logits, targets, self.grammar)
