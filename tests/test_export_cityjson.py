@@ -6,7 +6,10 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
+
+import copy
 
 import numpy as np
 import pytest
@@ -14,6 +17,7 @@ import pytest
 from arcpro_geo.export.cityjson import build_cityjson, write_cityjson, write_cityjsonseq
 from arcpro_geo.export.read_cityjson import read_cityjson, subset_cityjson
 from arcpro_geo.export.records import CityMeta
+from arcpro_geo.export.validate_cityjson import ValidationReport, validate_cityjson, validate_file
 from test_export_fixtures import fixture_records
 
 META = CityMeta(crs="EPSG:7415", title="fixture city", model_id="test-model")
@@ -57,41 +61,10 @@ needs_cjval = pytest.mark.skipif(
 )
 
 
-# --- checks of our own: what cjval does not check (closed, outward shells) and what it warns on --
-def _check_shell(shell, verts) -> float:
-    """Every directed edge of a closed, consistently oriented shell appears once and its reverse
-    once; returns the enclosed volume (positive when the faces point outwards)."""
-    edges: dict[tuple[int, int], int] = {}
-    vol = 0.0
-    for face in shell:
-        area = np.zeros(3)
-        for ring in face:
-            for a, b in zip(ring, ring[1:] + ring[:1]):
-                edges[(a, b)] = edges.get((a, b), 0) + 1
-                area += np.cross(verts[a], verts[b]) / 2.0
-        vol += verts[face[0][0]] @ area / 3.0
-    for (a, b), n in edges.items():
-        assert n == 1, f"edge {a}-{b} used {n} times in one direction"
-        assert edges.get((b, a)) == 1, f"edge {a}-{b} has no opposite half-edge"
-    return vol
-
-
 def check_document(doc: dict) -> None:
-    verts = np.asarray(doc["vertices"], dtype=np.float64).reshape(-1, 3) * doc["transform"]["scale"]
-    assert all(isinstance(c, int) for v in doc["vertices"] for c in v)
-    assert len({tuple(v) for v in doc["vertices"]}) == len(doc["vertices"]), "duplicate vertices"
-    used: set[int] = set()
-    for oid, obj in doc["CityObjects"].items():
-        for g in obj["geometry"]:
-            solids = [g["boundaries"]] if g["type"] == "Solid" else g["boundaries"]
-            values = [g["semantics"]["values"]] if g["type"] == "Solid" else g["semantics"]["values"]
-            for solid, sv in zip(solids, values, strict=True):
-                for shell, shv in zip(solid, sv, strict=True):
-                    assert len(shell) == len(shv), f"{oid}: semantics values do not match the shell"
-                    assert all(0 <= i < len(g["semantics"]["surfaces"]) for i in shv)
-                    assert _check_shell(shell, verts) > 0, f"{oid}: shell faces point inwards"
-                    used.update(i for face in shell for ring in face for i in ring)
-    assert used == set(range(len(doc["vertices"]))), "unused vertices"
+    """Our validator (export/validate_cityjson.py) finds no error."""
+    report = validate_cityjson(doc)
+    assert report.valid and report.errors == (), report.errors
 
 
 def test_document_structure_and_metadata():
@@ -159,9 +132,9 @@ def test_seq_features_are_self_contained(tmp_path):
     assert header["CityObjects"] == {} and header["vertices"] == []
     for ln in lines[1:]:
         feat = json.loads(ln)
-        doc = dict(header, CityObjects=feat["CityObjects"], vertices=feat["vertices"])
-        check_document(doc)
+        assert validate_cityjson(feat, is_feature_of=header).valid
         assert feat["id"] in feat["CityObjects"]
+    assert validate_file(path) == ValidationReport(True, ())
 
 
 def test_subset_keeps_only_used_vertices():
@@ -188,3 +161,75 @@ def test_cjval_reports_valid(tmp_path, name):
     writer(fixture_records(), META, path)
     valid, out = run_cjval(path, tmp_path)
     assert valid, out
+
+
+def _first_solid(doc):
+    for obj in doc["CityObjects"].values():
+        if obj["geometry"] and obj["geometry"][0]["type"] == "Solid":
+            return obj["geometry"][0]
+    raise AssertionError("no Solid")
+
+
+@pytest.mark.parametrize("breakage,message", [
+    ("flip", "flipped ring"),
+    ("drop_surface", "open shell"),
+    ("bad_index", "out of range"),
+    ("missing_vertex", "out of range"),
+    ("semantics", "semantics values do not match"),
+    ("duplicate", "duplicate vertices"),
+    ("crs", "not an OGC CRS URL"),
+    ("inside_out", "faces point inwards"),
+])
+def test_validator_rejects_broken_files(breakage, message):
+    doc = copy.deepcopy(build_cityjson(fixture_records(), META))
+    g = _first_solid(doc)
+    shell = g["boundaries"][0]
+    if breakage == "flip":
+        shell[0][0].reverse()
+    elif breakage == "drop_surface":
+        shell.pop()
+        g["semantics"]["values"][0].pop()
+    elif breakage == "bad_index":
+        shell[0][0][0] = 10**6
+    elif breakage == "missing_vertex":
+        doc["vertices"].pop()
+    elif breakage == "semantics":
+        g["semantics"]["values"][0].pop()
+    elif breakage == "duplicate":
+        doc["vertices"].append(list(doc["vertices"][0]))
+    elif breakage == "crs":
+        doc["metadata"]["referenceSystem"] = "EPSG:7415"
+    elif breakage == "inside_out":
+        for face in shell:
+            for ring in face:
+                ring.reverse()
+    report = validate_cityjson(doc)
+    assert not report.valid
+    assert any(message in e for e in report.errors), report.errors
+
+
+_CJIO_PROBE = """
+import json, sys
+from cjio.cityjson import CityJSON
+with open(sys.argv[1]) as f:
+    cm = CityJSON(file=f)
+print(json.dumps({"version": cm.get_version(), "epsg": cm.get_epsg(), "transform": cm.is_transform(),
+                  "duplicates": cm.remove_duplicate_vertices(), "orphans": cm.remove_orphan_vertices(),
+                  "info": cm.get_info(long=True), "bbox": cm.get_bbox(), "computed": cm.calculate_bbox()}))
+"""
+
+
+def test_cjio_reads_our_file(tmp_path):
+    """cjio, in a separate process: importing cjio patches the json module process-wide (floats
+    written with 6 decimals), which must never leak into our writers."""
+    records = fixture_records()
+    path = write_cityjson(records, META, tmp_path / "c.city.json")
+    proc = subprocess.run([sys.executable, "-c", _CJIO_PROBE, str(path)], capture_output=True, text=True,
+                          timeout=120, check=True)
+    rep = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert rep["version"] == "2.0" and rep["epsg"] == 7415 and rep["transform"]
+    assert rep["duplicates"] == 0 and rep["orphans"] == 0
+    info = "\n".join(rep["info"])
+    assert "Building (9)" in info and "LoD = ['2.2']" in info
+    assert "semantics surfaces = ['GroundSurface', 'RoofSurface', 'WallSurface']" in info
+    np.testing.assert_allclose(rep["computed"], rep["bbox"])
