@@ -18,6 +18,8 @@ from arcpro_geo.dsl import Program
 from .clean import remove_degenerate
 from .errors import CompileError
 
+MANIFOLD_TOL = 0.0  # exact booleans: sliver handling is ours (clean.py, merge.py)
+
 
 @dataclass(frozen=True)
 class RawMesh:
@@ -57,6 +59,25 @@ def _local_base(program: Program) -> dict[str, float]:
     return base
 
 
+def _prism(m3d, ring: np.ndarray, z0: float, z1: float):
+    """A closed prism over the counter-clockwise ``ring`` from ``z0`` to ``z1`` as a Manifold.
+
+    Built directly as a float64 mesh rather than through ``CrossSection.extrude``: the 2D kernel
+    (Clipper2) rounds coordinates to a 1e-8 grid, which turns a child vertex lying on its parent's
+    edge into a micro-sliver; exact inputs let the boolean see shared walls as coincident.
+    """
+    import mapbox_earcut
+
+    n = len(ring)
+    verts = np.concatenate([np.column_stack([ring, np.full(n, z0)]), np.column_stack([ring, np.full(n, z1)])])
+    cap = np.asarray(mapbox_earcut.triangulate_float64(ring, np.array([n], dtype=np.uint32)), dtype=np.int64).reshape(-1, 3)
+    k = np.arange(n)
+    k1 = (k + 1) % n
+    walls = np.concatenate([np.stack([k, k1, k1 + n], axis=1), np.stack([k, k1 + n, k + n], axis=1)])
+    tris = np.concatenate([cap[:, ::-1], cap + n, walls]).astype(np.uint64)
+    return m3d.Manifold(m3d.Mesh64(vert_properties=np.ascontiguousarray(verts), tri_verts=np.ascontiguousarray(tris), tolerance=MANIFOLD_TOL))
+
+
 def union_prisms(program: Program) -> RawMesh:
     """Extrude every layer, union them with manifold3d and label triangles by source prism."""
     import manifold3d as m3d
@@ -66,9 +87,10 @@ def union_prisms(program: Program) -> RawMesh:
     solids, id_to_layer = [], {}
     for i, layer in enumerate(program.layers):
         local = np.asarray(layer.contour, dtype=np.float64) - origin[:2]
-        section = m3d.CrossSection([local], m3d.FillRule.Positive)
-        solid = m3d.Manifold.extrude(section, float(layer.h))
-        solid = solid.translate((0.0, 0.0, base[layer.name])).as_original()
+        solid = _prism(m3d, local, base[layer.name], base[layer.name] + float(layer.h))
+        if solid.status() != m3d.Error.NoError or solid.is_empty():
+            raise CompileError("boolean_failed", f"the prism of {layer.name} is not a valid solid ({solid.status()})")
+        solid = solid.as_original()
         id_to_layer[solid.original_id()] = i
         solids.append(solid)
     union = solids[0] if len(solids) == 1 else m3d.Manifold.batch_boolean(solids, m3d.OpType.Add)

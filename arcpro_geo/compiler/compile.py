@@ -1,6 +1,7 @@
 """``compile_program``: an architectural program -> one watertight LOD2 building model."""
 from __future__ import annotations
 
+import logging
 import math
 
 from arcpro_geo.dsl import DEFAULT_TOLERANCE, Program, ProgramError, Tolerance, check_program
@@ -10,6 +11,11 @@ from .errors import CompileError
 from .merge import merge_coplanar
 from .postcheck import check_solid
 from .types import BuildingModel
+
+log = logging.getLogger(__name__)
+
+#: Failures of the minimal re-triangulation that the union's own triangles do not have.
+_MERGE_FAILURES = ("degenerate_surface", "triangulation_failed", "not_watertight")
 
 
 def program_tolerance(program: Program) -> Tolerance:
@@ -21,23 +27,49 @@ def program_tolerance(program: Program) -> Tolerance:
     return Tolerance.for_scale(extent) if math.isfinite(extent) and extent > 0 else DEFAULT_TOLERANCE
 
 
+def weld_program(program: Program, tol: Tolerance) -> Program:
+    """The program with every child vertex within ``tol.length`` of its parent's boundary moved
+    onto it (and near-coincident sibling vertices merged).
+
+    The checks let a child stick out of its parent by ``tol.length`` and treat closer vertices as
+    the same; quantised or rounded programs do both all the time. Built as they are, such programs
+    give walls and overhangs a few micrometres thick, which no face merging can make clean;
+    welded, the features coincide and merge. Nothing moves by more than ``tol.length``, and a
+    program without near-misses is returned unchanged.
+    """
+    from arcpro_geo.refine.snap import snap_program
+
+    return snap_program(program, tol.length, tol)
+
+
 def compile_program(program: Program, id: str = "") -> BuildingModel:
     """Compile ``program`` into the union of its layer prisms as one closed, manifold mesh.
 
     The program is validated first; the union is built with manifold3d in a local frame, mapped back
     to exact float64 world coordinates, merged into the minimal set of planar polygonal surfaces
     (with holes) labelled ground/wall/roof and by layer, and re-triangulated. The post-conditions
-    (watertight, exact volume, footprint coverage) are checked before returning.
+    (watertight, exact volume, footprint coverage) are checked before returning. Vertices within
+    the check tolerance of their parent's boundary are welded onto it first (:func:`weld_program`);
+    the model carries the welded program, which is the one its mesh is exactly the union of.
 
     Raises :class:`CompileError` (a ValueError) with ``reason`` saying what failed.
     """
+    tol = program_tolerance(program)
     try:
-        check_program(program, program_tolerance(program))
+        check_program(program, tol)
     except ProgramError as e:
         raise CompileError("invalid_program", str(e)) from e
+    program = weld_program(program, tol)
     raw = union_prisms(program)
-    merged = merge_coplanar(raw)
-    check_solid(program, merged.vertices, merged.faces, merged.face_kind, raw.scale_m)
+    try:
+        merged = merge_coplanar(raw)
+        check_solid(program, merged.vertices, merged.faces, merged.face_kind, raw.scale_m)
+    except CompileError as e:
+        if e.reason not in _MERGE_FAILURES:
+            raise
+        log.debug("minimal face merge failed (%s); keeping the union's triangles", e)
+        merged = merge_coplanar(raw, minimal=False)
+        check_solid(program, merged.vertices, merged.faces, merged.face_kind, raw.scale_m)
     return BuildingModel(
         id=str(id),
         program=program,

@@ -163,6 +163,21 @@ def _boundary_loops(tris: np.ndarray, p2_of) -> list[list[int]]:
     return loops
 
 
+def _corner_vertices(pairs: np.ndarray, normals: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Vertices to keep: those touching >= 3 surfaces, and those touching exactly 2 surfaces that
+    are (anti)parallel, where no well-defined intersection line exists to drop them onto (a thin
+    fin or slot between near-coincident walls)."""
+    touch = np.bincount(pairs[:, 0], minlength=n_vertices)
+    keep = touch >= 3
+    two = np.flatnonzero(touch == 2)
+    if len(two):
+        first = np.searchsorted(pairs[:, 0], two)
+        a, b = pairs[first, 1], pairs[first + 1, 1]
+        parallel = np.abs(np.einsum("ij,ij->i", normals[a], normals[b])) >= 1.0 - 1e-6
+        keep[two[parallel]] = True
+    return keep
+
+
 def _kind(normal: np.ndarray) -> int:
     if normal[2] > 0.5:
         return ROOF
@@ -171,13 +186,18 @@ def _kind(normal: np.ndarray) -> int:
     return WALL
 
 
-def merge_coplanar(raw: RawMesh) -> MergedMesh:
-    """Merge the raw union into minimal polygonal surfaces and re-triangulate them."""
+def merge_coplanar(raw: RawMesh, minimal: bool = True) -> MergedMesh:
+    """Merge the raw union into polygonal surfaces.
+
+    ``minimal``: drop vertices where fewer than three surfaces meet and re-triangulate each surface
+    with earcut (the fewest faces). Otherwise every union vertex is kept and each surface keeps the
+    union's own triangles: more faces, but closed whatever the geometry (the fallback for rare
+    near-degenerate inputs, e.g. walls that touch up to float rounding).
+    """
     v, f = raw.vertices, raw.faces
     cluster, normals = cluster_planes(raw)
     pairs = np.unique(np.stack([f.ravel(), np.repeat(cluster, 3)], axis=1), axis=0)
-    touch = np.bincount(pairs[:, 0], minlength=len(v))
-    keep = touch >= 3
+    keep = _corner_vertices(pairs, normals, len(v)) if minimal else np.bincount(f.ravel(), minlength=len(v)) > 0
     areas = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
 
     found = []  # (layer, kind, cluster, exterior, holes, triangles)
@@ -197,8 +217,7 @@ def merge_coplanar(raw: RawMesh) -> MergedMesh:
         exterior = rings[outer]
         holes = [r for k, r in enumerate(rings) if k != outer]
         order = [exterior] + holes
-        flat = np.concatenate(order)
-        tris = _triangulate(v[:, [i, j]], order, 1e-9 * raw.scale_m)
+        tris = _triangulate(v[:, [i, j]], order, 1e-9 * raw.scale_m) if minimal else f[members]
         layer_area = np.bincount(raw.tri_layer[members], weights=areas[members])
         found.append((int(np.argmax(layer_area)), _kind(normal), c, exterior, holes, tris))
     found.sort(key=lambda s: (s[0], s[1], s[2]))
@@ -266,12 +285,13 @@ def _triangulate(p2: np.ndarray, rings: list[list[int]], tol: float) -> np.ndarr
     tris = [tuple(t) for t in flat[idx].tolist()]
     if not inserts:
         return np.asarray(tris, dtype=np.int64)
-    out = []
-    for a, b, c in tris:
+    out, work = [], tris[::-1]
+    while work:  # a triangle may hold several such edges: split one, re-examine the pieces
+        a, b, c = work.pop()
         for x, y, z in ((a, b, c), (b, c, a), (c, a, b)):
             if (x, y) in inserts:
                 chain = [x, *inserts.pop((x, y)), y]
-                out.extend((chain[k], chain[k + 1], z) for k in range(len(chain) - 1))
+                work.extend((chain[k], chain[k + 1], z) for k in range(len(chain) - 1))
                 break
         else:
             out.append((a, b, c))
