@@ -280,7 +280,8 @@ def _triangulate(p2: np.ndarray, rings: list[list[int]], tol: float) -> np.ndarr
     if len(idx) != expected:
         raise CompileError("triangulation_failed", f"earcut gave {len(idx)} triangles for a face that needs {expected}")
     tri2 = pts2[idx]
-    signed = np.cross(tri2[:, 1] - tri2[:, 0], tri2[:, 2] - tri2[:, 0])
+    e1, e2 = tri2[:, 1] - tri2[:, 0], tri2[:, 2] - tri2[:, 0]
+    signed = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
     idx[signed < 0] = idx[signed < 0][:, ::-1]
     tris = [tuple(t) for t in flat[idx].tolist()]
     if not inserts:
