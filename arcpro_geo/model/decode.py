@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from arcpro_geo.dsl import DEFAULT_TOLERANCE, Grammar, GrammarFSM, Program, Tolerance, decode, repair_program
-from arcpro_geo.dsl.fsm import PH_DONE, PH_ERROR
+from arcpro_geo.dsl.fsm import PH_DONE, PH_ERROR, PH_Z
 
 from .decoder import KVCache
 from .net import ArcProModel, state_features
@@ -63,7 +63,7 @@ def _filter_logits(logits: torch.Tensor, s: Strategy) -> torch.Tensor:
 class _Rows:
     """Decoding state of the rows still running: FSM state, prefixes, memory, cache."""
 
-    def __init__(self, model: ArcProModel, memory, mem_mask, use_cache: bool):
+    def __init__(self, model: ArcProModel, memory, mem_mask, use_cache: bool, ground_tokens: np.ndarray | None = None):
         g = model.grammar
         self.model, self.g, self.fsm = model, g, GrammarFSM(g)
         R = memory.shape[0]
@@ -73,6 +73,7 @@ class _Rows:
         self.states = torch.from_numpy(state_features(self.s, g))[:, None].to(memory.device)
         self.memory, self.mem_mask = memory, mem_mask
         self.cache = KVCache(model.cfg.n_layers) if use_cache else None
+        self.ground = np.full(R, -1, dtype=np.int64) if ground_tokens is None else np.asarray(ground_tokens, dtype=np.int64)
 
     def logits(self) -> torch.Tensor:
         """Masked next-token logits (R, V), float32; rows with nothing allowed may only PAD."""
@@ -82,6 +83,10 @@ class _Rows:
         else:
             x = self.model.decode_step(self.prefix, self.states, self.memory, self.mem_mask, None)
         m = self.fsm.mask(self.s)
+        forced = (self.s.phase == PH_Z) & (self.ground >= 0)     # a ground-height prior fixes z
+        if forced.any():
+            m[forced] = False
+            m[forced, self.ground[forced]] = True
         m[~m.any(1), self.g.pad] = True
         return x[:, -1].float().masked_fill(~torch.from_numpy(m).to(x.device), -torch.inf)
 
@@ -96,7 +101,7 @@ class _Rows:
         """Keep / reorder rows by position ``keep``."""
         idx = torch.from_numpy(keep).to(self.prefix.device)
         self.s = self.s.select(keep)
-        self.ids = self.ids[keep]
+        self.ids, self.ground = self.ids[keep], self.ground[keep]
         self.prefix, self.states = self.prefix[idx], self.states[idx]
         self.memory, self.mem_mask = self.memory[idx], self.mem_mask[idx]
         if self.cache is not None:
@@ -108,15 +113,18 @@ class _Rows:
 
 
 @torch.no_grad()
-def generate(model: ArcProModel, memory: torch.Tensor, mem_mask: torch.Tensor, strategy: Strategy = Strategy()) -> list[list[list[int]]]:
+def generate(model: ArcProModel, memory: torch.Tensor, mem_mask: torch.Tensor, strategy: Strategy = Strategy(),
+             ground_tokens: np.ndarray | None = None) -> list[list[list[int]]]:
     """Token sequences (BOS ... EOS) per building: ``out[b]`` holds ``strategy.candidates``
-    sequences, best first for beam search."""
+    sequences, best first for beam search. ``ground_tokens`` (B,) forces the SetGround value
+    token of building b where it is >= 0 (a known ground height)."""
     if strategy.kind == "beam":
-        return _beam(model, memory, mem_mask, strategy)
+        return _beam(model, memory, mem_mask, strategy, ground_tokens)
     B, K = memory.shape[0], strategy.candidates
     if K > 1:
         memory, mem_mask = memory.repeat_interleave(K, 0), mem_mask.repeat_interleave(K, 0)
-    rows = _Rows(model, memory, mem_mask, strategy.use_cache)
+    gt = None if ground_tokens is None else np.repeat(np.asarray(ground_tokens), K)
+    rows = _Rows(model, memory, mem_mask, strategy.use_cache, gt)
     gen = torch.Generator(device="cpu").manual_seed(strategy.seed)
     out: list[list[int] | None] = [None] * (B * K)
     for _ in range(model.grammar.max_sequence_length):
@@ -137,9 +145,10 @@ def generate(model: ArcProModel, memory: torch.Tensor, mem_mask: torch.Tensor, s
     return [[out[b * K + k] for k in range(K)] for b in range(B)]
 
 
-def _beam(model: ArcProModel, memory, mem_mask, s: Strategy) -> list[list[list[int]]]:
+def _beam(model: ArcProModel, memory, mem_mask, s: Strategy, ground_tokens) -> list[list[list[int]]]:
     B, W, g = memory.shape[0], s.beam_size, model.grammar
-    rows = _Rows(model, memory.repeat_interleave(W, 0), mem_mask.repeat_interleave(W, 0), s.use_cache)
+    gt = None if ground_tokens is None else np.repeat(np.asarray(ground_tokens), W)
+    rows = _Rows(model, memory.repeat_interleave(W, 0), mem_mask.repeat_interleave(W, 0), s.use_cache, gt)
     scores = torch.full((B, W), -torch.inf)
     scores[:, 0] = 0.0                      # all beams start equal: expand only the first
     building = np.arange(B)                 # building of each group of W rows still running

@@ -1,0 +1,158 @@
+"""Points in, programs out: ``Predictor.load(path=None).predict(list_of_point_arrays)``.
+
+Per building: subsample (deterministically) to the model's ``max_points``, normalise into the unit
+cube (optionally the canonical frame), voxelise; buildings are batched by point count and decoded
+under the grammar mask with the KV cache. Every candidate is decoded, repaired and snapped
+(:func:`arcpro_geo.refine.snap_program`) in the unit frame, then de-normalised to world
+coordinates. With several candidates (beam or samples), best-of-K keeps the one whose surface fits
+the input points best (two-sided distance, :func:`arcpro_geo.model.surface.fit_error`); an optional
+continuous refinement then adjusts heights and vertices against the points.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from arcpro_geo.dsl import DEFAULT_TOLERANCE, GRAMMAR, Layer, Normalization, Program, ProgramError, check_program, repair_program
+
+from .checkpoint import CheckpointError, load_model
+from .data import prepare_points, subsample
+from .decode import Strategy, generate, tokens_to_program
+from .encoder import collate_voxels
+from .surface import fit_error
+
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default.safetensors"
+MIN_POINTS = 10
+SNAP_BINS = 1.5   # snapping threshold, in numeric bins of the unit frame
+
+
+@dataclass(frozen=True)
+class Prediction:
+    program: Program                 # world coordinates, passes check_program
+    program_unit: Program            # the chosen candidate in the unit frame (before refinement)
+    normalization: Normalization
+    fit: float                       # two-sided point/surface distance (world units; nan if not scored)
+    candidates: int
+    refined: bool
+
+
+def _snap(p: Program, threshold: float) -> Program:
+    try:
+        from arcpro_geo.refine import snap_program
+    except ImportError:
+        return p
+    try:
+        q = snap_program(p, threshold)
+        check_program(q)
+        return q
+    except ProgramError:
+        return p
+
+
+def _with_ground(p: Program, ground_z: float) -> Program:
+    """Set the ground exactly to a known height; roots keep their decoded roof height."""
+    layers = []
+    for l in p.layers:
+        if l.parent is None:
+            top = p.ground_z + l.h
+            h = top - ground_z if top - ground_z > 1e-3 * max(l.h, 1e-9) else l.h
+            layers.append(Layer(l.name, l.parent, float(h), l.contour))
+        else:
+            layers.append(l)
+    return Program(float(ground_z), tuple(layers))
+
+
+class Predictor:
+    def __init__(self, model, meta: dict, device: str | torch.device = "cpu", min_points: int = MIN_POINTS):
+        self.model, self.meta, self.device, self.min_points = model, meta, torch.device(device), min_points
+        self.cfg, self.grammar = model.cfg, model.grammar
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, device: str = "cpu", min_points: int = MIN_POINTS) -> "Predictor":
+        """The checkpoint at ``path``, or the shipped default model when ``path`` is None."""
+        p = Path(path) if path is not None else DEFAULT_WEIGHTS
+        if path is None and not p.is_file():
+            raise CheckpointError(f"the shipped default model is missing ({p}); pass a checkpoint path "
+                                  "(e.g. --model runs/small/best.safetensors)")
+        model, meta = load_model(p, device)
+        return cls(model, meta, device, min_points)
+
+    def check_cloud(self, points) -> str | None:
+        """Why a cloud cannot be predicted, or None."""
+        a = np.asarray(points)
+        if a.ndim != 2 or a.shape[1] != 3:
+            return f"expected an (N, 3) point array, got shape {a.shape}"
+        if len(a) < self.min_points:
+            return f"{len(a)} points, fewer than the minimum of {self.min_points}"
+        if not np.isfinite(a).all():
+            return "point cloud contains NaN or infinite coordinates"
+        return None
+
+    def predict(self, clouds: list[np.ndarray], ground_z=None, strategy: Strategy = Strategy(), **kw) -> list[Program]:
+        """World-coordinate programs, one per cloud (see :meth:`predict_detailed`)."""
+        return [p.program for p in self.predict_detailed(clouds, ground_z, strategy, **kw)]
+
+    @torch.no_grad()
+    def predict_detailed(self, clouds: list[np.ndarray], ground_z=None, strategy: Strategy = Strategy(),
+                         refine: bool = False, batch_size: int = 32) -> list[Prediction]:
+        """``ground_z``: None or a per-building list of known ground heights (None entries free).
+        Raises ValueError naming every unusable cloud (check them first with :meth:`check_cloud`)."""
+        bad = [(i, r) for i, c in enumerate(clouds) if (r := self.check_cloud(c)) is not None]
+        if bad:
+            raise ValueError("unusable point clouds: " + "; ".join(f"#{i}: {r}" for i, r in bad))
+        grounds = list(ground_z) if ground_z is not None else [None] * len(clouds)
+        if len(grounds) != len(clouds):
+            raise ValueError(f"{len(grounds)} ground heights for {len(clouds)} clouds")
+        order = np.argsort([len(c) for c in clouds], kind="stable")
+        out: list[Prediction | None] = [None] * len(clouds)
+        for s in range(0, len(order), batch_size):
+            idx = order[s:s + batch_size]
+            for i, pred in zip(idx, self._batch([clouds[i] for i in idx], [grounds[i] for i in idx], strategy, refine)):
+                out[i] = pred
+        return out
+
+    def _batch(self, clouds, grounds, strategy: Strategy, refine: bool) -> list[Prediction]:
+        g = self.grammar
+        prepared = [prepare_points(c, self.cfg) for c in clouds]
+        coords, feats = collate_voxels([(c, f) for _, c, f in prepared])
+        batch = {"coords": coords.to(self.device), "feats": feats.to(self.device), "batch_size": len(clouds)}
+        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.device.type == "cuda"):
+            memory, mask = self.model.encode(batch)
+        gt = np.array([-1 if z is None else g.num0 + g.quantize("z", (z - n.center[2]) / n.scale)
+                       for z, (n, _, _) in zip(grounds, prepared)])
+        cands = generate(self.model, memory.float(), mask, strategy, gt if (gt >= 0).any() else None)
+        return [self._choose(c, toks, n, z, refine) for c, toks, (n, _, _), z in zip(clouds, cands, prepared, grounds)]
+
+    def _choose(self, cloud, token_lists, norm: Normalization, ground, refine: bool) -> Prediction:
+        thr = SNAP_BINS * self.grammar.bin_width("x")
+        pts = subsample(np.asarray(cloud, dtype=np.float64), self.cfg.max_points)
+        units = [_snap(tokens_to_program(t, self.grammar), thr) for t in token_lists]
+        worlds = [self._to_world(u, norm, ground) for u in units]
+        fits = [float("nan")]
+        best = 0
+        if len(worlds) > 1 or refine:
+            tree = cKDTree(pts)
+            fits = [fit_error(w, pts, tree=tree) for w in worlds]
+            best = int(np.argmin(fits))
+        program, refined = worlds[best], False
+        if refine:
+            from .refine_fit import refine_program
+
+            r = refine_program(units[best], norm.points_to_unit(pts))
+            if r is not None:
+                cand = self._to_world(r, norm, ground)
+                f = fit_error(cand, pts, tree=tree)
+                if f < fits[best]:
+                    program, refined, fits[best] = cand, True, f
+        return Prediction(program, units[best], norm, fits[best], len(worlds), refined)
+
+    @staticmethod
+    def _to_world(unit: Program, norm: Normalization, ground) -> Program:
+        w = norm.program_from_unit(unit)
+        if ground is not None:
+            w = _with_ground(w, float(ground))
+        return repair_program(w, DEFAULT_TOLERANCE)

@@ -1,0 +1,128 @@
+"""``arcpro predict``: one building per point-cloud file -> its program (text or JSON)."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+SUFFIXES = (".ply", ".las", ".laz", ".xyz", ".txt", ".npy")
+
+
+def register(subparsers, summary: str) -> None:
+    p = subparsers.add_parser(
+        "predict", help=summary, description=(
+            "Predict an architectural program for each input point cloud (one building per file; "
+            ".ply .las .laz .xyz .npy). All inputs are decoded together in batches. Without -o or "
+            "--out-dir the programs are printed in canonical text form. A file that cannot be read or "
+            "has too few points is reported and skipped; the others still run (exit code 1 then)."),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("points", nargs="+", type=Path, metavar="POINTS", help="point cloud files, one building each")
+    p.add_argument("--model", type=Path, default=None, help="checkpoint (.safetensors); default: the shipped model")
+    out = p.add_mutually_exclusive_group()
+    out.add_argument("-o", "--output", type=Path, help="program file for a single input (.txt or .json)")
+    out.add_argument("--out-dir", type=Path, help="write <input stem>.json per input into this folder")
+    p.add_argument("--strategy", choices=["greedy", "beam", "sample"], default="greedy", help="decoding (default: greedy)")
+    p.add_argument("--candidates", type=int, default=1, metavar="K",
+                   help="best-of-K: decode K candidates (beam or samples) and keep the one that fits the points best")
+    p.add_argument("--beam-size", type=int, default=None, help="beam width (default: max(4, K))")
+    p.add_argument("--temperature", type=float, default=1.0, help="sampling temperature")
+    p.add_argument("--top-k", type=int, default=0, help="sample among the k most likely tokens (0: all)")
+    p.add_argument("--top-p", type=float, default=1.0, help="nucleus sampling mass (1: off)")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed")
+    p.add_argument("--refine", action="store_true", help="fit heights and vertices to the points after decoding")
+    p.add_argument("--min-points", type=int, default=10, help="clouds with fewer points are rejected (default 10)")
+    p.add_argument("--batch-size", type=int, default=32, help="buildings decoded together")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
+    p.set_defaults(func=run)
+
+
+def read_points(path: Path):
+    """(N, 3) float64 points of a file, by extension."""
+    import numpy as np
+
+    suffix = path.suffix.lower()
+    if suffix not in SUFFIXES:
+        raise ValueError(f"unsupported point file type {suffix!r} (expected one of {', '.join(SUFFIXES)})")
+    if not path.is_file():
+        raise FileNotFoundError(f"no such file: {path}")
+    if suffix == ".npy":
+        a = np.load(path, allow_pickle=False)
+    elif suffix in (".xyz", ".txt"):
+        a = np.loadtxt(path, ndmin=2, comments=("#", "//"))[:, :3]
+    elif suffix in (".las", ".laz"):
+        import laspy
+
+        las = laspy.read(path)
+        a = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
+    else:
+        import open3d as o3d
+
+        a = np.asarray(o3d.io.read_point_cloud(str(path)).points)
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] < 3:
+        raise ValueError(f"expected N x 3 coordinates, got an array of shape {a.shape}")
+    return a[:, :3]
+
+
+def run(args) -> int:
+    from arcpro_geo.processing.cli import EXIT_FATAL, EXIT_OK, EXIT_PARTIAL, UsageError
+
+    if args.output is not None and len(args.points) != 1:
+        raise UsageError("-o/--output takes a single input; use --out-dir for several")
+    if args.output is not None and args.output.suffix.lower() not in (".txt", ".json"):
+        raise UsageError(f"-o {args.output}: the program file must end in .txt or .json")
+    if args.candidates < 1:
+        raise UsageError("--candidates must be >= 1")
+    kind = args.strategy
+    if kind == "greedy" and args.candidates > 1:
+        kind = "beam"
+    try:
+        import torch
+
+        from arcpro_geo.dsl import format_program, save_program
+        from arcpro_geo.model.checkpoint import CheckpointError
+        from arcpro_geo.model.decode import Strategy
+        from arcpro_geo.model.predictor import Predictor
+    except ImportError as e:
+        raise UsageError(f"prediction needs the 'model' extra (torch, safetensors): {e}") from e
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    try:
+        strategy = Strategy(kind, temperature=args.temperature, top_k=args.top_k, top_p=args.top_p,
+                            beam_size=args.beam_size or max(4, args.candidates), candidates=args.candidates, seed=args.seed)
+    except ValueError as e:
+        raise UsageError(str(e)) from e
+    try:
+        predictor = Predictor.load(args.model, device=args.device, min_points=args.min_points)
+    except CheckpointError as e:
+        raise UsageError(str(e)) from e
+
+    clouds, names, failed = [], [], 0
+    for path in args.points:
+        try:
+            pts = read_points(path)
+            reason = predictor.check_cloud(pts)
+            if reason:
+                raise ValueError(reason)
+        except Exception as e:  # any unreadable file is reported and skipped, never fatal to the rest
+            print(f"{path}: error: {e}", file=sys.stderr)
+            failed += 1
+            continue
+        clouds.append(pts)
+        names.append(path)
+    if not clouds:
+        return EXIT_FATAL
+    programs = predictor.predict(clouds, strategy=strategy, refine=args.refine, batch_size=args.batch_size)
+    if args.out_dir is not None:
+        args.out_dir.mkdir(parents=True, exist_ok=True)
+    for path, program in zip(names, programs):
+        if args.output is not None:
+            save_program(program, args.output)
+        elif args.out_dir is not None:
+            save_program(program, args.out_dir / f"{path.stem}.json")
+        else:
+            print(f"# {path}")
+            print(format_program(program))
+    return EXIT_PARTIAL if failed else EXIT_OK

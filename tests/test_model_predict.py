@@ -1,0 +1,89 @@
+"""Predictor and `arcpro predict`: world-frame valid programs, best-of-K, per-file errors."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from arcpro_geo.dsl import check_program, load_program
+from arcpro_geo.model.checkpoint import CheckpointError, build_metadata, save_checkpoint
+from arcpro_geo.model.config import model_config
+from arcpro_geo.model.decode import Strategy
+from arcpro_geo.model.net import ArcProModel
+from arcpro_geo.model.predictor import Predictor
+from arcpro_geo.processing.cli import main
+from model_synth import make_sample
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    torch.manual_seed(0)
+    model = ArcProModel(model_config("tiny")).eval()
+    path = tmp_path_factory.mktemp("m") / "tiny.safetensors"
+    save_checkpoint(path, model, build_metadata(model, step=0))
+    return path
+
+
+def clouds(n):
+    return [make_sample(100 + i).points for i in range(n)]
+
+
+def test_predictions_are_valid_world_programs_near_the_points(ckpt):
+    pred = Predictor.load(ckpt)
+    pts = clouds(3)
+    out = pred.predict_detailed(pts, strategy=Strategy("beam", beam_size=3, candidates=3))
+    for p, c in zip(out, pts):
+        check_program(p.program)
+        xy = np.array([v for l in p.program.layers for v in l.contour])
+        lo, hi = c[:, :2].min(0), c[:, :2].max(0)
+        span = (hi - lo).max()
+        assert (xy >= lo - span).all() and (xy <= hi + span).all()    # de-normalised into the cloud's frame
+        assert p.candidates == 3 and np.isfinite(p.fit)
+
+
+def test_batching_and_order_do_not_change_results(ckpt):
+    pred = Predictor.load(ckpt)
+    pts = clouds(4)
+    together = pred.predict(pts, batch_size=4)
+    alone = [pred.predict([c], batch_size=1)[0] for c in pts]
+    assert together == alone
+
+
+def test_ground_prior_sets_the_ground(ckpt):
+    pred = Predictor.load(ckpt)
+    pts = clouds(2)
+    out = pred.predict(pts, ground_z=[1.25, None])
+    assert out[0].ground_z == pytest.approx(1.25)
+    check_program(out[0])
+
+
+def test_bad_inputs_and_missing_default(ckpt, tmp_path, monkeypatch):
+    pred = Predictor.load(ckpt)
+    with pytest.raises(ValueError, match="#1: 3 points"):
+        pred.predict([clouds(1)[0], np.zeros((3, 3))])
+    import arcpro_geo.model.predictor as mod
+    monkeypatch.setattr(mod, "DEFAULT_WEIGHTS", tmp_path / "nope.safetensors")
+    with pytest.raises(CheckpointError, match="default model is missing"):
+        Predictor.load()
+
+
+def test_cli_predict_writes_programs_and_survives_bad_files(ckpt, tmp_path, capsys):
+    good = tmp_path / "a.npy"
+    np.save(good, clouds(1)[0])
+    xyz = tmp_path / "b.xyz"
+    np.savetxt(xyz, clouds(2)[1])
+    few = tmp_path / "few.npy"
+    np.save(few, np.zeros((4, 3)))
+    junk = tmp_path / "junk.ply"
+    junk.write_text("not a ply")
+    out = tmp_path / "out"
+    rc = main(["predict", str(good), str(xyz), str(few), str(junk), "--model", str(ckpt), "--out-dir", str(out)])
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert "few.npy" in err and "fewer than the minimum" in err
+    for stem in ("a", "b"):
+        check_program(load_program(out / f"{stem}.json"))
+    single = tmp_path / "one.txt"
+    assert main(["predict", str(good), "--model", str(ckpt), "-o", str(single), "--candidates", "2"]) == 0
+    check_program(load_program(single))
+    assert main(["predict", str(good), str(xyz), "--model", str(ckpt), "-o", str(single)]) == 2
