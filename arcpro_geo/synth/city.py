@@ -594,17 +594,27 @@ def _write_laz(path: Path, xyz, cls, ret, nret, extra, offsets) -> None:
     las.return_number, las.number_of_returns = ret, nret
     for name, values in extra.items():
         setattr(las, name, values)
-    tmp = path.with_suffix(".laz.part")
-    las.write(str(tmp), laz_backend=laspy.LazBackend.Lazrs)
+    tmp = path.with_name(path.name + ".part")
+    with open(tmp, "wb") as f:  # a file object: laspy would pick compression from the suffix
+        las.write(f, do_compress=True, laz_backend=laspy.LazBackend.Lazrs)
     os.replace(tmp, path)
 
 
 def _scan_attributes(xyz, cls, is_wall, y_first, rng, cfg: CityConfig) -> dict:
-    """GPS time (strip by strip, alternating direction), scan angle, strip id, intensity."""
+    """GPS time, scan angle, strip id, intensity.
+
+    Time runs strip by strip (alternating flight direction, 60 m/s), scan line by scan line (lines
+    ``1/sqrt(density)`` apart) and across each line in a zig-zag, as an oscillating-mirror scanner
+    records: sorted by time, consecutive points are neighbours, which is also what LAZ's delta
+    coding needs to compress well."""
     k, y_line = _strip_of(xyz[:, 1], y_first, cfg)
     x0, x1 = xyz[:, 0].min(), xyz[:, 0].max()
     along = np.where(k % 2 == 0, xyz[:, 0] - x0, x1 - xyz[:, 0])
-    gps = 400000.0 + k * 1200.0 + along / 60.0 + rng.uniform(0, 1e-3, len(xyz))
+    spacing = 1.0 / math.sqrt(cfg.roof_density_m2)
+    line = np.floor(along / spacing)
+    across = np.clip((xyz[:, 1] - y_line) / cfg.strip_spacing_m + 0.5, 0.0, 1.0)
+    across = np.where(line % 2 == 0, across, 1.0 - across)
+    gps = 400000.0 + k * 1200.0 + (line + 0.95 * across) * (spacing / 60.0)
     angle = np.degrees(np.arctan2(xyz[:, 1] - y_line, cfg.flight_height_m))
     base = np.zeros(256)
     base[[GROUND_CLASS, BUILDING_CLASS, VEGETATION_CLASS, UNCLASSIFIED_CLASS, NOISE_CLASS]] = [450, 1100, 350, 900, 150]

@@ -14,8 +14,8 @@ mode               ratio  tree
                           block's facades), each root sometimes with one child
 =================  =====  ============================================================================
 
-Heights are whole storeys (``storey_height_m`` each, jittered by up to 10 %), the highest roof
-within ``total_height_m`` of the ground; the ground z is uniform in ``ground_z_m``. A step that
+Heights are whole storeys (``storey_height_m`` each, jittered by up to 10 %), the number of storeys
+skewed towards low buildings, the highest roof within ``total_height_m`` of the ground; the ground z is uniform in ``ground_z_m``. A step that
 fails the validator is retried ``max_attempts`` times and then falls back to fewer children, so
 synthesis always terminates; a mode whose minimum structure cannot be built is retried with a new
 root, and the label finally reports what was built (``single`` for a lone layer).
@@ -32,6 +32,7 @@ from ..dsl.tokens import canonicalize
 from .contours import cell_children, clean_ring, contract_child, valid_contour
 from .footprints import root_footprint
 
+_HEIGHT_SKEW = 1.5  # exponent on a uniform draw: storeys and height limits favour low buildings
 _MIN_INSET_FRAC = 0.03  # smallest setback, of the root's size: keeps children off the parent's bins
 
 
@@ -54,12 +55,14 @@ class _Tree:
         lo, hi = cfg.total_height_m
         # highest roof above ground for this sample: room for ``levels`` stacked layers
         lo = min(max(lo, levels * cfg.storey_height_m[1] * 1.1), hi)
-        self.top_limit = rng.uniform(lo, hi)
+        self.top_limit = lo + (hi - lo) * rng.random() ** _HEIGHT_SKEW
 
     # --- heights -----------------------------------------------------------------------------
     def storeys(self, lo: int, hi: int) -> float:
+        """A height of ``lo..hi`` storeys, skewed towards the low end as in real cities
+        (P(n) falls off like u^1.5 of a uniform u)."""
         cfg, rng = self.cfg, self.rng
-        n = int(rng.integers(lo, hi + 1))
+        n = min(lo + int((hi - lo + 1) * rng.random() ** _HEIGHT_SKEW), hi)
         return float(n * rng.uniform(*cfg.storey_height_m) * rng.uniform(0.95, 1.05))
 
     def base(self, i: int | None) -> float:
