@@ -252,3 +252,15 @@ def test_export_mesh_round_trips_with_the_building_id(tmp_path):
     assert b"property double x" in (tmp_path / "b.ply").read_bytes()[:400]
     with pytest.raises(ValueError):
         export_mesh(m, tmp_path / "b.stl")
+
+
+def test_one_thousand_synthesised_programs_compile_watertight_with_the_exact_volume():
+    synth = pytest.importorskip("arcpro_geo.synth.trees")
+    rng = np.random.default_rng(7)
+    for _ in range(1000):
+        p, mode = synth.synth_program(rng)
+        m = compile_program(p)
+        mesh = trimesh.Trimesh(m.vertices, m.faces, process=False)
+        assert mesh.is_watertight and mesh.is_winding_consistent, mode
+        assert m.volume == pytest.approx(expected_volume(m.program), rel=1e-7), mode
+        assert m.volume == pytest.approx(expected_volume(p), rel=1e-3), mode

@@ -111,11 +111,26 @@ def union_prisms(program: Program) -> RawMesh:
         raise CompileError("boolean_failed", "some triangles have no source prism")
     scale = program_scale(program)
     vertices = _snap_to_candidates(program, local_v, origin, tol=1e-8 * scale)
-    faces, tri_layer = remove_degenerate(vertices, faces, tri_layer, eps=1e-8 * scale)
+    try:
+        cleaned = remove_degenerate(vertices, faces, tri_layer, eps=1e-8 * scale)
+    except CompileError:
+        cleaned = None
+    if cleaned is not None and _closed(cleaned[0]):
+        faces, tri_layer = cleaned  # otherwise keep the union's slivers: closed, merely not minimal
     used = np.zeros(len(vertices), dtype=bool)
     used[faces.ravel()] = True
     remap = np.cumsum(used) - 1
     return RawMesh(vertices[used], remap[faces], tri_layer, scale)
+
+
+def _closed(faces: np.ndarray) -> bool:
+    """Every directed edge used once and matched by its reverse (closed, consistently wound)."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    fwd = np.unique(e, axis=0)
+    if len(fwd) != len(e):
+        return False
+    rev = np.unique(e[:, ::-1], axis=0)
+    return bool(np.array_equal(fwd, rev))
 
 
 def _snap_to_candidates(program: Program, local_v: np.ndarray, origin: np.ndarray, tol: float) -> np.ndarray:

@@ -113,6 +113,11 @@ def _collapse(m: _Mesh, t: int) -> list[int]:
     p, q = f[i], f[(i + 1) % 3]  # merge q into p (they are within eps; p's coordinates win)
     touched = []
     o = m.owner.get((q, p))
+    ring_p = {x for u, g in enumerate(m.faces) if m.alive[u] and p in g for x in g} - {p}
+    ring_q = {x for u, g in enumerate(m.faces) if m.alive[u] and q in g for x in g} - {q}
+    opposite = {x for x in f if x not in (p, q)} | ({x for x in m.faces[o] if x not in (p, q)} if o is not None else set())
+    if (ring_p & ring_q) - opposite:  # link condition: collapsing would pinch the surface
+        raise CompileError("degenerate_surface", "a zero-length edge cannot be collapsed")
     m.kill(t)
     if o is not None and m.alive[o]:
         m.kill(o)
