@@ -23,6 +23,10 @@ class BuildingResult:
     message: str | None = None
     program: Mapping[str, Any] | None = field(default=None, hash=False)
     timings_s: Mapping[str, float] = field(default_factory=dict, hash=False)
+    fit_rmse: float | None = None  # RMSE of the building's points to the model surface (CRS units)
+    fit_p90: float | None = None  # 90th percentile of those distances
+    tile: str | None = None  # the tiling grid cell, "col_row"
+    n_points: int | None = None  # points handed to the model
 
     def __post_init__(self) -> None:
         if self.status not in STATUSES:
@@ -33,12 +37,15 @@ class BuildingResult:
     def to_dict(self) -> dict[str, Any]:
         return {"id": self.id, "status": self.status, "reason": self.reason, "stage": self.stage,
                 "message": self.message, "program": None if self.program is None else dict(self.program),
-                "timings_s": dict(self.timings_s)}
+                "timings_s": dict(self.timings_s), "fit_rmse": self.fit_rmse, "fit_p90": self.fit_p90,
+                "tile": self.tile, "n_points": self.n_points}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "BuildingResult":
         return cls(id=str(d["id"]), status=d["status"], reason=d.get("reason"), stage=d.get("stage"),
-                   message=d.get("message"), program=d.get("program"), timings_s=d.get("timings_s") or {})
+                   message=d.get("message"), program=d.get("program"), timings_s=d.get("timings_s") or {},
+                   fit_rmse=d.get("fit_rmse"), fit_p90=d.get("fit_p90"), tile=d.get("tile"),
+                   n_points=d.get("n_points"))
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))

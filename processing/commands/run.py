@@ -1,0 +1,80 @@
+"""``arcpro run``: points + footprints -> one LOD2 model (or a verdict) per footprint."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+_EPILOG = """examples:
+  arcpro run --points a.laz b.laz --footprints bgt_pand.sqlite --points-crs EPSG:28992 --out runs/delft
+  arcpro run --config job.toml --workers 2            (flags override the file's values)
+  arcpro run --config job.toml --scheduler tcp://10.0.0.5:8786
+
+The run directory holds manifest.sqlite (resume: rerun the same command after a crash or Ctrl-C),
+programs.jsonl (one line per footprint), report.json and the chosen export formats.
+exit codes: 0 no building failed, 1 finished with failed buildings, 2 configuration error,
+3 fatal input error, 130 interrupted (resumable). See docs/run.md.
+"""
+
+
+def register(subparsers, summary: str) -> None:
+    from arcpro_geo.processing.options import add_run_arguments
+
+    p = subparsers.add_parser(
+        "run", help=summary, epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Reconstruct every building of a city. The points are assigned to the footprints, the "
+        "buildings are predicted in batches by the model, their programs compiled to watertight LOD2 solids "
+        "and checked against their points; every footprint ends with a verdict (ok, degraded, skipped, "
+        "failed). Runs in-process, on a local process pool (--workers) or a Dask cluster (--scheduler).")
+    p.add_argument("--config", type=Path, default=None, metavar="FILE",
+                   help="TOML or JSON job file with any of the options below (keys = option names)")
+    add_run_arguments(p)
+    p.add_argument("--log-level", dest="log_level", default=argparse.SUPPRESS,
+                   choices=["DEBUG", "INFO", "WARNING", "ERROR"], help="logging verbosity")
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    from arcpro_geo.processing.cli import UsageError
+    from arcpro_geo.processing.options import RunConfigError, resolve_options
+
+    try:
+        opts = resolve_options(vars(args), args.config)
+    except RunConfigError as e:
+        raise UsageError(str(e)) from e
+    return execute(opts, "run")
+
+
+def execute(opts, command: str, prepared=None) -> int:
+    """Run ``opts`` and map every error tier to its exit code (shared with ``arcpro demo``)."""
+    import sys
+
+    from arcpro_geo.processing.cli import EXIT_CONFIG, EXIT_FATAL
+    from arcpro_geo.processing.manifest import ManifestMismatchError
+    from arcpro_geo.processing.predictor import ModelLoadError
+    from arcpro_geo.processing.report import summary_text
+    from arcpro_geo.processing.run import prepare, run_job
+    from arcpro_geo.tiling import InputError, TilingConfigError
+
+    def fail(code: int, e: Exception) -> int:
+        print(f"arcpro {command}: error: {e}", file=sys.stderr)
+        return code
+
+    try:
+        prepared = prepared or prepare(opts)
+    except ModelLoadError as e:
+        return fail(EXIT_CONFIG if e.setup else EXIT_FATAL, e)
+    except TilingConfigError as e:
+        return fail(EXIT_CONFIG, e)
+    except InputError as e:
+        return fail(EXIT_FATAL, e)
+    try:
+        outcome = run_job(opts, prepared=prepared)
+    except ManifestMismatchError as e:
+        return fail(EXIT_CONFIG, e)
+    except ConnectionError as e:
+        return fail(EXIT_FATAL, e)
+    except InputError as e:  # an unreadable chunk found while streaming (e.g. a truncated LAZ)
+        return fail(EXIT_FATAL, e)
+    if outcome.report is not None and not opts.quiet:
+        print(summary_text(outcome.report))
+    return outcome.exit_code

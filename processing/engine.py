@@ -1,0 +1,136 @@
+"""Engines: where batches of buildings run. In-process, a local process pool, or a Dask cluster.
+
+All three take an iterator of batches (lists of ``BuildingTile``) and yield, as they complete,
+``(batch index, results)``; the driver records results in the manifest as they stream back, so a
+crash loses at most the batches in flight. Work is submitted with a bounded window (a few batches
+per worker), so the driver never holds the whole city's points. Each worker process loads its model
+once (pool: in the initializer; Dask: the per-process cache in :mod:`.predictor`).
+
+Batches are pure functions of their buildings: Dask may rerun a batch on another worker when one
+dies, and the result is the same.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import signal
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from typing import Iterable, Iterator
+
+from .modelpass import PassOptions, run_batch
+from .predictor import PredictorSpec, get_predictor
+
+log = logging.getLogger(__name__)
+
+WINDOW_PER_WORKER = 2
+
+
+class InProcessEngine:
+    name = "in-process"
+
+    def __init__(self, spec: PredictorSpec, opts: PassOptions):
+        self.spec, self.opts = spec, opts
+        get_predictor(spec)
+
+    def map(self, batches: Iterable[list]) -> Iterator[tuple[int, list]]:
+        for i, batch in enumerate(batches):
+            yield i, run_batch(batch, self.spec, self.opts)
+
+    def close(self, cancel: bool = False) -> None:
+        pass
+
+
+def _init_worker(spec: PredictorSpec, threads: int) -> None:
+    """Pool worker start: Ctrl-C is the driver's business (it stops cleanly and shuts the pool
+    down), the thread count is split between workers, and the model is loaded once."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = str(threads)
+    get_predictor(spec)
+
+
+class PoolEngine:
+    name = "process-pool"
+
+    def __init__(self, spec: PredictorSpec, opts: PassOptions, workers: int):
+        import multiprocessing
+
+        self.spec, self.opts, self.workers = spec, opts, workers
+        method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+        threads = max(1, (os.cpu_count() or 1) // workers)
+        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method),
+                                        initializer=_init_worker, initargs=(spec, threads))
+
+    def map(self, batches: Iterable[list]) -> Iterator[tuple[int, list]]:
+        pending: dict = {}
+        it = iter(enumerate(batches))
+        exhausted = False
+        while True:
+            while not exhausted and len(pending) < WINDOW_PER_WORKER * self.workers:
+                nxt = next(it, None)
+                if nxt is None:
+                    exhausted = True
+                    break
+                pending[self.pool.submit(run_batch, nxt[1], self.spec, self.opts)] = nxt[0]
+            if not pending:
+                return
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                yield pending.pop(fut), fut.result()
+
+    def close(self, cancel: bool = False) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=cancel)
+
+
+class DaskEngine:
+    """Batches as tasks on a Dask distributed cluster (``--scheduler tcp://HOST:PORT``)."""
+
+    name = "dask"
+
+    def __init__(self, spec: PredictorSpec, opts: PassOptions, address: str, timeout_s: float = 30.0):
+        from distributed import Client
+
+        self.spec, self.opts = spec, opts
+        try:
+            self.client = Client(address, timeout=timeout_s)
+        except OSError as e:
+            raise ConnectionError(f"cannot reach the Dask scheduler at {address}: {e}") from e
+        self.workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+
+    def map(self, batches: Iterable[list]) -> Iterator[tuple[int, list]]:
+        from distributed import as_completed
+
+        it = iter(enumerate(batches))
+        index: dict = {}
+        window = WINDOW_PER_WORKER * max(self.workers, 1)
+
+        def submit_next() -> bool:
+            nxt = next(it, None)
+            if nxt is None:
+                return False
+            fut = self.client.submit(run_batch, nxt[1], self.spec, self.opts, pure=False, retries=2)
+            index[fut.key] = nxt[0]
+            ac.add(fut)
+            return True
+
+        ac = as_completed()
+        for _ in range(window):
+            if not submit_next():
+                break
+        for fut in ac:
+            results = fut.result()
+            i = index.pop(fut.key)
+            fut.release()
+            submit_next()
+            yield i, results
+
+    def close(self, cancel: bool = False) -> None:
+        self.client.close()
+
+
+def make_engine(spec: PredictorSpec, opts: PassOptions, workers: int = 1, scheduler: str | None = None):
+    if scheduler:
+        return DaskEngine(spec, opts, scheduler)
+    if workers > 1:
+        return PoolEngine(spec, opts, workers)
+    return InProcessEngine(spec, opts)

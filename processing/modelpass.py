@@ -1,0 +1,168 @@
+"""The batched model pass: a batch of ``BuildingTile``s -> one ``BuildingResult`` each.
+
+predict (one batched call) -> ground prior -> footprint prior (optional) -> compile -> fit of the
+building's points to the mesh -> verdict. A building whose prediction cannot be used (the predictor
+failed on it, the program does not compile, or it fits its points far worse than a plain LOD1
+extrusion) falls back to the footprint extrusion and is ``degraded`` with the reason; when even
+that is impossible it is ``failed``. Nothing a single building does stops the batch: a predictor
+error on the whole batch is retried building by building, so only the culprit fails.
+
+Every value of a result is a pure function of the building, the model and the options, never of
+which other buildings share its batch, so any engine and any resume give identical output.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import shapely.affinity
+
+from arcpro_geo.compiler import CompileError, compile_program
+from arcpro_geo.dsl import Program, program_to_json
+from arcpro_geo.metrics.fit import point_fit
+
+from .predictor import PredictorSpec, get_predictor
+from .prior import apply_footprint_prior, apply_ground_prior, lod1_program
+from .results import BuildingResult
+
+log = logging.getLogger(__name__)
+
+#: Reason codes of degraded / failed buildings decided in this pass (docs/run.md).
+REASONS = {
+    "predict_failed": "the predictor raised an error for this building",
+    "compile_failed": "the predicted program does not compile to a valid solid",
+    "poor_fit": "the prediction fits its points worse than the LOD1 extrusion, and worse than fallback_rmse_m",
+    "no_fallback": "the LOD1 fallback could not be built either (unusable footprint or heights)",
+    "internal_error": "an unexpected error while processing this building (message has the details)",
+}
+
+
+@dataclass(frozen=True)
+class PassOptions:
+    footprint_prior: bool = True
+    prior_iou: float = 0.6
+    prior_snap_m: float = 1.0
+    fallback_rmse_m: float = 1.5
+    lod1_percentile: float = 90.0
+
+    @classmethod
+    def from_run(cls, o) -> "PassOptions":
+        return cls(o.footprint_prior, o.prior_iou, o.prior_snap_m, o.fallback_rmse_m, o.lod1_percentile)
+
+
+def tile_name(key) -> str:
+    return f"{key[0]}_{key[1]}"
+
+
+def run_batch(tiles: Sequence, spec: PredictorSpec, opts: PassOptions) -> list[BuildingResult]:
+    """Process one batch in this process (the model is loaded once per process)."""
+    predictor = get_predictor(spec)
+    points = [t.xyz_local.astype(np.float64) for t in tiles]
+    t0 = time.perf_counter()
+    programs, errors = _predict(predictor, points)
+    per_building = (time.perf_counter() - t0) / max(len(tiles), 1)
+    out = []
+    for tile, pts, prog, err in zip(tiles, points, programs, errors):
+        out.append(_finish(tile, pts, prog, err, per_building, opts))
+    return out
+
+
+def _predict(predictor, points) -> tuple[list[Program | None], list[str | None]]:
+    n = len(points)
+    try:
+        progs = predictor.predict(points, ground_z=[0.0] * n)
+        if len(progs) != n:
+            raise RuntimeError(f"predictor returned {len(progs)} programs for {n} buildings")
+        return list(progs), [None] * n
+    except Exception as e:  # isolate: retry one by one so that only the failing building fails
+        if n == 1:
+            return [None], [f"{type(e).__name__}: {e}"]
+        log.warning("batch prediction failed (%s); retrying building by building", e)
+        out = [_predict(predictor, [p]) for p in points]
+        return [o[0][0] for o in out], [o[1][0] for o in out]
+
+
+class _Building:
+    """The per-building part of the pass; ``stage`` tracks where an unexpected error happened."""
+
+    def __init__(self, tile, pts_local: np.ndarray, opts: PassOptions, predict_s: float):
+        self.tile, self.pts, self.opts = tile, pts_local, opts
+        self.ox, self.oy, self.oz = (float(v) for v in tile.origin)
+        self.footprint = shapely.affinity.translate(tile.footprint.polygon, -self.ox, -self.oy)
+        self.timings = {"predict": predict_s}
+        self.stage = "predict"
+
+    def result(self, status, program: Program | None, fit=None, reason=None, message=None) -> BuildingResult:
+        return BuildingResult(
+            id=self.tile.id, status=status, reason=reason, stage=None if status == "ok" else self.stage,
+            message=message, program=None if program is None else program_to_json(program),
+            timings_s={k: round(v, 6) for k, v in self.timings.items()},
+            fit_rmse=None if fit is None else fit.rmse_m, fit_p90=None if fit is None else fit.p90_m,
+            tile=tile_name(self.tile.tile), n_points=self.tile.n_points)
+
+    def timed(self, stage: str, fn, *args):
+        self.stage = stage
+        t0 = time.perf_counter()
+        try:
+            return fn(*args)
+        finally:
+            self.timings[stage] = self.timings.get(stage, 0.0) + time.perf_counter() - t0
+
+    def world(self, local: Program) -> Program:
+        return local.affine(1.0, self.ox, self.oy, self.oz)
+
+    def compiled(self, local: Program):
+        """(world program, model, fit) of a local-frame program; CompileError propagates."""
+        world = self.world(local)
+        model = self.timed("compile", compile_program, world, self.tile.id)
+        fit = self.timed("fit", point_fit, self.pts + (self.ox, self.oy, self.oz), model)
+        return world, model, fit
+
+    def fallback(self, reason: str, message: str) -> BuildingResult:
+        """The footprint LOD1 extrusion, marked degraded with ``reason``; failed if impossible."""
+        stage = self.stage
+        local = self.timed("fallback", lod1_program, self.footprint, self.pts, self.opts.lod1_percentile)
+        if local is None:
+            self.stage = stage
+            return self.result("failed", None, reason=reason, message=f"{message}; {REASONS['no_fallback']}")
+        try:
+            world, _, fit = self.compiled(local)
+        except CompileError as e:
+            self.stage = stage
+            return self.result("failed", None, reason=reason, message=f"{message}; LOD1 fallback: {e}")
+        self.stage = stage
+        return self.result("degraded", world, fit, reason=reason, message=message)
+
+
+def _finish(tile, pts, program, error, predict_s, opts: PassOptions) -> BuildingResult:
+    b = _Building(tile, pts, opts, predict_s)
+    try:
+        if program is None:
+            return b.fallback("predict_failed", error or "no program")
+        local = b.timed("ground_prior", apply_ground_prior, program, 0.0)
+        if opts.footprint_prior:
+            local = b.timed("footprint_prior", apply_footprint_prior, local, b.footprint, opts.prior_iou,
+                            opts.prior_snap_m).program
+        try:
+            world, _, fit = b.compiled(local)
+        except CompileError as e:
+            return b.fallback("compile_failed", str(e))
+        if fit.rmse_m > opts.fallback_rmse_m:
+            lod1 = lod1_program(b.footprint, pts, opts.lod1_percentile)
+            if lod1 is not None:
+                try:
+                    lworld, _, lfit = b.compiled(lod1)
+                except CompileError:
+                    lfit = None
+                if lfit is not None and lfit.rmse_m < fit.rmse_m:
+                    b.stage = "fit"
+                    return b.result("degraded", lworld, lfit, reason="poor_fit",
+                                    message=f"prediction fit RMSE {fit.rmse_m:.2f} m > {opts.fallback_rmse_m:g} m "
+                                            f"and worse than the LOD1 extrusion's {lfit.rmse_m:.2f} m")
+        return b.result("ok", world, fit)
+    except Exception as e:  # fault isolation: one building's unexpected error never stops the run
+        log.exception("building %s: unexpected error in stage %s", tile.id, b.stage)
+        return b.result("failed", None, reason="internal_error", message=f"{type(e).__name__}: {e}")

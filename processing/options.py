@@ -1,0 +1,300 @@
+"""``RunOptions``: the one declaration of what ``arcpro run`` accepts.
+
+Every option is a field of one frozen dataclass with its default, a help text and its validation;
+the CLI flags (:func:`add_run_arguments`), the TOML/JSON config keys (:func:`load_config_file`),
+the resolved configuration written into ``report.json`` and the options table of docs/run.md
+(:func:`options_markdown`) are all derived from it, so they cannot drift apart. Precedence:
+defaults < config file < command-line flags.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+DECODINGS = ("greedy", "beam", "sample")
+DEFAULT_FORMATS = ("cityjson", "gpkg")
+
+
+class RunConfigError(ValueError):
+    """A bad option value or config file: raised before any data is read (exit code 2)."""
+
+
+def _opt(default, help: str, *, kind: str = "scalar", group: str = "run", hashed: bool = True, metavar=None):
+    """A declared option. ``kind``: scalar | paths | csv | classes | flag; ``hashed``: whether it
+    changes the per-building results (and so must match when a run is resumed)."""
+    meta = {"help": help, "kind": kind, "group": group, "hashed": hashed, "metavar": metavar}
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda: default, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    # --- inputs and outputs ---------------------------------------------------------------------
+    points: tuple[str, ...] = _opt((), "point cloud files (LAS/LAZ, PLY, PCD, XYZ); several files form one cloud",
+                                   kind="paths", group="input", metavar="FILE")
+    footprints: str | None = _opt(None, "footprint file (GeoPackage, GeoJSON, Shapefile, GeoParquet, SQLite)",
+                                  group="input", metavar="FILE")
+    out: str | None = _opt(None, "run directory (created; rerunning the same command resumes it)",
+                           group="input", hashed=False, metavar="DIR")
+    points_crs: str | None = _opt(None, "CRS of the points when the files have none, e.g. EPSG:28992",
+                                  group="input", metavar="CRS")
+    footprints_crs: str | None = _opt(None, "CRS of the footprints when the file has none", group="input",
+                                      metavar="CRS")
+    id_field: str | None = _opt(None, "footprint id attribute (default: auto-detected)", group="input",
+                                metavar="NAME")
+    footprint_layer: str | None = _opt(None, "layer of a multi-layer footprint file", group="input",
+                                       metavar="NAME")
+    formats: tuple[str, ...] = _opt(DEFAULT_FORMATS, "output formats, comma-separated: cityjson, cityjsonseq, "
+                                    "citygml, usd, gpkg, parquet, glb, obj, or all", kind="csv", group="input",
+                                    hashed=False, metavar="LIST")
+    # --- model ----------------------------------------------------------------------------------
+    model: str | None = _opt(None, "model checkpoint (.safetensors); default: the shipped model", group="model",
+                             metavar="PATH")
+    device: str = _opt("cpu", "torch device for the model, e.g. cpu or cuda", group="model", hashed=False)
+    decoding: str = _opt("greedy", "decoding strategy: greedy, beam or sample", group="model")
+    beam_size: int = _opt(4, "beams for --decoding beam", group="model")
+    seed: int = _opt(0, "random seed (sampling decoder; recorded in the report)", group="model")
+    batch_points: int = _opt(200_000, "points per model batch: buildings are gathered into batches of about "
+                             "this many points", group="model", hashed=False)
+    # --- the per-building pass ------------------------------------------------------------------
+    min_points: int = _opt(20, "buildings with fewer selected points are skipped (too_few_points)",
+                           group="building")
+    footprint_prior: bool = _opt(True, "use the footprint: snap or replace the predicted root outline by the "
+                                 "simplified footprint where they agree (see docs/run.md)", kind="flag",
+                                 group="building")
+    prior_iou: float = _opt(0.6, "footprint prior: replace the root contour when its IoU with the footprint is "
+                            "at least this", group="building")
+    prior_snap_m: float = _opt(1.0, "footprint prior: snap root vertices to the footprint within this distance",
+                               group="building")
+    fallback_rmse_m: float = _opt(1.5, "a prediction whose fit RMSE exceeds this and is worse than the footprint "
+                                  "LOD1 extrusion is replaced by it (degraded, poor_fit)", group="building")
+    lod1_percentile: float = _opt(90.0, "roof-height percentile of the LOD1 fallback extrusion", group="building")
+    # --- tiling ---------------------------------------------------------------------------------
+    buffer_m: float = _opt(0.0, "points this far outside a footprint still belong to it", group="tiling")
+    classes: tuple[int, ...] | None = _opt(None, "LAS building classes, e.g. 6 (default auto: class 6 if "
+                                           "present, else a height rule; 'none' = always the height rule)",
+                                           kind="classes", group="tiling", metavar="LIST")
+    ground_classes: tuple[int, ...] = _opt((2,), "LAS ground classes", kind="classes", group="tiling",
+                                           metavar="LIST")
+    tile_size_m: float = _opt(250.0, "tile grid cell size: the unit of locality", group="tiling")
+    chunk_size: int = _opt(1_000_000, "points read per chunk (bounds the reader's memory)", group="tiling",
+                           hashed=False)
+    # --- engine ---------------------------------------------------------------------------------
+    workers: int = _opt(1, "worker processes: 1 = in-process, N > 1 = a local process pool", group="engine",
+                        hashed=False)
+    scheduler: str | None = _opt(None, "Dask scheduler address tcp://HOST:PORT: run on that cluster",
+                                 group="engine", hashed=False, metavar="ADDR")
+    quiet: bool = _opt(False, "no progress bars and no summary", kind="flag", group="engine", hashed=False)
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            object.__setattr__(self, f.name, _coerce(f, getattr(self, f.name)))
+        self._validate()
+
+    def _validate(self) -> None:
+        if not self.points:
+            _fail("points", "at least one point file is required (--points FILE ...)")
+        if not self.footprints:
+            _fail("footprints", "a footprint file is required (--footprints FILE)")
+        if not self.out:
+            _fail("out", "a run directory is required (--out DIR)")
+        if self.decoding not in DECODINGS:
+            _fail("decoding", f"must be one of {', '.join(DECODINGS)}, got {self.decoding!r}")
+        for name in ("beam_size", "batch_points", "workers", "chunk_size"):
+            if getattr(self, name) < 1:
+                _fail(name, f"must be >= 1, got {getattr(self, name)}")
+        if self.min_points < 1:
+            _fail("min_points", f"must be >= 1, got {self.min_points}")
+        for name in ("prior_snap_m", "buffer_m", "fallback_rmse_m"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                _fail(name, f"must be a finite number >= 0, got {getattr(self, name)}")
+        if not 0.0 < self.prior_iou <= 1.0:
+            _fail("prior_iou", f"must be in (0, 1], got {self.prior_iou}")
+        if not 0.0 <= self.lod1_percentile <= 100.0:
+            _fail("lod1_percentile", f"must be in [0, 100], got {self.lod1_percentile}")
+        if self.scheduler is not None and not self.scheduler.startswith(("tcp://", "tls://", "inproc://")):
+            _fail("scheduler", f"must be an address like tcp://HOST:PORT, got {self.scheduler!r}")
+        from arcpro_geo.export.write import parse_formats
+
+        try:
+            object.__setattr__(self, "formats", tuple(parse_formats(list(self.formats))))
+        except ValueError as e:
+            _fail("formats", str(e))
+        self.tiling_options()  # the tiling stage validates its own options (CRS spellings, ...)
+
+    # --- derived views ----------------------------------------------------------------------------
+    def tiling_options(self):
+        from arcpro_geo.tiling import TilingConfigError, TilingOptions
+
+        try:
+            return TilingOptions(buffer_m=self.buffer_m, classes=self.classes, ground_classes=self.ground_classes,
+                                 tile_size_m=self.tile_size_m, chunk_size=self.chunk_size, min_points=self.min_points,
+                                 points_crs=self.points_crs, footprints_crs=self.footprints_crs,
+                                 id_field=self.id_field, layer=self.footprint_layer)
+        except TilingConfigError as e:
+            raise RunConfigError(str(e)) from e
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in fields(self)}
+
+    def replace(self, **changes) -> "RunOptions":
+        unknown = sorted(set(changes) - {f.name for f in fields(self)})
+        if unknown:
+            raise RunConfigError(f"unknown option(s) {unknown}")
+        return dataclasses.replace(self, **changes)
+
+    def config_hash(self, model_hash: str) -> str:
+        """Hash of everything that changes a building's result (inputs, model, pass options);
+        engine, output and display options are left out, so a run may resume with other ones."""
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.metadata["hashed"]}
+        d["points"] = [os.path.abspath(p) for p in self.points]
+        d["footprints"] = os.path.abspath(self.footprints)
+        d["model"] = model_hash
+        text = json.dumps(d, sort_keys=True, default=list)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _fail(name: str, message: str):
+    raise RunConfigError(f"option {name!r} ({_flag(name)}): {message}")
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _coerce(f: dataclasses.Field, v: Any) -> Any:
+    """Values from TOML/JSON/argparse -> the declared type (lists -> tuples, ints -> floats)."""
+    kind, name = f.metadata["kind"], f.name
+    if v is None:
+        return None
+    try:
+        if kind == "paths":
+            v = [v] if isinstance(v, (str, os.PathLike)) else list(v)
+            return tuple(os.fspath(p) for p in v)
+        if kind == "csv":
+            items = v.split(",") if isinstance(v, str) else list(v)
+            return tuple(s.strip() for s in items if str(s).strip())
+        if kind == "classes":
+            if isinstance(v, str):
+                if v.strip().lower() in ("auto", ""):
+                    return None
+                if v.strip().lower() == "none":
+                    return ()
+                v = [int(s) for s in v.split(",") if s.strip()]
+            v = [v] if isinstance(v, int) else v
+            out = tuple(int(c) for c in v)
+            if any(not 0 <= c <= 255 for c in out):
+                raise ValueError("LAS classes are 0-255")
+            return out
+        if kind == "flag":
+            if not isinstance(v, bool):
+                raise ValueError("must be true or false")
+            return v
+        default = f.default
+        if isinstance(default, bool):
+            raise ValueError("must be true or false")
+        if isinstance(default, int):
+            if isinstance(v, bool) or (isinstance(v, float) and not v.is_integer()):
+                raise ValueError("must be an integer")
+            return int(v)
+        if isinstance(default, float):
+            if isinstance(v, bool):
+                raise ValueError("must be a number")
+            return float(v)
+        if isinstance(v, os.PathLike):
+            return os.fspath(v)
+        if not isinstance(v, str):
+            raise ValueError("must be a string")
+        return v
+    except (TypeError, ValueError) as e:
+        raise RunConfigError(f"option {name!r} ({_flag(name)}): {e} (got {v!r})") from e
+
+
+# --- sources: config files and the command line ---------------------------------------------------
+def load_config_file(path) -> dict[str, Any]:
+    """A TOML or JSON job file -> option values. Keys are option names (``-`` or ``_``), at the top
+    level or under a ``[run]`` table; relative paths are taken relative to the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise RunConfigError(f"config file not found: {path}")
+    try:
+        if path.suffix.lower() == ".json":
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        else:
+            import tomllib
+
+            doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError) as e:  # tomllib.TOMLDecodeError and JSONDecodeError are ValueErrors
+        raise RunConfigError(f"{path}: not a valid {'JSON' if path.suffix.lower() == '.json' else 'TOML'} file: {e}") from e
+    if not isinstance(doc, dict):
+        raise RunConfigError(f"{path}: the top level must be a table/object of options")
+    if isinstance(doc.get("run"), dict):
+        doc = doc["run"]
+    known = {f.name: f for f in fields(RunOptions)}
+    out: dict[str, Any] = {}
+    for key, value in doc.items():
+        name = key.replace("-", "_")
+        if name not in known:
+            raise RunConfigError(f"{path}: unknown option {key!r}; known options: {', '.join(sorted(known))}")
+        out[name] = _relative_to(path.parent, known[name], value)
+    return out
+
+
+def _relative_to(base: Path, f: dataclasses.Field, value):
+    if f.name not in ("points", "footprints", "out", "model") or value is None:
+        return value
+    rel = lambda p: os.fspath(p) if os.path.isabs(os.fspath(p)) else os.fspath(base / p)
+    return [rel(p) for p in value] if isinstance(value, list) else rel(value)
+
+
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """One flag per declared option; values default to SUPPRESS so only given flags override."""
+    groups: dict[str, argparse._ArgumentGroup] = {}
+    for f in fields(RunOptions):
+        m = f.metadata
+        g = groups.setdefault(m["group"], parser.add_argument_group(f"{m['group']} options"))
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
+        help_text = m["help"] + ("" if default in (None, ()) else f" (default: {shown})")
+        kw: dict[str, Any] = {"default": argparse.SUPPRESS, "help": help_text, "dest": f.name}
+        if m["metavar"]:
+            kw["metavar"] = m["metavar"]
+        if m["kind"] == "paths":
+            g.add_argument(_flag(f.name), nargs="+", **kw)
+        elif m["kind"] == "flag":
+            g.add_argument(_flag(f.name), action=argparse.BooleanOptionalAction, **kw)
+        elif isinstance(default, bool):
+            g.add_argument(_flag(f.name), action=argparse.BooleanOptionalAction, **kw)
+        else:
+            typ = type(default) if isinstance(default, (int, float)) and not isinstance(default, bool) else str
+            g.add_argument(_flag(f.name), type=typ, **kw)
+
+
+def resolve_options(cli: Mapping[str, Any], config_path=None, **overrides) -> RunOptions:
+    """Defaults < config file < ``cli`` values (only the flags given) < ``overrides``."""
+    values: dict[str, Any] = {}
+    if config_path is not None:
+        values.update(load_config_file(config_path))
+    known = {f.name for f in fields(RunOptions)}
+    values.update({k: v for k, v in cli.items() if k in known})
+    values.update(overrides)
+    return RunOptions(**values)
+
+
+def options_markdown() -> str:
+    """The options table of docs/run.md, generated from the declaration."""
+    rows = ["| option (CLI flag / config key) | default | changes results | meaning |", "|---|---|---|---|"]
+    for f in fields(RunOptions):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
+        rows.append(f"| `{_flag(f.name)}` / `{f.name}` | `{shown}` | {'yes' if f.metadata['hashed'] else 'no'} | "
+                    f"{f.metadata['help']} |")
+    return "\n".join(rows)

@@ -1,0 +1,176 @@
+"""The pipeline's view of the model: a small ``Predictor`` protocol, and loading one by path.
+
+The run does not care which model it runs: anything with ``predict(points, ground_z=None)`` and a
+``model_id``/``model_hash`` will do. The real one comes from ``arcpro_geo.model`` (the only package
+that imports torch). A ``PredictorSpec`` (path + hash + decoding) is what travels to worker
+processes and Dask workers; :func:`get_predictor` loads each spec once per process and keeps it in
+a module-level cache, so a worker loads its model once however many batches it runs.
+"""
+from __future__ import annotations
+
+import hashlib
+import inspect
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol, Sequence, runtime_checkable
+
+import numpy as np
+
+from arcpro_geo.dsl import Program
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "arcpro_geo" / "model" / "weights" / "default.safetensors"
+
+
+class ModelLoadError(Exception):
+    """The checkpoint is missing, unreadable or made for another grammar. ``setup`` is True when
+    no model was named and the shipped one is not installed (a configuration problem)."""
+
+    def __init__(self, message: str, setup: bool = False):
+        super().__init__(message)
+        self.setup = setup
+
+
+@runtime_checkable
+class Predictor(Protocol):
+    model_id: str
+    model_hash: str
+
+    def predict(self, points: Sequence[np.ndarray], ground_z: Sequence[float] | None = None) -> list[Program]:
+        """One program per (N_i, 3) point array, in the arrays' own coordinates."""
+
+
+@dataclass(frozen=True)
+class PredictorSpec:
+    """How to build a predictor in any process: checkpoint path, its content hash, decoding."""
+
+    path: str
+    model_hash: str
+    device: str = "cpu"
+    decoding: str = "greedy"
+    beam_size: int = 4
+    seed: int = 0
+
+    @property
+    def model_id(self) -> str:
+        return f"{Path(self.path).stem}-{self.model_hash[:12]}"
+
+
+def file_hash(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def resolve_spec(path: str | None, device: str = "cpu", decoding: str = "greedy", beam_size: int = 4,
+                 seed: int = 0) -> PredictorSpec:
+    """Check the checkpoint up front (exists, readable, right grammar) without loading weights."""
+    if path is None:
+        if not DEFAULT_CHECKPOINT.is_file():
+            raise ModelLoadError(f"no --model given and the shipped default checkpoint is missing ({DEFAULT_CHECKPOINT}); "
+                                 "pass --model PATH to a checkpoint made by 'arcpro train'", setup=True)
+        path = str(DEFAULT_CHECKPOINT)
+    p = Path(path)
+    if not p.is_file():
+        raise ModelLoadError(f"model checkpoint not found: {p}")
+    from arcpro_geo.model.checkpoint import CheckpointError, check_grammar, read_metadata
+    from arcpro_geo.dsl import GRAMMAR
+
+    try:
+        check_grammar(read_metadata(p), GRAMMAR, p)
+    except CheckpointError as e:
+        raise ModelLoadError(str(e)) from e
+    return PredictorSpec(str(p.resolve()), file_hash(p), device, decoding, beam_size, seed)
+
+
+_CACHE: dict[tuple, Predictor] = {}
+
+
+def get_predictor(spec: PredictorSpec) -> Predictor:
+    """The predictor of ``spec``, loaded once per process (cache keyed by path, hash, decoding)."""
+    key = (spec.path, spec.model_hash, spec.device, spec.decoding, spec.beam_size, spec.seed)
+    if key not in _CACHE:
+        _CACHE[key] = _load(spec)
+    return _CACHE[key]
+
+
+def _load(spec: PredictorSpec) -> Predictor:
+    try:
+        from arcpro_geo.model import Predictor as ModelPredictor  # the model package's own predictor
+    except ImportError:
+        ModelPredictor = None
+    if ModelPredictor is not None:
+        return _Wrapped(_load_model_predictor(ModelPredictor, spec), spec)
+    return _CheckpointPredictor(spec)
+
+
+def _strategy(spec: PredictorSpec):
+    from arcpro_geo.model.decode import Strategy
+
+    return Strategy(kind=spec.decoding, beam_size=spec.beam_size, seed=spec.seed)
+
+
+def _load_model_predictor(cls, spec: PredictorSpec):
+    kw = {"device": spec.device}
+    params = inspect.signature(cls.load).parameters
+    if "strategy" in params:
+        kw["strategy"] = _strategy(spec)
+    return cls.load(spec.path, **kw)
+
+
+class _Wrapped:
+    """Adapts ``arcpro_geo.model.Predictor`` to the protocol (ids from the spec)."""
+
+    def __init__(self, inner, spec: PredictorSpec):
+        self.inner, self.model_hash, self.model_id = inner, spec.model_hash, spec.model_id
+        self._takes_ground = "ground_z" in inspect.signature(inner.predict).parameters
+
+    def predict(self, points, ground_z=None):
+        if self._takes_ground:
+            return list(self.inner.predict(list(points), ground_z=ground_z))
+        return list(self.inner.predict(list(points)))
+
+
+class _CheckpointPredictor:
+    """Predict with the model package's public parts (checkpoint loader, point preparation,
+    grammar-masked ``generate``) for installations whose model package has no ``Predictor``
+    class: normalise each cloud, encode, decode greedily/beam, repair, de-normalise."""
+
+    def __init__(self, spec: PredictorSpec):
+        from arcpro_geo.model.checkpoint import load_model
+
+        self.model, _ = load_model(spec.path, device=spec.device)
+        self.strategy = _strategy(spec)
+        self.model_hash, self.model_id, self.device = spec.model_hash, spec.model_id, spec.device
+
+    def predict(self, points, ground_z=None):
+        from arcpro_geo.model.data import prepare_points
+        from arcpro_geo.model.decode import generate, tokens_to_program
+        from arcpro_geo.model.encoder import collate_voxels
+
+        if not len(points):
+            return []
+        prepared = [prepare_points(np.asarray(p, dtype=np.float64), self.model.cfg) for p in points]
+        coords, feats = collate_voxels([(c, f) for _, c, f in prepared])
+        batch = {"coords": coords.to(self.device), "feats": feats.to(self.device), "batch_size": len(points)}
+        memory, mask = self.model.encode(batch)
+        seqs = generate(self.model, memory.detach(), mask, self.strategy)
+        out = []
+        for (norm, _, _), cands in zip(prepared, seqs):
+            out.append(norm.program_from_unit(tokens_to_program(cands[0], self.model.grammar)))
+        return out
+
+
+def make_tiny_checkpoint(path) -> str:
+    """Save a randomly initialised ``tiny`` model with the model package's checkpoint API (tests,
+    benchmarks and machinery checks: it runs the real predictor code path, with random output;
+    the saved file fixes the weights, so every run with it is reproducible)."""
+    from arcpro_geo.model.checkpoint import build_metadata, save_checkpoint
+    from arcpro_geo.model.config import model_config
+    from arcpro_geo.model.net import ArcProModel
+
+    model = ArcProModel(model_config("tiny")).eval()
+    save_checkpoint(path, model, build_metadata(model, step=0, note="random initialisation (tests)"))
+    return os.fspath(path)

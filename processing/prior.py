@@ -1,0 +1,157 @@
+"""What the GIS context knows and the model does not: the ground height and the footprint.
+
+- Ground prior: the tiling stage estimates each building's ground from nearby ground-class points,
+  a better figure than a model that sees only roof and wall points. ``apply_ground_prior`` sets the
+  program's ground to it and changes the root heights so the tops stay where the model put them.
+- Footprint prior: the registered footprint is the outline the building stands on. Where the
+  predicted root contour agrees with it (IoU >= ``iou``), the root contour is replaced by the
+  simplified footprint; otherwise root vertices within ``snap_m`` of the footprint are snapped onto
+  its vertices or edges. Children are then clipped to their (new) parent and snapped to it. A
+  result that breaks the program's rules is discarded and the prediction kept.
+- LOD1 fallback: the footprint extruded to a roof-height percentile, as one layer (what 3dfier
+  does), for buildings whose prediction cannot be used.
+
+All functions work in the building's local frame (metres relative to the tile origin).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+from shapely.geometry.polygon import orient
+
+from arcpro_geo.dsl import GRAMMAR, Layer, Program, ProgramError, Tolerance, check_program
+from arcpro_geo.refine.snap import snap_point, snap_program
+
+MIN_LAYER_H_M = 0.1
+MIN_PART_AREA_FRAC = 0.02
+
+
+@dataclass(frozen=True)
+class PriorOutcome:
+    program: Program
+    action: str  # "replaced", "snapped", "unchanged", "rejected"
+
+
+def simplify_outline(poly, max_vertices: int = GRAMMAR.max_vertices) -> tuple[tuple[float, float], ...] | None:
+    """The polygon's exterior (holes dropped: the DSL has none) as a CCW ring of at most
+    ``max_vertices`` vertices, simplified with the smallest Douglas-Peucker tolerance that fits."""
+    if poly is None or poly.is_empty:
+        return None
+    parts = [g for g in getattr(poly, "geoms", [poly]) if g.geom_type == "Polygon" and g.area > 0]
+    if not parts:
+        return None
+    shell = Polygon(max(parts, key=lambda g: g.area).exterior)
+    scale = max(np.sqrt(shell.area), 1e-6)
+    for tol in [0.0, *(scale * f for f in (0.002, 0.005, 0.01, 0.02, 0.04, 0.08, 0.15))]:
+        s = shell.simplify(tol, preserve_topology=True) if tol else shell.normalize()
+        s = orient(s, 1.0)
+        ring = list(s.exterior.coords)[:-1]
+        if 3 <= len(ring) <= max_vertices and s.is_valid and s.area > 0:
+            return tuple((float(x), float(y)) for x, y in ring)
+    rect = orient(shell.minimum_rotated_rectangle, 1.0)
+    return tuple((float(x), float(y)) for x, y in list(rect.exterior.coords)[:-1])
+
+
+def apply_ground_prior(program: Program, ground_z: float) -> Program:
+    """Ground set to ``ground_z``, root heights changed so that every top stays put; a root whose
+    top would end below the new ground keeps a minimal height above it."""
+    dz = program.ground_z - ground_z
+    layers = tuple(Layer(l.name, l.parent, max(l.h + dz, MIN_LAYER_H_M) if l.parent is None else l.h, l.contour)
+                   for l in program.layers)
+    return Program(float(ground_z), layers)
+
+
+def _tol(program: Program) -> Tolerance:
+    pts = np.array([p for l in program.layers for p in l.contour], dtype=np.float64)
+    return Tolerance.for_scale(float(np.ptp(pts, axis=0).max()) if len(pts) else 1.0)
+
+
+def _ring(geom) -> tuple[tuple[float, float], ...] | None:
+    return simplify_outline(geom)
+
+
+def _clip_children(program: Program, roots: dict[str, tuple]) -> Program | None:
+    """Children clipped to their parent's (possibly new) contour, breadth-first; a child that
+    loses (almost) everything is dropped with its subtree."""
+    contours = dict(roots)
+    dropped: set[str] = set()
+    out = []
+    for layer in program.bfs():
+        if layer.parent is None:
+            out.append(Layer(layer.name, None, layer.h, contours[layer.name]))
+            continue
+        if layer.parent in dropped:
+            dropped.add(layer.name)
+            continue
+        parent = Polygon(contours[layer.parent])
+        child = Polygon(layer.contour)
+        if not child.is_valid:
+            child = shapely.make_valid(child)
+        clipped = child.intersection(parent)
+        if clipped.area < MIN_PART_AREA_FRAC * max(child.area, 1e-9):
+            dropped.add(layer.name)
+            continue
+        ring = layer.contour if parent.buffer(1e-9).covers(child) else _ring(clipped)
+        if ring is None:
+            dropped.add(layer.name)
+            continue
+        contours[layer.name] = ring
+        out.append(Layer(layer.name, layer.parent, layer.h, ring))
+    names = [l.name for l in program.layers if l.name not in dropped]
+    by_name = {l.name: l for l in out}
+    return Program(program.ground_z, tuple(by_name[n] for n in names)) if names else None
+
+
+def apply_footprint_prior(program: Program, footprint, iou_min: float, snap_m: float) -> PriorOutcome:
+    """See the module docstring; ``footprint`` is a shapely polygon in the program's frame."""
+    outline = simplify_outline(footprint)
+    if outline is None:
+        return PriorOutcome(program, "unchanged")
+    fp = Polygon(outline)
+    roots = [l for l in program.layers if l.parent is None]
+    union = shapely.union_all([Polygon(l.contour) for l in roots])
+    iou = union.intersection(fp).area / max(union.union(fp).area, 1e-9)
+    if len(roots) == 1 and iou >= iou_min:
+        new_roots, action = {roots[0].name: outline}, "replaced"
+    elif snap_m > 0:
+        new_roots = {}
+        for r in roots:
+            snapped = tuple(snap_point(tuple(p), outline, snap_m) for p in r.contour)
+            clipped = Polygon(snapped).intersection(fp) if Polygon(snapped).is_valid else None
+            ring = _ring(clipped) if clipped is not None and clipped.area > 0 else None
+            new_roots[r.name] = ring or r.contour
+        action = "snapped"
+    else:
+        return PriorOutcome(program, "unchanged")
+    candidate = _clip_children(program, new_roots)
+    if candidate is None:
+        return PriorOutcome(program, "rejected")
+    try:
+        tol = _tol(candidate)
+        candidate = snap_program(candidate, snap_m, tol) if snap_m > 0 else candidate
+        check_program(candidate, tol=tol)
+    except ProgramError:
+        return PriorOutcome(program, "rejected")
+    return PriorOutcome(candidate, action)
+
+
+def lod1_program(footprint, points_local: np.ndarray, percentile: float) -> Program | None:
+    """One layer: the simplified footprint extruded from the local ground (z = 0) to the
+    ``percentile`` of the building points' heights; None without a usable outline or height."""
+    outline = simplify_outline(footprint)
+    if outline is None or len(points_local) == 0:
+        return None
+    h = float(np.percentile(points_local[:, 2], percentile))
+    if not np.isfinite(h) or h < MIN_LAYER_H_M:
+        h = max(float(points_local[:, 2].max()), MIN_LAYER_H_M) if np.isfinite(points_local[:, 2].max()) else None
+    if h is None:
+        return None
+    p = Program(0.0, (Layer("L1", None, h, outline),))
+    try:
+        check_program(p, tol=_tol(p))
+    except ProgramError:
+        return None
+    return p

@@ -1,0 +1,206 @@
+"""``run_job``: the city batch job, from validated options to a finished run directory.
+
+1. check everything that can be checked before reading points: options (``RunOptions``), the
+   model checkpoint, the point headers, CRSs and footprints (``TilingPlan.prepare``);
+2. open the run manifest (resume: buildings already recorded are not redone);
+3. stream the points once, gather the pending buildings into batches by point count, run them on
+   the engine, record every result in the manifest as it streams back;
+4. record the skipped buildings (rejected footprints, no points, too few points);
+5. write ``programs.jsonl``, the chosen export formats and, last, ``report.json``.
+
+An interrupted run (Ctrl-C, kill -9, a crash) leaves a consistent manifest; the same command
+continues it, and the finished directory is identical to that of an uninterrupted run.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+from .engine import make_engine
+from .manifest import RunManifest
+from .modelpass import PassOptions, tile_name
+from .options import RunOptions
+from .predictor import PredictorSpec, resolve_spec
+from .progress import Progress
+from .report import PROGRAMS, REPORT, atomic_write_text, counts_of, now_iso, stage_sums, versions, write_programs
+from .results import BuildingResult
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    run_dir: Path
+    counts: dict
+    report: dict | None  # None when interrupted
+    interrupted: bool = False
+
+    @property
+    def exit_code(self) -> int:
+        if self.interrupted:
+            return 130
+        return 1 if self.counts.get("failed", 0) else 0
+
+
+def _batches(tiles, batch_points: int, skip: set[str]) -> Iterator[list]:
+    """Buildings gathered into batches of about ``batch_points`` points (at least one each)."""
+    batch, n = [], 0
+    for t in tiles:
+        if t.id in skip:
+            continue
+        batch.append(t)
+        n += t.n_points
+        if n >= batch_points:
+            yield batch
+            batch, n = [], 0
+    if batch:
+        yield batch
+
+
+def _skipped_from_tiling(stats) -> BuildingResult:
+    stage = "footprints" if stats.status == "rejected" else "tiling"
+    reason = "footprint_rejected" if stats.status == "rejected" else (stats.reason or stats.status)
+    msg = stats.message if stats.status != "rejected" else f"{stats.reason}: {stats.message}"
+    return BuildingResult(id=stats.id, status="skipped", reason=reason, stage=stage, message=msg,
+                          tile=None if stats.tile is None else tile_name(stats.tile), n_points=stats.n_points)
+
+
+@dataclass(frozen=True)
+class Prepared:
+    spec: PredictorSpec
+    plan: object  # arcpro_geo.tiling.TilingPlan
+    elapsed_s: float
+
+
+def prepare(opts: RunOptions) -> Prepared:
+    """Model spec and tiling plan: every configuration and input check, no point data read."""
+    t0 = time.perf_counter()
+    spec = resolve_spec(opts.model, opts.device, opts.decoding, opts.beam_size, opts.seed)
+    from arcpro_geo.tiling import TilingPlan
+
+    plan = TilingPlan.prepare(list(opts.points), opts.footprints, opts.tiling_options())
+    return Prepared(spec, plan, time.perf_counter() - t0)
+
+
+def _footprint_order(plan) -> list[str]:
+    items = [(f.index, f.id) for f in plan.footprints] + [(r.index, r.id) for r in plan.footprint_set.rejected]
+    return [i for _, i in sorted(items)]
+
+
+def run_job(opts: RunOptions, *, show_progress: bool | None = None, prepared: "Prepared | None" = None) -> RunOutcome:
+    t_start, started_at = time.perf_counter(), now_iso()
+    wall: dict[str, float] = {}
+    prepared = prepared or prepare(opts)
+    spec, plan = prepared.spec, prepared.plan
+    wall["prepare"] = prepared.elapsed_s
+    out = Path(opts.out)
+    order = _footprint_order(plan)
+    manifest = RunManifest.open(out, opts.config_hash(spec.model_hash), order)
+    progress = Progress(enabled=not opts.quiet if show_progress is None else show_progress)
+    try:
+        done = manifest.done_ids()
+        resumed = bool(done)
+        for r in plan.footprint_set.rejected:
+            if r.id not in done:
+                from arcpro_geo.tiling import FootprintStats
+
+                manifest.record(_skipped_from_tiling(FootprintStats(r.id, r.index, None, "rejected", r.reason,
+                                                                    r.message, None)))
+        pending = [f.id for f in plan.footprints if f.id not in done]
+        t0 = time.perf_counter()
+        if pending:
+            interrupted = _model_pass(opts, spec, plan, manifest, set(done), pending, progress)
+            if interrupted:
+                counts = manifest.counts()
+                print(f"interrupted: {sum(counts.values())} of {len(order)} buildings recorded in {manifest.path}; "
+                      "rerun the same command to resume", file=sys.stderr)
+                return RunOutcome(out, counts, None, interrupted=True)
+        wall["tiling_and_model_pass"] = time.perf_counter() - t0
+        results = list(manifest.results())
+    finally:
+        manifest.close()
+        progress.close()
+    report = _finish(opts, spec, plan, out, results, wall, t_start, started_at, resumed)
+    return RunOutcome(out, report["counts"], report)
+
+
+def _model_pass(opts, spec: PredictorSpec, plan, manifest, done: set[str], pending: list[str], progress) -> bool:
+    """Stream, batch, run and record; True when interrupted by Ctrl-C."""
+    tiles_needed = sorted({plan.tile_of[i] for i in pending})
+    engine = make_engine(spec, PassOptions.from_run(opts), opts.workers, opts.scheduler)
+    bar = progress.bar("buildings", total=len(pending), unit="bldg")
+    points_bar = progress.bar("reading points", total=None, unit="pt")
+    try:
+        tiles = plan.iter_building_tiles(tiles=tiles_needed, progress=points_bar.absolute)
+        for _, results in engine.map(_batches(tiles, opts.batch_points, done)):
+            for r in results:
+                manifest.record(r)
+            bar.update(len(results))
+        summary = plan.summary
+        for s in summary.footprints:
+            if s.status != "ok" and s.id not in done:
+                manifest.record(_skipped_from_tiling(s))
+                bar.update(1)
+        engine.close()
+        return False
+    except KeyboardInterrupt:
+        engine.close(cancel=True)
+        return True
+
+
+def _outputs(opts, out: Path) -> dict[str, str]:
+    """Export formats via the exporters, written into a temporary folder and moved into place."""
+    from arcpro_geo.export import write_outputs
+    from arcpro_geo.export.run_dir import load_run
+
+    records, meta = load_run(out)
+    tmp = Path(tempfile.mkdtemp(prefix=".export-", dir=out))
+    try:
+        written = write_outputs(records, meta, tmp, list(opts.formats))
+        for entry in sorted(tmp.iterdir()):
+            dest = out / entry.name
+            if dest.is_dir() and entry.is_dir():
+                shutil.rmtree(dest)
+            os.replace(entry, dest)
+        return {name: str(out / Path(p).relative_to(tmp)) for name, p in written.items()}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _finish(opts, spec, plan, out: Path, results, wall, t_start, started_at, resumed) -> dict:
+    import shapely
+
+    t0 = time.perf_counter()
+    wkt = {f.id: shapely.to_wkt(f.polygon, rounding_precision=-1) for f in plan.footprints}
+    write_programs(out / PROGRAMS, results, wkt, plan.crs, spec.model_id)
+    wall["programs"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    counts, reasons = counts_of(results)
+    report = {
+        "title": out.name, "run_dir": str(out), "crs": plan.crs, "counts": counts, "reasons": reasons,
+        "n_footprints": len(results), "model_id": spec.model_id,
+        "model": {"id": spec.model_id, "hash": spec.model_hash, "path": spec.path, "decoding": spec.decoding},
+        "seed": opts.seed, "config": opts.to_dict(), "config_hash": opts.config_hash(spec.model_hash),
+        "versions": versions(), "engine": {"workers": opts.workers, "scheduler": opts.scheduler},
+        "resumed": resumed, "started_at": started_at,
+    }
+    report["outputs"] = _outputs(opts, out)
+    wall["export"] = time.perf_counter() - t0
+    wall["total"] = time.perf_counter() - t_start
+    report["timings_s"] = {"wall": {k: round(v, 3) for k, v in wall.items()}, "per_building_sum": stage_sums(results)}
+    report["finished_at"] = now_iso()
+    atomic_write_text(out / REPORT, _json(report))
+    return report
+
+
+def _json(d) -> str:
+    import json
+
+    return json.dumps(d, indent=2, sort_keys=False) + "\n"
