@@ -87,3 +87,14 @@ def test_cli_predict_writes_programs_and_survives_bad_files(ckpt, tmp_path, caps
     assert main(["predict", str(good), "--model", str(ckpt), "-o", str(single), "--candidates", "2"]) == 0
     check_program(load_program(single))
     assert main(["predict", str(good), str(xyz), "--model", str(ckpt), "-o", str(single)]) == 2
+
+
+def test_refinement_is_kept_only_when_it_fits_better(ckpt):
+    pred = Predictor.load(ckpt)
+    pts = clouds(2)
+    plain = pred.predict_detailed(pts, strategy=Strategy("beam", beam_size=2, candidates=2))
+    refined = pred.predict_detailed(pts, strategy=Strategy("beam", beam_size=2, candidates=2), refine=True)
+    for a, b in zip(plain, refined):
+        check_program(b.program)
+        assert b.fit <= a.fit + 1e-12
+        assert b.refined or b.program == a.program

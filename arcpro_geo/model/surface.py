@@ -94,21 +94,43 @@ def sample_surface(program: Program, n: int, rng: np.random.Generator, include_f
     return np.concatenate(out)[:n]
 
 
+def distance_to_surface(program: Program, pts: np.ndarray) -> np.ndarray:
+    """Exact distance of each point to the program's walls (segment x [z0, z1]) and roofs (the
+    roof plane where the point lies over the contour): (N,). Computed analytically, so it has no
+    sampling floor (a sample-to-sample distance of 2,000 samples is ~0.05 of the unit cube)."""
+    pts = np.asarray(pts, dtype=np.float64)
+    best = np.full(len(pts), np.inf)
+    pxy, pz = pts[:, :2], pts[:, 2]
+    for c, z0, z1 in _prisms(program):
+        a, b = c, np.roll(c, -1, axis=0)
+        d = b - a
+        t = np.clip(((pxy[:, None] - a[None]) * d[None]).sum(-1) / np.maximum((d * d).sum(-1), 1e-18)[None], 0, 1)
+        dxy = np.linalg.norm(pxy[:, None] - (a[None] + t[..., None] * d[None]), axis=-1).min(1)
+        dz = np.maximum(z0 - pz, 0) + np.maximum(pz - z1, 0)
+        best = np.minimum(best, np.sqrt(dxy ** 2 + dz ** 2))
+        poly = Polygon(c)
+        if poly.is_valid and poly.area > 0:
+            inside = shapely.contains_xy(poly, pxy[:, 0], pxy[:, 1])
+            best[inside] = np.minimum(best[inside], np.abs(pz[inside] - z1))
+    return best
+
+
 def hausdorff(a: Program, b: Program, n: int = 2000, seed: int = 0) -> float:
-    """Symmetric Hausdorff distance between dense samples of two programs' surfaces."""
+    """Symmetric Hausdorff distance: the largest exact distance from dense samples of either
+    program's surface to the other program's surface."""
     rng = np.random.default_rng(seed)
     pa, pb = sample_surface(a, n, rng), sample_surface(b, n, rng)
     if len(pa) == 0 or len(pb) == 0:
         return float("inf")
-    return float(max(cKDTree(pb).query(pa)[0].max(), cKDTree(pa).query(pb)[0].max()))
+    return float(max(distance_to_surface(b, pa).max(), distance_to_surface(a, pb).max()))
 
 
 def fit_error(program: Program, points: np.ndarray, n: int = 1000, seed: int = 0, tree: cKDTree | None = None) -> float:
-    """Two-sided fit: mean distance of the points to the program surface plus mean distance of
-    surface samples to the points (both directions matter: a box around everything explains
+    """Two-sided fit: mean (exact) distance of the points to the program surface plus mean
+    distance of surface samples to their nearest point (both directions matter: a box around everything explains
     every point but leaves surface far from any point)."""
     surf = sample_surface(program, n, np.random.default_rng(seed))
     if len(surf) == 0:
         return float("inf")
     tree = tree or cKDTree(points)
-    return float(cKDTree(surf).query(points)[0].mean() + tree.query(surf)[0].mean())
+    return float(distance_to_surface(program, points).mean() + tree.query(surf)[0].mean())
