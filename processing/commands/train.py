@@ -18,7 +18,7 @@ def register(subparsers, summary: str) -> None:
             "with --resume."),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--config", required=True, type=Path, help="training config (TOML), e.g. configs/small.toml")
+    p.add_argument("--config", type=Path, help="training config (TOML), e.g. configs/small.toml")
     p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<config name>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from last.safetensors")
     p.add_argument("--steps", type=int, default=None, help="total training steps (overrides [train] steps; sets the schedule length)")
@@ -28,6 +28,9 @@ def register(subparsers, summary: str) -> None:
                    help="checkpoint and stop after this many minutes (resume later with --resume)")
     p.add_argument("--device", default=None, choices=["auto", "cpu", "cuda"], help="overrides [train] device")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (log.jsonl is still written)")
+    p.add_argument("--export-fp16", nargs=2, type=Path, metavar=("CHECKPOINT", "OUT"),
+                   help="instead of training: re-save CHECKPOINT with fp16 weights as OUT (for shipping, e.g. "
+                   "arcpro_geo/model/weights/default.safetensors)")
     p.set_defaults(func=run)
 
 
@@ -40,6 +43,18 @@ def run(args) -> int:
         from arcpro_geo.model.train import train
     except ImportError as e:
         raise UsageError(f"the model needs the 'model' extra (torch, safetensors): {e}") from e
+    if args.export_fp16:
+        from arcpro_geo.model.checkpoint import export_fp16
+
+        try:
+            meta = export_fp16(*args.export_fp16)
+        except CheckpointError as e:
+            raise UsageError(str(e)) from e
+        print(f"wrote {args.export_fp16[1]} ({args.export_fp16[1].stat().st_size / 1e6:.1f} MB, step {meta.get('step')}, "
+              f"{meta.get('samples_seen')} samples)")
+        return EXIT_OK
+    if args.config is None:
+        raise UsageError("--config is required (or --export-fp16 CHECKPOINT OUT)")
     try:
         run_cfg = load_run_config(args.config)
     except ValueError as e:
