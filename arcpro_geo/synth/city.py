@@ -42,7 +42,6 @@ import shapely
 from shapely.geometry import LineString, Point, Polygon
 from shapely.strtree import STRtree
 
-from ..compiler import GROUND, CompileError, compile_program
 from ..dsl import Layer, Program, ProgramError, check_program, program_from_json, program_to_json
 from .config import SynthConfig
 from .trees import synth_program
@@ -137,7 +136,6 @@ class _Building:
     footprint: Polygon
     block: int
     case: str = "normal"
-    model: object = None
 
 
 # --- terrain ----------------------------------------------------------------------------------------
@@ -232,12 +230,11 @@ def _world_program(program: Program, fn, ground_z: float) -> Program:
     return Program(round(float(ground_z), 3), mapped.layers)
 
 
-def _compiled(bld: _Building) -> bool:
-    """Check and compile the world program; False (the caller tries another) when either fails."""
+def _valid(bld: _Building) -> bool:
+    """False (the caller tries another) when the placed, rounded world program fails the checks."""
     try:
         check_program(bld.program)
-        bld.model = compile_program(bld.program, bld.id)
-    except (ProgramError, CompileError):
+    except ProgramError:
         return False
     return True
 
@@ -304,7 +301,7 @@ def _try_plot(item, block, placed, a, d, nrm, s, length, room_v, rng, cfg, terra
     c = wfp.centroid
     wp = _world_program(program, fn, terrain(c.x, c.y))
     bld = _Building(bid, wp, mode, _footprint(wp), bi)
-    if bld.footprint is None or not _compiled(bld):
+    if bld.footprint is None or not _valid(bld):
         return None
     return bld, used + gap
 
@@ -358,7 +355,7 @@ def _shed(blocks, buildings, next_id: int, rngs, cfg, terrain) -> _Building | No
                 contour = tuple((round(x, 4), round(y, 4)) for x, y in xy)
                 prog = Program(round(float(terrain(p.x, p.y)), 3), (Layer("L1", None, round(rng.uniform(2.2, 2.6), 3), contour),))
                 bld = _Building(f"demo-{next_id:04d}", prog, "single", _footprint(prog), int(bi), "tiny_shed")
-                if _compiled(bld):
+                if _valid(bld):
                     return bld
     return None
 
@@ -484,62 +481,124 @@ def _strip_of(y, y_first: float, cfg: CityConfig):
     return k, y_first + k * cfg.strip_spacing_m
 
 
-def _surface_points(buildings, y_first: float, rng, cfg: CityConfig):
-    """Points on the outer surface of every scanned building; returns xyz and the building index."""
-    tris, dens_scale, owner = [], [], []
-    for i, b in enumerate(buildings):
-        if b.case == "no_points":
-            continue
-        keep = b.model.face_kind != GROUND
-        t = b.model.vertices[b.model.faces[keep]]
-        tris.append(t)
-        owner.append(np.full(len(t), i))
-        dens_scale.append(np.full(len(t), cfg.shed_density_fraction if b.case == "tiny_shed" else 1.0))
-    tris, owner, dens_scale = np.concatenate(tris), np.concatenate(owner), np.concatenate(dens_scale)
+def _prism_triangles(program: Program):
+    """Roof and wall triangles of every layer prism (world metres, outward normals), the layer of
+    each and whether it is a roof."""
+    import mapbox_earcut
+
+    base, top = program.base_z(), program.top_z()
+    tris, layer, roof = [], [], []
+    for li, l in enumerate(program.layers):
+        c = np.asarray(l.contour, float)
+        n = len(c)
+        z0, z1 = base[l.name], top[l.name]
+        idx = mapbox_earcut.triangulate_float64(c, np.array([n], np.uint32)).astype(np.int64).reshape(-1, 3)
+        top_tris = np.concatenate([c[idx], np.full((len(idx), 3, 1), z1)], axis=2)
+        a0, b0 = np.column_stack([c, np.full(n, z0)]), np.column_stack([np.roll(c, -1, 0), np.full(n, z0)])
+        a1, b1 = a0 + [0, 0, z1 - z0], b0 + [0, 0, z1 - z0]
+        tris += [top_tris, np.stack([a0, b0, b1], 1), np.stack([a0, b1, a1], 1)]
+        layer.append(np.full(len(top_tris) + 2 * n, li))
+        roof.append(np.arange(len(top_tris) + 2 * n) < len(top_tris))
+    tris, roof = np.concatenate(tris), np.concatenate(roof)
+    flip = roof & (np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])[:, 2] < 0)
+    tris[flip] = tris[flip][:, [0, 2, 1]]
+    return tris, np.concatenate(layer), roof
+
+
+def _visible(xyz, layer, roof, program: Program, eps: float = 1e-3) -> np.ndarray:
+    """False for points inside another layer's prism: a roof under the layer standing on it, the
+    walls shared by touching or overlapping layers. Coplanar roofs of overlapping layers count once
+    (the lower layer index keeps them). What is left is the outer surface the compiler would make."""
+    keep = np.ones(len(xyz), bool)
+    base, top = program.base_z(), program.top_z()
+    for j, l in enumerate(program.layers):
+        z0, z1, z = base[l.name], top[l.name], xyz[:, 2]
+        m = keep & (layer != j) & (((z >= z0 - eps) & (z < z1 - eps)) | (roof & (np.abs(z - z1) < eps) & (layer > j)))
+        if m.any():
+            i = np.flatnonzero(m)
+            keep[i[shapely.contains_xy(Polygon(l.contour).buffer(eps), xyz[i, 0], xyz[i, 1])]] = False
+    return keep
+
+
+def _sample_triangles(tris, density, rng):
+    counts = rng.poisson(0.5 * np.linalg.norm(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1) * density)
+    idx = np.repeat(np.arange(len(tris)), counts)
+    r1, r2 = np.sqrt(rng.random(len(idx))), rng.random(len(idx))
+    t = tris[idx]
+    return (1 - r1)[:, None] * t[:, 0] + (r1 * (1 - r2))[:, None] * t[:, 1] + (r1 * r2)[:, None] * t[:, 2], idx
+
+
+def _scan_density(tris, y_first: float, cfg: CityConfig) -> np.ndarray:
+    """Points per m² of each triangle: ``rho * max(0, n.r) / r_z`` summed over the two channels
+    (forward/backward looking, each half the pulses) towards the nearest strip's sensor."""
     cross = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
-    area = 0.5 * np.linalg.norm(cross, axis=1)
-    n = cross / np.maximum(2 * area, 1e-12)[:, None]
+    n = cross / np.maximum(np.linalg.norm(cross, axis=1), 1e-12)[:, None]
     cen = tris.mean(axis=1)
     _, y_line = _strip_of(cen[:, 1], y_first, cfg)
     h = cfg.flight_height_m
     dens = np.zeros(len(tris))
-    for tilt in (-1.0, 1.0):  # two channels looking forward and backward along the strip (x)
+    for tilt in (-1.0, 1.0):
         r = np.column_stack([np.full(len(cen), tilt * h * math.tan(math.radians(cfg.look_angle_deg))),
                              y_line - cen[:, 1], np.full(len(cen), h)])
         r /= np.linalg.norm(r, axis=1, keepdims=True)
         dens += 0.5 * cfg.roof_density_m2 * np.maximum(0.0, np.einsum("ij,ij->i", n, r)) / r[:, 2]
-    counts = rng.poisson(area * dens * dens_scale)
-    idx = np.repeat(np.arange(len(tris)), counts)
-    r1, r2 = np.sqrt(rng.random(len(idx))), rng.random(len(idx))
-    t = tris[idx]
-    xyz = (1 - r1)[:, None] * t[:, 0] + (r1 * (1 - r2))[:, None] * t[:, 1] + (r1 * r2)[:, None] * t[:, 2]
-    return xyz, owner[idx], (np.abs(n[:, 2]) < 0.5)[idx]
+    return dens
+
+
+def _building_points(b: _Building, y_first: float, rng, cfg: CityConfig):
+    """Noise-free points on one building's outer surface and a wall flag per point."""
+    tris, layer, roof = _prism_triangles(b.program)
+    dens = _scan_density(tris, y_first, cfg) * (cfg.shed_density_fraction if b.case == "tiny_shed" else 1.0)
+    xyz, idx = _sample_triangles(tris, dens, rng)
+    keep = _visible(xyz, layer[idx], roof[idx], b.program)
+    return xyz[keep], ~roof[idx][keep]
+
+
+def _surface_points(buildings, y_first: float, rng, cfg: CityConfig):
+    """Building points (class 6) of every scanned building, and the wall flag."""
+    parts = [_building_points(b, y_first, rng, cfg) for b in buildings if b.case != "no_points"]
+    return np.concatenate([p for p, _ in parts]), np.concatenate([w for _, w in parts])
+
+
+@dataclass(frozen=True)
+class _Cells:
+    """Points generated cell by cell (row-major ``cell_m`` squares), so that ``start[c]:start[c+1]``
+    are the points of cell ``c``: footprint tests look only at the cells a footprint touches."""
+
+    x0: float
+    y0: float
+    nx: int
+    ny: int
+    cell_m: float
+    start: np.ndarray
+
+    def candidates(self, bounds) -> np.ndarray:
+        cx0, cy0 = (max(int((v - o) // self.cell_m), 0) for v, o in zip(bounds[:2], (self.x0, self.y0)))
+        cx1 = min(int((bounds[2] - self.x0) // self.cell_m), self.nx - 1)
+        cy1 = min(int((bounds[3] - self.y0) // self.cell_m), self.ny - 1)
+        rows = [np.arange(self.start[cy * self.nx + cx0], self.start[cy * self.nx + cx1 + 1]) for cy in range(cy0, cy1 + 1)]
+        return np.concatenate(rows) if rows and cx1 >= cx0 else np.zeros(0, np.int64)
 
 
 def _ground(x0, y0, x1, y1, density: float, rng, cell_m: float = 10.0):
-    """Uniform random ground xy, generated column by column (``cell_m`` wide) so the points come out
-    sorted into columns: footprint tests then slice instead of sorting millions of points."""
-    edges = np.append(np.arange(x0, x1, cell_m), x1)
-    counts = rng.poisson(density * np.diff(edges) * (y1 - y0))
-    col = np.repeat(np.arange(len(counts)), counts)
-    x = edges[col] + rng.random(len(col)) * np.diff(edges)[col]
-    y = rng.uniform(y0, y1, len(col))
-    return x, y, edges, np.concatenate([[0], np.cumsum(counts)])
+    """Uniform random ground xy (a Poisson process of ``density`` per m²) and its cells."""
+    nx, ny = max(1, math.ceil((x1 - x0) / cell_m)), max(1, math.ceil((y1 - y0) / cell_m))
+    counts = rng.poisson(density * cell_m * cell_m, nx * ny)
+    cell = np.repeat(np.arange(nx * ny), counts)
+    x = x0 + (cell % nx + rng.random(len(cell))) * cell_m
+    y = y0 + (cell // nx + rng.random(len(cell))) * cell_m
+    inside = (x < x1) & (y < y1)  # cells on the far edges stick out
+    cells = _Cells(x0, y0, nx, ny, cell_m, np.concatenate([[0], np.cumsum(counts)]))
+    return x, y, inside, cells
 
 
-def _inside_any(x, y, polygons, edges=None, starts=None) -> np.ndarray:
-    """Point-in-polygon for many polygons; with column ``edges``/``starts`` from :func:`_ground`,
-    each polygon only looks at the columns its bounding box touches."""
+def _inside_any(x, y, polygons, cells: _Cells | None = None) -> np.ndarray:
+    """Point-in-polygon for many polygons; with ``cells`` each polygon tests only its cells."""
     hit = np.zeros(len(x), bool)
     for poly in polygons:
         bx0, by0, bx1, by1 = poly.bounds
-        if edges is None:
-            cand = np.flatnonzero((x >= bx0) & (x <= bx1) & (y >= by0) & (y <= by1))
-        else:
-            c0 = max(int(np.searchsorted(edges, bx0, side="right")) - 1, 0)
-            c1 = min(int(np.searchsorted(edges, bx1, side="right")), len(starts) - 1)
-            cand = np.arange(starts[c0], starts[c1])
-            cand = cand[(x[cand] >= bx0) & (x[cand] <= bx1) & (y[cand] >= by0) & (y[cand] <= by1)]
+        cand = np.arange(len(x)) if cells is None else cells.candidates(poly.bounds)
+        cand = cand[(x[cand] >= bx0) & (x[cand] <= bx1) & (y[cand] >= by0) & (y[cand] <= by1)]
         hit[cand[shapely.contains_xy(poly, x[cand], y[cand])]] = True
     return hit
 
@@ -549,9 +608,9 @@ def _scan(blocks, area, segments, buildings, terrain, rngs, cfg: CityConfig):
     rng, nrng = rngs["scan"], rngs["noise"]
     x0, y0, x1, y1 = area.bounds
     y_first = y0 + cfg.strip_spacing_m / 2
-    bxyz, _, wall = _surface_points(buildings, y_first, rng, cfg)
-    gx, gy, edges, starts = _ground(x0, y0, x1, y1, cfg.ground_density_m2, rng)
-    keep = ~_inside_any(gx, gy, [b.footprint for b in buildings], edges, starts)
+    bxyz, wall = _surface_points(buildings, y_first, rng, cfg)
+    gx, gy, keep, cells = _ground(x0, y0, x1, y1, cfg.ground_density_m2, rng)
+    keep &= ~_inside_any(gx, gy, [b.footprint for b in buildings], cells)
     gxyz = np.column_stack([gx[keep], gy[keep], terrain(gx[keep], gy[keep])])
     shed = next((b for b in buildings if b.case == "tiny_shed"), None)
     txyz, tret, tnret = _tree_points(_trees(segments, blocks, buildings, rngs["clutter"], cfg, shed), terrain, rng, cfg)
@@ -596,7 +655,7 @@ def _write_laz(path: Path, xyz, cls, ret, nret, extra, offsets) -> None:
         setattr(las, name, values)
     tmp = path.with_name(path.name + ".part")
     with open(tmp, "wb") as f:  # a file object: laspy would pick compression from the suffix
-        las.write(f, do_compress=True, laz_backend=laspy.LazBackend.Lazrs)
+        las.write(f, do_compress=True, laz_backend=laspy.LazBackend.LazrsParallel)
     os.replace(tmp, path)
 
 
