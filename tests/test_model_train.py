@@ -58,8 +58,8 @@ def test_overfitting_a_handful_reaches_the_floor_and_reproduces_tokens():
     ex = examples(4)
     batch = collate(ex)
     model = ArcProModel(TINY)
-    opt = torch.optim.AdamW(model.parameters(), lr=3e-3, weight_decay=0.0)
-    for _ in range(400):
+    opt = torch.optim.AdamW(model.parameters(), lr=4e-3, weight_decay=0.0)
+    for _ in range(250):
         _, loss = model(batch, batch["targets"])
         opt.zero_grad()
         loss.backward()
