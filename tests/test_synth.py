@@ -275,3 +275,28 @@ def test_small_limits_are_respected():
         assert len(s.program.layers) <= 3
         assert all(len(l.contour) <= 6 for l in s.program.layers)
         check_program(s.program)
+
+
+def test_config_from_toml_style_lists_is_hashable_and_equal():
+    a = SynthConfig(n_points=[100, 200], mode_weights=[["single", 1.0]], footprint_paths=["x.gpkg"])
+    b = SynthConfig(n_points=(100, 200), mode_weights=(("single", 1.0),), footprint_paths=("x.gpkg",))
+    assert a == b and hash(a) == hash(b)
+
+
+def test_features_survive_quantisation_in_the_unit_cube():
+    """Edges, clearances and child insets are at least min_feature_frac of the extent, so the
+    tokenised target (bins of 1 % of the extent) keeps every feature."""
+    from arcpro_geo.synth.contours import clearance
+
+    for seed in SEEDS:
+        p = _sample(seed).program
+        ext = _extent(p)
+        by_name = {l.name: l for l in p.layers}
+        for layer in p.layers:
+            xy = _xy(layer)
+            assert np.linalg.norm(np.roll(xy, -1, axis=0) - xy, axis=1).min() >= 0.99 * CFG.min_feature_frac * ext
+            assert clearance(xy) >= 0.99 * CFG.min_feature_frac * ext
+            if layer.parent is not None:
+                ring = shapely.linearrings(_xy(by_name[layer.parent]))
+                d = shapely.distance(ring, shapely.points(xy))
+                assert not ((d > 1e-3) & (d < 0.99 * CFG.min_feature_frac * ext)).any(), f"seed {seed}"

@@ -70,6 +70,7 @@ class SynthConfig:
     max_edge_ratio: float = 10.0  # longest / shortest edge (strictly less)
     child_area_frac: tuple[float, float] = (0.15, 0.85)  # child area / parent area
     max_attempts: int = 12  # tries per generation step before falling back (never hangs)
+    min_feature_frac: float = 0.02  # edges, clearances, insets >= this share of the extent (0: off)
 
     # --- surface sampling --------------------------------------------------------------------
     oversample: int = 5  # 5N points are drawn on the visible surface before dropping
@@ -91,6 +92,12 @@ class SynthConfig:
     outlier_frac: tuple[float, float] = (0.02, 0.1)  # share of N that is outliers
 
     def __post_init__(self) -> None:
+        # configurations also come from TOML/JSON, where pairs are lists: store tuples so the
+        # value stays hashable (it keys the footprint-bank cache) and compares equal
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, list) or (isinstance(v, tuple) and any(isinstance(x, list) for x in v)):
+                object.__setattr__(self, f.name, _tuplify(v))
         _check_range("n_points", self.n_points, 3)
         if not 1 <= self.max_layers <= GRAMMAR.max_layers:
             raise ValueError(f"max_layers must be in 1..{GRAMMAR.max_layers} (grammar limit), got {self.max_layers}")
@@ -118,6 +125,8 @@ class SynthConfig:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"{name} must be a probability in [0, 1], got {v}")
+        if not 0.0 <= self.min_feature_frac < 0.2:
+            raise ValueError(f"min_feature_frac must be in [0, 0.2), got {self.min_feature_frac}")
         if self.noise_scale < 0:
             raise ValueError(f"noise_scale must be >= 0, got {self.noise_scale}")
         object.__setattr__(self, "footprint_paths", tuple(str(p) for p in self.footprint_paths))
@@ -125,6 +134,10 @@ class SynthConfig:
     def with_(self, **changes) -> "SynthConfig":
         """A copy with some fields changed (validated again)."""
         return replace(self, **changes)
+
+
+def _tuplify(v):
+    return tuple(_tuplify(x) for x in v) if isinstance(v, (list, tuple)) else v
 
 
 def _check_range(name, rng, lo_min=None, hi_max=None) -> None:

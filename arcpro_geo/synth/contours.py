@@ -122,11 +122,12 @@ def clearance(xy: np.ndarray) -> float:
     return math.sqrt(float(d.min()))
 
 
-def valid_contour(xy: np.ndarray, cfg, parent_area: float | None = None) -> bool:
+def valid_contour(xy: np.ndarray, cfg, parent_area: float | None = None, min_feature: float = 0.0) -> bool:
     """The paper's validator plus the grammar's vertex limit (see the module docstring).
 
-    The per-vertex rules run as one plain-Python pass (cheap, and most rejections happen
-    there); clearance and simplicity, the costly ones, run last."""
+    ``min_feature`` (metres) is a floor on edge lengths and clearance (see
+    ``trees.representable``). The per-vertex rules run as one plain-Python pass (cheap, and most
+    rejections happen there); clearance and simplicity, the costly ones, run last."""
     n = len(xy)
     if n < 3 or n > cfg.max_vertices:
         return False
@@ -147,13 +148,13 @@ def valid_contour(xy: np.ndarray, cfg, parent_area: float | None = None) -> bool
         if c > cos_hi or c < cos_lo:
             return False
     area = 0.5 * area2
-    if area <= 0 or lmax >= cfg.max_edge_ratio * lmin:
+    if area <= 0 or lmax >= cfg.max_edge_ratio * lmin or lmin < min_feature:
         return False
     if parent_area is not None:
         lo, hi = cfg.child_area_frac
         if not lo * parent_area <= area <= hi * parent_area:
             return False
-    if clearance(xy) < MIN_CLEARANCE_FRAC * math.sqrt(area):
+    if clearance(xy) < max(MIN_CLEARANCE_FRAC * math.sqrt(area), min_feature):
         return False
     return is_simple(xy)
 
@@ -172,7 +173,8 @@ def _line_intersections(p: np.ndarray, d: np.ndarray) -> np.ndarray:
     return p0 + t[:, None] * d0
 
 
-def contract_child(parent: np.ndarray, rng: np.random.Generator, cfg, min_inset: float) -> np.ndarray | None:
+def contract_child(parent: np.ndarray, rng: np.random.Generator, cfg, min_inset: float,
+                   min_feature: float = 0.0) -> np.ndarray | None:
     """One child by moving a random subset of the parent's edges inward by random distances.
 
     Half the time every edge moves (a tower set back on all sides), otherwise 1..n-1 edges move
@@ -207,10 +209,13 @@ def contract_child(parent: np.ndarray, rng: np.random.Generator, cfg, min_inset:
         if ((new_edge * direction).sum(axis=1) <= 1e-9).any():  # an edge flipped or vanished
             continue
         child = clean_ring(child)
-        if len(child) >= 3 and signed_area(child) < cfg.child_area_frac[0] * area:
+        if len(child) < 3:
             continue
-        if not valid_contour(child, cfg, parent_area=area):
-            return None
+        child_area = signed_area(child)
+        if child_area > cfg.child_area_frac[1] * area:
+            return None  # smaller setbacks only make it larger
+        if not valid_contour(child, cfg, parent_area=area, min_feature=min_feature):
+            continue  # too small, or a short edge / sharp corner that smaller setbacks may avoid
         poly = poly or Polygon(parent)
         return child if inside(child, poly, 1e-6 * scale) else None
     return None
@@ -269,24 +274,56 @@ def bisect_cells(parent: np.ndarray, rng: np.random.Generator, m: int = 2) -> tu
     cells = cells[shapely.area(cells) > 1e-3 * poly.area]
     shapely.prepare(poly)
     cells = cells[shapely.contains_xy(poly, *shapely.get_coordinates(shapely.point_on_surface(cells)).T)]
-    # raw rings (closing vertex dropped, collinear nodes kept): neighbours share exact segments
-    return [np.asarray(c.exterior.coords)[:-1] for c in cells], cells
+    # raw rings, counter-clockwise, closing vertex dropped, collinear nodes kept: after noding,
+    # neighbours share exactly equal segments
+    rings = []
+    for c in shapely.orient_polygons(cells):
+        rings.append([tuple(v) for v in shapely.get_coordinates(c.exterior)[:-1].tolist()])
+    return rings, cells
 
 
-def _adjacency(cells: list[np.ndarray], digits: int) -> list[set[int]]:
-    """Cells sharing a boundary segment (after noding, shared segments have equal endpoints)."""
+def _adjacency(cells: list[list[tuple]]) -> list[set[int]]:
+    """Cells sharing a boundary segment (after noding, shared segments have equal end points)."""
     owner: dict[tuple, list[int]] = {}
     for k, ring in enumerate(cells):
-        r = np.round(ring, digits)
-        for a, b in zip(r.tolist(), nxt(r).tolist()):
-            a, b = tuple(a), tuple(b)
-            key = (a, b) if a < b else (b, a)
-            owner.setdefault(key, []).append(k)
+        for a, b in zip(ring, ring[1:] + ring[:1]):
+            owner.setdefault((a, b) if a < b else (b, a), []).append(k)
     adj: list[set[int]] = [set() for _ in cells]
     for ks in owner.values():
-        for i in ks:
-            adj[i].update(j for j in ks if j != i)
+        if len(ks) == 2:
+            adj[ks[0]].add(ks[1])
+            adj[ks[1]].add(ks[0])
     return adj
+
+
+def _union_ring(cells: list[list[tuple]], members: list[int]) -> np.ndarray | None:
+    """Outline of a union of adjacent cells by cancelling shared segments (CCW rings traverse a
+    shared segment in opposite directions); None unless the outline is one ring that never
+    touches itself (no hole, no pinch, connected)."""
+    segs: dict[tuple, tuple] = {}
+    for k in members:
+        ring = cells[k]
+        for a, b in zip(ring, ring[1:] + ring[:1]):
+            if (b, a) in segs:
+                del segs[(b, a)]
+            else:
+                segs[(a, b)] = b
+    succ: dict[tuple, tuple] = {}
+    for a, b in segs:
+        if a in succ:
+            return None  # two boundary loops meet at a vertex
+        succ[a] = b
+    start = next(iter(succ))
+    out = [start]
+    v = succ[start]
+    while v != start:
+        out.append(v)
+        v = succ.get(v)
+        if v is None or len(out) > len(succ):
+            return None
+    if len(out) != len(succ):
+        return None  # more than one loop: a hole or disconnected cells
+    return np.array(out, dtype=np.float64)
 
 
 def _seeds(areas, m, parent_area, cfg, rng) -> list[int]:
@@ -323,20 +360,18 @@ def _grow(cells, areas, adj, m, parent_area, rng, cfg) -> list[list[int]]:
     return regions
 
 
-def _region_contour(cells, polys, areas, members, parent_area, cfg) -> np.ndarray | None:
+def _region_contour(cells, polys, areas, members, parent_area, cfg, min_feature=0.0) -> np.ndarray | None:
     if areas[members].sum() < cfg.child_area_frac[0] * parent_area:
         return None
-    if len(members) == 1:
-        ring = clean_ring(cells[members[0]])
-    else:
-        union = shapely.union_all(polys[members])
-        if union.geom_type != "Polygon" or len(union.interiors) > 0:
-            return None
-        ring = clean_ring(np.asarray(union.exterior.coords))
-    return ring if valid_contour(ring, cfg, parent_area=parent_area) else None
+    outline = _union_ring(cells, members)
+    if outline is None:
+        return None
+    ring = clean_ring(outline)
+    return ring if valid_contour(ring, cfg, parent_area=parent_area, min_feature=min_feature) else None
 
 
-def cell_children(parent: np.ndarray, m: int, rng: np.random.Generator, cfg, trials: int = 4) -> list[np.ndarray] | None:
+def cell_children(parent: np.ndarray, m: int, rng: np.random.Generator, cfg, trials: int = 4,
+                  min_feature: float = 0.0) -> list[np.ndarray] | None:
     """``m`` disjoint children, each a union of adjacent cells, all passing the validator.
 
     One arrangement of cuts is tried with ``trials`` different region growths (the cuts are the
@@ -348,13 +383,12 @@ def cell_children(parent: np.ndarray, m: int, rng: np.random.Generator, cfg, tri
         return None
     parent_area = signed_area(parent)
     scale = math.sqrt(parent_area)
-    digits = max(0, 6 - int(math.floor(math.log10(scale + 1e-12))))
-    adj = _adjacency(cells, digits)
+    adj = _adjacency(cells)
     areas = shapely.area(polys)
     for _ in range(trials):
         children = []
         for members in _grow(cells, areas, adj, m, parent_area, rng, cfg):
-            ring = _region_contour(cells, polys, areas, members, parent_area, cfg)
+            ring = _region_contour(cells, polys, areas, members, parent_area, cfg, min_feature)
             if ring is None:
                 break
             children.append(ring)

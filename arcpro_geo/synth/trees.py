@@ -25,11 +25,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 from shapely.geometry import Polygon
 
 from ..dsl.program import Layer, Program
 from ..dsl.tokens import canonicalize
-from .contours import cell_children, clean_ring, contract_child, valid_contour
+from .contours import cell_children, clean_ring, clearance, contract_child, edge_lengths, valid_contour
 from .footprints import root_footprint
 
 _HEIGHT_SKEW = 1.5  # exponent on a uniform draw: storeys and height limits favour low buildings
@@ -51,11 +52,13 @@ class _Tree:
     def __init__(self, cfg, rng, ground_z: float, size: float, levels: int):
         self.cfg, self.rng, self.ground_z = cfg, rng, ground_z
         self.nodes: list[_Node] = []
-        self.min_inset = _MIN_INSET_FRAC * size
         lo, hi = cfg.total_height_m
         # highest roof above ground for this sample: room for ``levels`` stacked layers
         lo = min(max(lo, levels * cfg.storey_height_m[1] * 1.1), hi)
         self.top_limit = lo + (hi - lo) * rng.random() ** _HEIGHT_SKEW
+        # features must survive quantisation in the unit cube, whose scale is at most this extent
+        self.min_feature = 1.05 * cfg.min_feature_frac * max(size, self.top_limit)
+        self.min_inset = max(_MIN_INSET_FRAC * size, self.min_feature)
 
     # --- heights -----------------------------------------------------------------------------
     def storeys(self, lo: int, hi: int) -> float:
@@ -65,7 +68,8 @@ class _Tree:
         n = min(lo + int((hi - lo + 1) * rng.random() ** _HEIGHT_SKEW), hi)
         return float(n * rng.uniform(*cfg.storey_height_m) * rng.uniform(0.95, 1.05))
 
-    def base(self, i: int | None) -> float:
+    def top_of(self, i: int | None) -> float:
+        """Height above ground of the roof of node ``i`` (0 for the ground, ``None``)."""
         z = 0.0
         while i is not None:
             z += self.nodes[i].h
@@ -77,7 +81,7 @@ class _Tree:
 
     def fit_height(self, parent: int | None, h: float) -> float | None:
         """Clip ``h`` so the roof stays within the sample's height limit; None if no room."""
-        room = self.top_limit - self.base(parent)
+        room = self.top_limit - self.top_of(parent)
         lo = self.cfg.storey_height_m[0] * 0.9
         if room < lo:
             return None
@@ -111,12 +115,12 @@ class _Tree:
                 if m == 1:
                     use_contract = single == "contract" or (single == "mixed" and rng.random() < 0.7)
                     if use_contract:
-                        c = contract_child(node.contour, rng, cfg, self.min_inset)
+                        c = contract_child(node.contour, rng, cfg, self.min_inset, self.min_feature)
                         contours = None if c is None else [c]
                     else:
-                        contours = cell_children(node.contour, 1, rng, cfg)
+                        contours = cell_children(node.contour, 1, rng, cfg, min_feature=self.min_feature)
                 else:
-                    contours = cell_children(node.contour, m, rng, cfg)
+                    contours = cell_children(node.contour, m, rng, cfg, min_feature=self.min_feature)
                 if contours is not None:
                     break
             if contours is None:
@@ -239,8 +243,33 @@ _MODES = {
 }
 
 
+def representable(tree: _Tree, frac: float) -> bool:
+    """Whether every feature survives the unit-cube quantisation: edges and contour clearances of
+    at least ``frac`` of the building's extent (its bounding box's largest side, what the
+    normalisation divides by), and every child vertex either on its parent's boundary or at
+    least that far inside it. With the default 0.02 (two bins of the default grammar), a
+    quantised target keeps its shape instead of collapsing edges or crossing its parent."""
+    if frac <= 0:
+        return True
+    xy = np.concatenate([n.contour for n in tree.nodes])
+    top = max(tree.top_of(i) for i in range(len(tree.nodes)))
+    limit = frac * max(float((xy.max(axis=0) - xy.min(axis=0)).max()), top)
+    for n in tree.nodes:
+        if edge_lengths(n.contour).min() < limit or clearance(n.contour) < limit:
+            return False
+        if n.parent is not None:
+            d = shapely.distance(shapely.linearrings(tree.nodes[n.parent].contour), shapely.points(n.contour))
+            if ((d > 1e-6 * limit) & (d < limit)).any():
+                return False
+    return True
+
+
 def synth_program(rng: np.random.Generator, cfg=None) -> tuple[Program, str]:
-    """A random valid program (world metres, canonical BFS order) and the mode that built it."""
+    """A random valid program (world metres, canonical BFS order) and the mode that built it.
+
+    A tree that misses its mode's minimum structure, or has features below
+    ``cfg.min_feature_frac`` of its extent, is rebuilt on a new root (at most four times; then the
+    last structurally complete tree, or finally whatever was built, is returned)."""
     from .config import SynthConfig
 
     cfg = cfg or SynthConfig()
@@ -248,13 +277,17 @@ def synth_program(rng: np.random.Generator, cfg=None) -> tuple[Program, str]:
     p = np.array([w for _, w in cfg.mode_weights], float)
     mode = names[int(rng.choice(len(names), p=p / p.sum()))]
     ground_z = rng.uniform(*cfg.ground_z_m)
-    tree = None
+    tree = complete = None
     for _ in range(max(2, cfg.max_attempts // 3)):
         root, _kind = root_footprint(rng, cfg)
         size = float((root.max(axis=0) - root.min(axis=0)).max())
         tree = _Tree(cfg, rng, ground_z, size, _LEVELS[mode])
         if _MODES[mode](tree, root):
-            return tree.program(), mode
+            if representable(tree, cfg.min_feature_frac):
+                return tree.program(), mode
+            complete = tree
+    if complete is not None:
+        return complete.program(), mode
     built = tree.program()
     return built, ("single" if len(built.layers) == 1 else mode)
 
