@@ -63,7 +63,8 @@ class RunOptions:
     beam_size: int = _opt(4, "beams for --decoding beam", group="model")
     seed: int = _opt(0, "random seed (sampling decoder; recorded in the report)", group="model")
     batch_points: int = _opt(200_000, "points per model batch: buildings are gathered into batches of about "
-                             "this many points", group="model", hashed=False)
+                             "this many points (part of the configuration: batching changes floating-point sums)",
+                             group="model")
     # --- the per-building pass ------------------------------------------------------------------
     min_points: int = _opt(20, "buildings with fewer selected points are skipped (too_few_points)",
                            group="building")

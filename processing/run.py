@@ -49,18 +49,21 @@ class RunOutcome:
         return 1 if self.counts.get("failed", 0) else 0
 
 
-def _batches(tiles, batch_points: int, skip: set[str]) -> Iterator[list]:
-    """Buildings gathered into batches of about ``batch_points`` points (at least one each)."""
+def _batches(tiles, batch_points: int, done: set[str]) -> Iterator[list]:
+    """Buildings gathered into batches of about ``batch_points`` points (at least one each).
+
+    Batch boundaries are laid over the whole stream, done buildings included, so a resumed run
+    forms exactly the batches of an uninterrupted one (a batched decoder's floating-point sums
+    depend on the batch's padding); batches whose buildings are all done are not run."""
     batch, n = [], 0
     for t in tiles:
-        if t.id in skip:
-            continue
         batch.append(t)
         n += t.n_points
         if n >= batch_points:
-            yield batch
+            if any(b.id not in done for b in batch):
+                yield batch
             batch, n = [], 0
-    if batch:
+    if batch and any(b.id not in done for b in batch):
         yield batch
 
 
@@ -133,16 +136,16 @@ def run_job(opts: RunOptions, *, show_progress: bool | None = None, prepared: "P
 
 def _model_pass(opts, spec: PredictorSpec, plan, manifest, done: set[str], pending: list[str], progress) -> bool:
     """Stream, batch, run and record; True when interrupted by Ctrl-C."""
-    tiles_needed = sorted({plan.tile_of[i] for i in pending})
     engine = make_engine(spec, PassOptions.from_run(opts), opts.workers, opts.scheduler)
     bar = progress.bar("buildings", total=len(pending), unit="bldg")
     points_bar = progress.bar("reading points", total=None, unit="pt")
     try:
-        tiles = plan.iter_building_tiles(tiles=tiles_needed, progress=points_bar.absolute)
+        tiles = plan.iter_building_tiles(progress=points_bar.absolute)
         for _, results in engine.map(_batches(tiles, opts.batch_points, done)):
-            for r in results:
+            fresh = [r for r in results if r.id not in done]
+            for r in fresh:
                 manifest.record(r)
-            bar.update(len(results))
+            bar.update(len(fresh))
         summary = plan.summary
         for s in summary.footprints:
             if s.status != "ok" and s.id not in done:
