@@ -32,8 +32,10 @@ from __future__ import annotations
 
 import datetime
 import json
+import logging
 import math
 import os
+import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -51,6 +53,7 @@ GROUND_CLASS, BUILDING_CLASS, UNCLASSIFIED_CLASS, VEGETATION_CLASS, NOISE_CLASS 
 CASES = ("normal", "no_points", "tiny_shed", "tile_border")
 FOOTPRINTS_LAYER = "footprints"
 _SURVEY_DATE = datetime.date(2024, 3, 15)  # fixed: the LAS header date must not depend on today
+log = logging.getLogger(__name__)
 _STREAMS = ("layout", "programs", "cases", "clutter", "scan", "noise")
 
 
@@ -140,7 +143,8 @@ class _Building:
 
 # --- terrain ----------------------------------------------------------------------------------------
 class _Terrain:
-    """z(x, y): a gentle slope plus two low-frequency waves, bounded in ``terrain_m``."""
+    """z(x, y): three long waves (500-1500 m, so a town sees gentle slopes and a swell), bounded
+    in ``terrain_m``."""
 
     def __init__(self, rng: np.random.Generator, cfg: CityConfig):
         self.lo, self.hi = cfg.terrain_m
@@ -734,31 +738,41 @@ def make_demo_city(out_dir, n_buildings: int = 60, seed: int = 0, *, config: Cit
     out = Path(out_dir).absolute()
     out.mkdir(parents=True, exist_ok=True)
     rngs = {name: np.random.default_rng(s) for name, s in zip(_STREAMS, np.random.SeedSequence(seed).spawn(len(_STREAMS)))}
+    t0 = time.perf_counter()
     terrain = _Terrain(rngs["layout"], cfg)
     blocks, area, segments, buildings = _layout(n_buildings, rngs, cfg, terrain)
     split = _assign_cases(buildings, cfg, rngs["cases"])
+    t1 = time.perf_counter()
     xyz, cls, ret, nret, is_wall, y_first, nrng = _scan(blocks, area, segments, buildings, terrain, rngs, cfg)
     extra = _scan_attributes(xyz, cls, is_wall, y_first, nrng, cfg)
-    order = np.argsort(extra["gps_time"], kind="stable")
-    offsets = np.array([math.floor(xyz[:, 0].min() / 1000) * 1000, math.floor(xyz[:, 1].min() / 1000) * 1000, 0.0])
-    tile_of = np.zeros(len(xyz), int) if split is None else (xyz[order, 0] >= split).astype(int)
-    laz_paths = []
-    for t in range(cfg.tiles):
-        sel = order[tile_of == t]
-        path = out / f"points_{t + 1}.laz"
-        _write_laz(path, xyz[sel], cls[sel], ret[sel], nret[sel], {k: v[sel] for k, v in extra.items()}, offsets)
-        laz_paths.append(path)
+    t2 = time.perf_counter()
+    laz_paths = _write_tiles(out, xyz, cls, ret, nret, extra, split, cfg.tiles)
     _write_footprints(out / "footprints.gpkg", buildings, rngs["cases"])
     _write_truth(out / "truth.jsonl", buildings)
     classes, counts = np.unique(cls, return_counts=True)
     bounds = tuple(round(float(v), 3) for v in (*xyz[:, :2].min(axis=0), *xyz[:, :2].max(axis=0)))
     hard = tuple((c, tuple(b.id for b in buildings if b.case == c)) for c in CASES[1:] if any(b.case == c for b in buildings))
-    city = DemoCity(out, tuple(laz_paths), out / "footprints.gpkg", FOOTPRINTS_LAYER, out / "truth.jsonl",
+    city = DemoCity(out, laz_paths, out / "footprints.gpkg", FOOTPRINTS_LAYER, out / "truth.jsonl",
                     out / "city.json", CRS, int(seed), len(buildings), int(len(xyz)),
                     tuple((int(c), int(n)) for c, n in zip(classes, counts)), bounds, split, hard,
                     tuple(b.id for b in buildings))
     _write_manifest(city, buildings, cfg)
+    log.info("demo city: %d buildings, %d points; layout %.2f s, scan %.2f s, write %.2f s",
+             len(buildings), len(xyz), t1 - t0, t2 - t1, time.perf_counter() - t2)
     return city
+
+
+def _write_tiles(out: Path, xyz, cls, ret, nret, extra, split: float | None, tiles: int) -> tuple[Path, ...]:
+    """One LAZ per tile (west of ``split``, east of it), points in acquisition order."""
+    order = np.argsort(extra["gps_time"], kind="stable")
+    offsets = np.array([math.floor(xyz[:, 0].min() / 1000) * 1000, math.floor(xyz[:, 1].min() / 1000) * 1000, 0.0])
+    tile_of = np.zeros(len(xyz), int) if split is None else (xyz[order, 0] >= split).astype(int)
+    paths = []
+    for t in range(tiles):
+        sel = order[tile_of == t]
+        paths.append(out / f"points_{t + 1}.laz")
+        _write_laz(paths[-1], xyz[sel], cls[sel], ret[sel], nret[sel], {k: v[sel] for k, v in extra.items()}, offsets)
+    return tuple(paths)
 
 
 def _write_manifest(city: DemoCity, buildings, cfg: CityConfig) -> None:

@@ -35,181 +35,169 @@ from ..dsl.program import Program
 
 @dataclass(frozen=True)
 class Surfaces:
-    """Flat face tables of a program's prisms (world metres)."""
+    """Flat face tables of a program's prisms (world metres), layer by layer."""
 
     extent: float  # largest side of the building's 3D bounding box
-    # walls: one row per contour edge
-    wall_p0: np.ndarray  # (W, 2)
-    wall_d: np.ndarray  # (W, 2) edge vector
-    wall_n: np.ndarray  # (W, 2) outward unit normal
-    wall_z: np.ndarray  # (W, 2) base, top
-    wall_layer: np.ndarray  # (W,) layer index
-    wall_len: np.ndarray  # (W,) edge length
+    walls: np.ndarray  # (W, 8) per contour edge: x0, y0, dx, dy, z0, h, nx, ny (outward normal)
+    wall_area: np.ndarray  # (W,)
     wall_start: np.ndarray  # (L + 1,) first wall row of each layer
-    # roofs: one row per earcut triangle
-    tri: np.ndarray  # (T, 3, 2)
-    tri_z: np.ndarray  # (T,)
-    tri_layer: np.ndarray  # (T,)
+    tris: np.ndarray  # (T, 7) per roof triangle (earcut): ax, ay, e1x, e1y, e2x, e2y, z
     tri_area: np.ndarray  # (T,)
+    tri_layer: np.ndarray  # (T,)
     tri_start: np.ndarray  # (L + 1,) first triangle row of each layer
-    roof_area: np.ndarray  # (L,) per layer
+    roof_area: np.ndarray  # (L,)
     covered_area: np.ndarray  # (L,) roof area under the layer's children (hidden)
-    # prisms for the visibility test
-    polys: tuple  # (L,) prepared shapely polygons
+    polys: tuple  # (L,) prepared shapely polygons, for the visibility test
     bbox: np.ndarray  # (L, 6) xmin, ymin, zmin, xmax, ymax, zmax
-    hiders: tuple  # (L,) indices of prisms whose box touches layer l's box
+    hiders: tuple  # (L,) indices of the other prisms whose box touches layer l's box
 
 
 def surfaces(program: Program) -> Surfaces:
     layers = program.layers
+    n_layers = len(layers)
     base = program.base_z()
-    wp0, wd, wn, wz, wl = [], [], [], [], []
-    tris, tz, tl = [], [], []
-    roof_area = np.zeros(len(layers))
-    polys, bbox = [], np.zeros((len(layers), 6))
+    walls, tris = [], []
+    wall_start, tri_start = [0], [0]
+    polys, bbox = [], np.zeros((n_layers, 6))
+    index = {l.name: k for k, l in enumerate(layers)}
+    covered = np.zeros(n_layers)
     for k, layer in enumerate(layers):
         xy = np.asarray(layer.contour, dtype=np.float64)
+        n = len(xy)
         z0 = base[layer.name]
         z1 = z0 + layer.h
         d = np.concatenate([xy[1:], xy[:1]]) - xy
         length = np.sqrt((d * d).sum(axis=1))
-        wp0.append(xy)
-        wd.append(d)
-        wn.append(np.column_stack([d[:, 1], -d[:, 0]]) / length[:, None])
-        wz.append(np.tile([z0, z1], (len(xy), 1)))
-        wl.append(np.full(len(xy), k))
-        idx = mapbox_earcut.triangulate_float64(xy, np.array([len(xy)], dtype=np.uint32))
-        t = xy[np.asarray(idx, dtype=np.int64).reshape(-1, 3)]
-        tris.append(t)
-        tz.append(np.full(len(t), z1))
-        tl.append(np.full(len(t), k))
+        w = np.empty((n, 8))
+        w[:, 0:2], w[:, 2:4], w[:, 4], w[:, 5] = xy, d, z0, layer.h
+        w[:, 6], w[:, 7] = d[:, 1] / length, -d[:, 0] / length
+        walls.append(w)
+        wall_start.append(wall_start[-1] + n)
+        idx = np.asarray(mapbox_earcut.triangulate_float64(xy, np.array([n], dtype=np.uint32)), dtype=np.int64)
+        t = xy[idx.reshape(-1, 3)]
+        tt = np.empty((len(t), 7))
+        tt[:, 0:2], tt[:, 2:4], tt[:, 4:6], tt[:, 6] = t[:, 0], t[:, 1] - t[:, 0], t[:, 2] - t[:, 0], z1
+        tris.append(tt)
+        tri_start.append(tri_start[-1] + len(t))
         poly = Polygon(xy)
         shapely.prepare(poly)
         polys.append(poly)
         bbox[k] = [*xy.min(axis=0), z0, *xy.max(axis=0), z1]
-    tri = np.concatenate(tris)
-    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-    tri_area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    tri_layer = np.concatenate(tl)
-    np.add.at(roof_area, tri_layer, tri_area)
+        if layer.parent is not None:
+            covered[index[layer.parent]] += poly.area
+    walls_a, tris_a = np.concatenate(walls), np.concatenate(tris)
+    wall_area = np.sqrt(walls_a[:, 2] ** 2 + walls_a[:, 3] ** 2) * walls_a[:, 5]
+    tri_area = 0.5 * np.abs(tris_a[:, 2] * tris_a[:, 5] - tris_a[:, 3] * tris_a[:, 4])
+    tri_start_a = np.asarray(tri_start)
+    tri_layer = np.repeat(np.arange(n_layers), np.diff(tri_start_a))
+    roof_area = np.bincount(tri_layer, weights=tri_area, minlength=n_layers)
     lo, hi = bbox[:, :3].min(axis=0), bbox[:, 3:].max(axis=0)
     extent = float((hi - lo).max())
     eps = 1e-6 * extent
-    hiders = []
-    for k in range(len(layers)):
-        touch = np.all(bbox[:, :3] <= bbox[k, 3:] + eps, axis=1) & np.all(bbox[:, 3:] >= bbox[k, :3] - eps, axis=1)
-        touch[k] = False
-        hiders.append(tuple(np.flatnonzero(touch).tolist()))
-    wall_layer = np.concatenate(wl)
-    wall_d = np.concatenate(wd)
-    n_layers = len(layers)
-    wall_start = np.searchsorted(wall_layer, np.arange(n_layers + 1))
-    tri_start = np.searchsorted(tri_layer, np.arange(n_layers + 1))
-    index = {l.name: k for k, l in enumerate(layers)}
-    covered = np.zeros(n_layers)
-    for l in layers:
-        if l.parent is not None:
-            covered[index[l.parent]] += abs(polys[index[l.name]].area)
-    return Surfaces(extent, np.concatenate(wp0), wall_d, np.concatenate(wn), np.concatenate(wz),
-                    wall_layer, np.sqrt((wall_d ** 2).sum(axis=1)), wall_start, tri, np.concatenate(tz),
-                    tri_layer, tri_area, tri_start, roof_area, np.minimum(covered, roof_area),
-                    tuple(polys), bbox, tuple(hiders))
+    touch = (np.all(bbox[None, :, :3] <= bbox[:, None, 3:] + eps, axis=2)
+             & np.all(bbox[None, :, 3:] >= bbox[:, None, :3] - eps, axis=2))
+    np.fill_diagonal(touch, False)
+    hiders = tuple(tuple(np.flatnonzero(row).tolist()) for row in touch)
+    return Surfaces(extent, walls_a, wall_area, np.asarray(wall_start), tris_a, tri_area, tri_layer, tri_start_a,
+                    roof_area, np.minimum(covered, roof_area), tuple(polys), bbox, hiders)
 
 
 def _draw(s: Surfaces, count: int, face_w: tuple[np.ndarray, np.ndarray], rng):
     """``count`` points on the faces (density ∝ area x weight).
 
-    Returns points, outward normals and, per layer, the index ranges of its wall and roof points
-    (faces are stored layer by layer, so each layer's points are two contiguous runs)."""
-    wall_area = s.wall_len * (s.wall_z[:, 1] - s.wall_z[:, 0])
-    p = np.concatenate([wall_area * face_w[0], s.tri_area * face_w[1]])
+    Returns the points, the wall points' outward normals (x, y) and, per layer, the index ranges
+    of its wall and roof points (faces are stored layer by layer, so each layer's points form
+    two contiguous runs: walls first, all roofs after all walls)."""
+    p = np.concatenate([s.wall_area * face_w[0], s.tri_area * face_w[1]])
     total = p.sum()
     if total <= 0:
-        p = np.concatenate([wall_area, s.tri_area])
+        p = np.concatenate([s.wall_area, s.tri_area])
         total = p.sum()
     counts = rng.multinomial(count, p / total)
-    nw = len(wall_area)
-    wi = np.repeat(np.arange(nw), counts[:nw])
-    ti = np.repeat(np.arange(len(s.tri)), counts[nw:])
-    # walls: uniform along the edge and in height
-    tu = rng.random((len(wi), 2))
-    z0, z1 = s.wall_z[wi, 0], s.wall_z[wi, 1]
-    pts = np.empty((len(wi) + len(ti), 3))
-    pts[: len(wi), :2] = s.wall_p0[wi] + tu[:, :1] * s.wall_d[wi]
-    pts[: len(wi), 2] = z0 + tu[:, 1] * (z1 - z0)
-    # roof triangles: uniform barycentric
-    r = rng.random((len(ti), 2))
-    flip = r.sum(axis=1) > 1
+    nw = len(s.wall_area)
+    W = s.walls[np.repeat(np.arange(nw), counts[:nw])]
+    T = s.tris[np.repeat(np.arange(len(s.tri_area)), counts[nw:])]
+    n_w = len(W)
+    pts = np.empty((n_w + len(T), 3))
+    u = rng.random((n_w, 2))
+    pts[:n_w, 0] = W[:, 0] + u[:, 0] * W[:, 2]  # uniform along the edge ...
+    pts[:n_w, 1] = W[:, 1] + u[:, 0] * W[:, 3]
+    pts[:n_w, 2] = W[:, 4] + u[:, 1] * W[:, 5]  # ... and in height
+    r = rng.random((len(T), 2))
+    flip = r[:, 0] + r[:, 1] > 1  # uniform barycentric coordinates on the triangle
     r[flip] = 1 - r[flip]
-    tr = s.tri[ti]
-    pts[len(wi):, :2] = tr[:, 0] + r[:, :1] * (tr[:, 1] - tr[:, 0]) + r[:, 1:] * (tr[:, 2] - tr[:, 0])
-    pts[len(wi):, 2] = s.tri_z[ti]
-    nrm = np.zeros_like(pts)
-    nrm[: len(wi), :2] = s.wall_n[wi]
-    nrm[len(wi):, 2] = 1.0
+    pts[n_w:, 0] = T[:, 0] + r[:, 0] * T[:, 2] + r[:, 1] * T[:, 4]
+    pts[n_w:, 1] = T[:, 1] + r[:, 0] * T[:, 3] + r[:, 1] * T[:, 5]
+    pts[n_w:, 2] = T[:, 6]
     cw = np.concatenate([[0], np.cumsum(counts[:nw])])[s.wall_start]
-    ct = len(wi) + np.concatenate([[0], np.cumsum(counts[nw:])])[s.tri_start]
-    runs = [(cw[k], cw[k + 1], ct[k], ct[k + 1]) for k in range(len(s.polys))]
-    return pts, nrm, runs
+    ct = n_w + np.concatenate([[0], np.cumsum(counts[nw:])])[s.tri_start]
+    runs = [(int(cw[k]), int(cw[k + 1]), int(ct[k]), int(ct[k + 1])) for k in range(len(s.polys))]
+    return pts, W[:, 6:8], runs
 
 
-def visible(s: Surfaces, pts: np.ndarray, nrm: np.ndarray, runs) -> np.ndarray:
-    """Mask of points not hidden inside another prism (tested a hair outside their face)."""
-    q = pts + (1e-5 * s.extent) * nrm
+def visible(s: Surfaces, pts: np.ndarray, wall_n: np.ndarray, runs) -> np.ndarray:
+    """Mask of points not hidden inside another prism, tested a hair (10^-5 of the extent)
+    outside their face: along the outward normal for walls, upward for roofs."""
+    eps = 1e-5 * s.extent
     keep = np.ones(len(pts), dtype=bool)
     for k, hiders in enumerate(s.hiders):
         if not hiders:
             continue
         w0, w1, t0, t1 = runs[k]
-        idx = np.concatenate([np.arange(w0, w1), np.arange(t0, t1)])
+        nudged = []
+        if w1 > w0:
+            q = pts[w0:w1].copy()
+            q[:, :2] += eps * wall_n[w0:w1]
+            nudged.append((w0, q))
+        if t1 > t0:
+            q = pts[t0:t1].copy()
+            q[:, 2] += eps
+            nudged.append((t0, q))
         for j in hiders:
-            if len(idx) == 0:
-                break
             b = s.bbox[j]
-            qi = q[idx]
-            m = ((qi[:, 0] > b[0]) & (qi[:, 0] < b[3]) & (qi[:, 1] > b[1]) & (qi[:, 1] < b[4])
-                 & (qi[:, 2] > b[2]) & (qi[:, 2] < b[5]))
-            if not m.any():
-                continue
-            cand = idx[m]
-            hidden = shapely.contains_xy(s.polys[j], q[cand, 0], q[cand, 1])
-            if hidden.any():
-                keep[cand[hidden]] = False
-                idx = idx[keep[idx]]
+            for start, q in nudged:
+                m = ((q[:, 0] > b[0]) & (q[:, 0] < b[3]) & (q[:, 1] > b[1]) & (q[:, 1] < b[4])
+                     & (q[:, 2] > b[2]) & (q[:, 2] < b[5]))
+                cand = np.flatnonzero(m)
+                if len(cand) == 0:
+                    continue
+                hidden = shapely.contains_xy(s.polys[j], q[cand, 0], q[cand, 1])
+                keep[start + cand[hidden]] = False
     return keep
 
 
-def surface_points(s: Surfaces, count: int, rng, cfg) -> np.ndarray:
-    """``count`` visible surface points with random per-face density.
+def surface_points(s: Surfaces, count: int, rng, cfg, minimum: int | None = None) -> np.ndarray:
+    """About ``count`` visible surface points (at least ``minimum``) with random face density.
 
-    The first draw is enlarged by the expected hidden share (roof under children); at most three
-    top-up draws follow, and in the degenerate case of a tiny visible share, points repeat."""
-    nw = len(s.wall_p0)
+    The draw is enlarged by the expected hidden share (roofs under children); what other faces
+    hide (shared walls, overlapping roots) is made up only when fewer than ``minimum`` remain,
+    by at most three more draws, after which points repeat (a tiny visible share)."""
+    minimum = count if minimum is None else min(minimum, count)
+    nw = len(s.wall_area)
     wall_factor = rng.uniform(*cfg.wall_weight)
     w_wall = rng.uniform(*cfg.face_weight, size=nw) * wall_factor
     roof_w = rng.uniform(*cfg.face_weight, size=len(s.roof_area))
     face_w = (w_wall, roof_w[s.tri_layer])
-    wall_area = s.wall_len * (s.wall_z[:, 1] - s.wall_z[:, 0])
-    total = float(wall_area @ w_wall + s.roof_area @ roof_w)
+    total = float(s.wall_area @ w_wall + s.roof_area @ roof_w)
     share = 1.0 - float(s.covered_area @ roof_w) / total if total > 0 else 1.0
     got: list[np.ndarray] = []
     have = 0
-    draw = int(math.ceil(count / max(share, 0.05) * 1.03)) + 8
+    draw = int(math.ceil(count / max(share, 0.05)))
     for _ in range(4):
-        pts, nrm, runs = _draw(s, draw, face_w, rng)
-        pts = pts[visible(s, pts, nrm, runs)]
+        pts, wall_n, runs = _draw(s, draw, face_w, rng)
+        pts = pts[visible(s, pts, wall_n, runs)]
         got.append(pts)
         have += len(pts)
-        if have >= count:
+        if have >= minimum:
             break
         share = max(len(pts) / max(draw, 1), 0.05)
         draw = int(math.ceil((count - have) / share * 1.1)) + 8
     out = np.concatenate(got) if len(got) > 1 else got[0]
-    if len(out) >= count:
+    if len(out) >= minimum:
         return out[:count]
     if len(out) == 0:  # cannot happen for valid programs (roots' walls are always visible)
         raise ValueError("program has no visible surface")
-    return out[rng.integers(0, len(out), size=count)]
+    return out[rng.integers(0, len(out), size=minimum)]
 
 
 def drop_holes(pts: np.ndarray, ratio: float, anchors: int, rng) -> np.ndarray:
@@ -233,20 +221,23 @@ def drop_holes(pts: np.ndarray, ratio: float, anchors: int, rng) -> np.ndarray:
 
 def perlin_like(unit: np.ndarray, cells: int, rng) -> np.ndarray:
     """Smooth random 3-vector field in [-1, 1] at ``unit`` coordinates in [0, 1]^3: random
-    lattice vectors blended with a quintic fade (value noise, Perlin's interpolation)."""
-    lat = rng.uniform(-1.0, 1.0, size=(cells + 1, cells + 1, cells + 1, 3))
+    lattice vectors blended with Perlin's quintic fade (value noise)."""
+    g1 = cells + 1
+    lat = rng.uniform(-1.0, 1.0, size=(g1 * g1 * g1, 3))
     g = np.clip(unit, 0.0, 1.0) * cells
     i = np.minimum(g.astype(np.int64), cells - 1)
     f = g - i
     u = f * f * f * (f * (f * 6 - 15) + 10)
+    v = 1.0 - u
+    flat = (i[:, 0] * g1 + i[:, 1]) * g1 + i[:, 2]
     out = np.zeros((len(unit), 3))
     for dx in (0, 1):
-        wx = u[:, 0] if dx else 1 - u[:, 0]
+        wx = u[:, 0] if dx else v[:, 0]
         for dy in (0, 1):
-            wy = u[:, 1] if dy else 1 - u[:, 1]
+            wxy = wx * (u[:, 1] if dy else v[:, 1])
             for dz in (0, 1):
-                wz = u[:, 2] if dz else 1 - u[:, 2]
-                out += (wx * wy * wz)[:, None] * lat[i[:, 0] + dx, i[:, 1] + dy, i[:, 2] + dz]
+                w = wxy * (u[:, 2] if dz else v[:, 2])
+                out += w[:, None] * lat[flat + ((dx * g1 + dy) * g1 + dz)]
     peak = np.abs(out).max()
     return out / peak if peak > 0 else out
 
@@ -341,8 +332,8 @@ def sample_points(program: Program, rng: np.random.Generator, cfg=None) -> np.nd
     n_b = n - n_ground - n_out
     ratio = rng.uniform(*cfg.incomplete_ratio)
     anchors = int(rng.integers(cfg.incomplete_anchors[0], cfg.incomplete_anchors[1] + 1))
-    m = max(cfg.oversample * n_b, int(math.ceil(n_b / max(1.0 - ratio, 1e-3))) + 1)
-    pts = surface_points(s, m, rng, cfg)
+    need = int(math.ceil(n_b / max(1.0 - ratio, 1e-3))) + 1  # enough to keep N after the holes
+    pts = surface_points(s, max(cfg.oversample * n_b, need), rng, cfg, minimum=need)
     pts = drop_holes(pts, ratio, anchors, rng)
     pts = pts[rng.choice(len(pts), size=n_b, replace=False)]
     pts = add_noise(pts, s.extent, rng, cfg)
