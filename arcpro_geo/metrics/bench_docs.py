@@ -1,0 +1,225 @@
+"""docs/benchmarks.md from one command: run every benchmark, keep the raw results, write the page.
+
+``make_report(out_docs, model_path, plan)`` runs the quality tables (Den Haag, Rotterdam, AHN3,
+held-out synthetic, 4-gon / 6-gon), the speed table, the three sweeps and the picture grids,
+stores every raw result as JSON under ``<out_docs>/bench/`` and the pictures under
+``<out_docs>/images/bench_*.png``, then writes ``<out_docs>/benchmarks.md``. ``write_page``
+alone re-renders the page from the stored JSON (no model needed).
+
+The paper's numbers are copied from its Table 2 and supplement Table 3
+(/work/shared/paper/arcpro-cvpr2025.tex); their test sets (SfM of UAV imagery, UrbanBIS meshes)
+are not ours, so the comparison is of magnitudes, and on HD² for the reasons the page explains.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+#: ArcPro (CVPR 2025) Table 2: method, then (#V, #F, #P, R_s, HD, LFD) for SfM and for sparse sampling.
+PAPER_TABLE2 = (
+    ("PolyFit", (84, 72, 11, 0.40, 0.0473, 4365), (91, 78, 12, 0.15, 0.0458, 7779)),
+    ("KSR", (280, 97, 97, 0.78, 0.0397, 5905), (32, 42, 40, 0.54, 0.1131, 8713)),
+    ("ProxyRecon", (107, 114, 58, 1.00, 0.0243, 4364), (60, 90, 34, 1.00, 0.0256, 5340)),
+    ("CA", (60, 180, 180, 1.00, 0.0363, 6246), (56, 168, 168, 1.00, 0.0396, 6987)),
+    ("BSP-Net", (132, 96, 84, 1.00, 0.0431, 6671), (102, 170, 67, 1.00, 0.0487, 7162)),
+    ("ArcPro (paper)", (64, 36, 14, 1.00, 0.0154, 3873), (27, 32, 15, 1.00, 0.0219, 4932)),
+)
+#: Supplement Table 3: training mix (4-gon : 6-gon) -> (#n, HD) on the 4-gon and 6-gon test sets.
+PAPER_TABLE3 = (("20% : 80%", (4.07, 0.0089), (5.95, 0.0085)),
+                ("50% : 50%", (4.03, 0.0091), (5.94, 0.0089)),
+                ("80% : 20%", (4.04, 0.0087), (5.95, 0.0090)))
+ALL_METHODS = ("arcpro", "arcpro-bestk", "arcpro-refine", "obb", "lod1", "ransac")
+
+
+@dataclass(frozen=True)
+class ReportPlan:
+    """Sample sizes of the full report (``quick()``: a minute-long smoke version)."""
+
+    denhaag: int = 100
+    rotterdam: int = 16
+    ahn3: int = 100
+    synthetic: int = 500
+    ngon: int = 200
+    sweep_buildings: int = 40
+    picture_buildings: int = 4
+    speed_buildings: int = 32
+    lfd_limit: int = 40
+    with_run: bool = True
+
+    @classmethod
+    def quick(cls) -> "ReportPlan":
+        return cls(denhaag=3, rotterdam=2, ahn3=2, synthetic=3, ngon=2, sweep_buildings=2, picture_buildings=2,
+                   speed_buildings=4, lfd_limit=2, with_run=False)
+
+
+QUALITY_RUNS = (("denhaag", ALL_METHODS), ("rotterdam", ALL_METHODS), ("ahn3", ALL_METHODS),
+                ("synthetic", ALL_METHODS), ("synthetic-4gon", ("arcpro", "arcpro-bestk", "obb", "lod1")),
+                ("synthetic-6gon", ("arcpro", "arcpro-bestk", "obb", "lod1")))
+
+
+def make_report(out_docs: str | Path, model_path: str | None = None, plan: ReportPlan = ReportPlan(),
+                log: Callable[[str], None] = print, parts: tuple[str, ...] = ("quality", "speed", "sweeps", "pictures")) -> Path:
+    from arcpro_geo.metrics.bench_data import load_cases
+    from arcpro_geo.metrics.bench_methods import load_predictor
+    from arcpro_geo.metrics.bench_pictures import picture_rows, render_grid
+    from arcpro_geo.metrics.bench_quality import QualitySettings, run_quality
+    from arcpro_geo.metrics.bench_report import describe_checkpoint, write_quality
+    from arcpro_geo.metrics.bench_speed import run_speed, write_speed
+    from arcpro_geo.metrics.bench_sweeps import SWEEPS, run_sweep, write_sweep
+
+    out = Path(out_docs)
+    res_dir, img_dir = out / "bench", out / "images"
+    predictor, info = load_predictor(model_path), describe_checkpoint(model_path)
+    settings = QualitySettings(lfd_limit=plan.lfd_limit)
+    t0 = time.perf_counter()
+    if "quality" in parts:
+        for name, methods in QUALITY_RUNS:
+            log(f"quality {name} ...")
+            limit = plan.ngon if name.endswith("gon") else getattr(plan, name)
+            r = run_quality(name, methods, predictor, info, limit=limit, settings=settings, log=log)
+            write_quality(r, res_dir)
+    if "speed" in parts:
+        log("speed ...")
+        write_speed(run_speed(predictor, model_path, info, plan.speed_buildings, with_run=plan.with_run, log=log), res_dir)
+    if "sweeps" in parts:
+        for name in SWEEPS:
+            log(f"sweep {name} ...")
+            write_sweep(run_sweep(name, ("arcpro", "obb", "lod1"), predictor, plan.sweep_buildings, log=log),
+                        res_dir, img_dir)
+    if "pictures" in parts:
+        for ds in ("denhaag", "synthetic"):
+            log(f"pictures {ds} ...")
+            cases, _ = load_cases(ds, limit=plan.picture_buildings)
+            render_grid(picture_rows(cases, predictor), img_dir / f"bench_grid_{ds}.png")
+    meta = {"plan": asdict(plan), "model": info, "seconds": time.perf_counter() - t0}
+    (res_dir / "report_meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+    return write_page(out)
+
+
+# ---------------------------------------------------------------- the page
+
+
+def _load(res_dir: Path, name: str) -> dict | None:
+    p = res_dir / name
+    return json.loads(p.read_text()) if p.is_file() else None
+
+
+def paper_table2_markdown() -> str:
+    lines = ["| method | SfM #V | #F | #P | R_s | HD | LFD | sparse #V | #F | #P | R_s | HD | LFD |",
+             "|---|" + "---|" * 12]
+    for name, sfm, sp in PAPER_TABLE2:
+        cell = lambda t: [f"{t[0]}", f"{t[1]}", f"{t[2]}", f"{100 * t[3]:.0f}%", f"{t[4]:.4f}", f"{t[5]}"]
+        lines.append(f"| {name} | " + " | ".join(cell(sfm) + cell(sp)) + " |")
+    return "\n".join(lines)
+
+
+def comparison_markdown(quality: dict) -> str:
+    """Our Den Haag rows (all buildings) beside the paper's sparse-sampling rows, on HD²."""
+    from arcpro_geo.metrics.bench_report import fmt
+
+    lines = ["| method | source | #V | #F | #P | R_s | HD (linear, unit) | HD² (unit) | paper HD |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in quality["rows"]:
+        if r["group"] != "all":
+            continue
+        lines.append(f"| {r['method']} | ours, {quality['dataset']['name']} | {fmt(r['n_vertices'], '.0f')} | "
+                     f"{fmt(r['n_faces'], '.0f')} | {fmt(r['n_planes'], '.0f')} | {fmt(r['success_rate'], '%')} | "
+                     f"{fmt(r['hd_unit'], '.4f')} | {fmt(r['hd_sq_unit'], '.4f')} | |")
+    for name, _, sp in PAPER_TABLE2:
+        lines.append(f"| {name} | paper, sparse sampling | {sp[0]} | {sp[1]} | {sp[2]} | {100 * sp[3]:.0f}% | | | {sp[4]:.4f} |")
+    return "\n".join(lines)
+
+
+def ngon_markdown(q4: dict | None, q6: dict | None) -> str:
+    from arcpro_geo.metrics.bench_report import fmt
+
+    lines = ["| source | 4-gon #n | 4-gon HD (linear) | 4-gon HD² | 6-gon #n | 6-gon HD (linear) | 6-gon HD² |",
+             "|---|---|---|---|---|---|---|"]
+    methods = [r["method"] for r in (q4 or q6 or {"rows": []})["rows"] if r["group"] == "all"]
+    for m in methods:
+        cells = []
+        for q in (q4, q6):
+            r = next((r for r in (q or {"rows": []})["rows"] if r["method"] == m and r["group"] == "all"), None)
+            cells += ([fmt(r.get("root_vertices"), ".2f"), fmt(r["hd_unit"], ".4f"), fmt(r["hd_sq_unit"], ".4f")]
+                      if r else ["–"] * 3)
+        lines.append(f"| ours: {m} | " + " | ".join(cells) + " |")
+    for mix, a, b in PAPER_TABLE3:
+        lines.append(f"| paper, trained {mix} | {a[0]} | | {a[1]} | {b[0]} | | {b[1]} |")
+    return "\n".join(lines)
+
+
+HD_DISCUSSION = """\
+**Linear HD and HD².** The paper does not define its HD precisely. Its numbers look like *squared*
+unit-cube distances: programs are quantised into 0.02-wide bins, so a linear maximum distance can
+hardly fall below about 0.01-0.02 in the unit cube, yet the paper reports 0.0085-0.0091 on clean
+synthetic n-gon buildings (supplement Table 3) and 0.0154-0.0219 on real data. We report both
+the linear symmetric Hausdorff distance (`HD (unit)`, the max of the two one-sided maxima,
+divided by the input's unit-cube scale) and its square (`HD²`), and compare with the paper on
+HD². The paper's test sets (UAV SfM clouds; UrbanBIS meshes) are not available; ours are Den Haag
+LOD2 references sampled with the same sparse protocol, so the comparison is of magnitudes."""
+
+
+def write_page(out_docs: str | Path) -> Path:
+    from arcpro_geo.metrics.bench_report import describe_model_line, quality_markdown
+    from arcpro_geo.metrics.bench_speed import speed_markdown
+    from arcpro_geo.metrics.bench_sweeps import SWEEPS, sweep_markdown
+
+    out = Path(out_docs)
+    res = out / "bench"
+    meta = _load(res, "report_meta.json") or {}
+    q = {name: _load(res, f"quality_{name}.json") for name, _ in QUALITY_RUNS}
+    parts = ["# Benchmarks", "",
+             "Generated by `arcpro bench report --out docs` (raw results in `docs/bench/*.json`; "
+             "rerun it to refresh every number and picture on this page). Every number below was "
+             "measured in that one run on the machine it names; nothing is copied except the "
+             "paper's rows, which are marked as such.", ""]
+    if meta.get("model"):
+        m = meta["model"]
+        parts += ["**Checkpoint:** " + describe_model_line(m) + (" (the shipped default)" if m.get("default") else "")
+                  + f". Report run took {meta.get('seconds', 0) / 60:.1f} min; sample sizes: "
+                  + ", ".join(f"{k} {v}" for k, v in meta.get("plan", {}).items() if isinstance(v, int) and not isinstance(v, bool))
+                  + ".", ""]
+    parts += ["## Methods", "",
+              "`arcpro`: greedy grammar-masked decoding; `arcpro-bestk`: best-of-K (K = 8 beams, each "
+              "compiled and scored by its two-sided fit to the input points); `arcpro-refine`: best-of-K "
+              "plus continuous refinement of heights and vertices; `obb`, `lod1`, `ransac`: the baselines "
+              "of docs/metrics.md on the same points and ground height. A method the model package cannot "
+              "run is listed as skipped, never reported under another name.", "",
+              "## Den Haag and the paper's Table 2", "", HD_DISCUSSION, ""]
+    if q["denhaag"]:
+        parts += [comparison_markdown(q["denhaag"]), ""]
+    parts += ["The paper's Table 2 in full (Chen et al., *ArcPro*, CVPR 2025; their LFD is on the "
+              "original LightField scale, ours is not comparable in absolute value, see docs/metrics.md):", "",
+              paper_table2_markdown(), ""]
+    parts += ["## Quality tables", ""]
+    for name, _ in QUALITY_RUNS:
+        if q[name]:
+            parts += [quality_markdown(q[name]), ""]
+            if q[name].get("skipped_methods"):
+                parts += ["Skipped: " + "; ".join(f"{k}: {v}" for k, v in q[name]["skipped_methods"].items()), ""]
+    parts += ["## Synthetic 4-gon / 6-gon (supplement Table 3)", "",
+              "Single-layer buildings whose footprint has exactly 4 or 6 vertices; #n is the predicted "
+              "root-contour vertex count (for the extrusion baselines, the vertices of their outline). "
+              "Our model was trained on the general synthetic mix, not on the paper's three 4-gon:6-gon mixes.", "",
+              ngon_markdown(q["synthetic-4gon"], q["synthetic-6gon"]), ""]
+    speed = _load(res, "speed.json")
+    if speed:
+        parts += ["## Speed", "", speed_markdown(speed), "",
+                  "Target of the shipped model: >= 30 buildings/s end-to-end prediction on 2 CPU cores "
+                  "(the paper: ~29 buildings/s on an RTX 4090).", ""]
+    parts += ["## Robustness sweeps (the paper's Figure 6 analysis)", ""]
+    for name in SWEEPS:
+        s = _load(res, f"sweep_{name}.json")
+        if s:
+            parts += [f"### HD vs {name}", "", f"![HD vs {name}](images/bench_sweep_{name}.png)", "",
+                      sweep_markdown(s), ""]
+    parts += ["## Pictures", ""]
+    for ds in ("denhaag", "synthetic"):
+        if (out / "images" / f"bench_grid_{ds}.png").is_file():
+            parts += [f"{ds}: input points / our mesh / reference / best baseline (by HD on that building).", "",
+                      f"![{ds} grid](images/bench_grid_{ds}.png)", ""]
+    page = out / "benchmarks.md"
+    page.write_text("\n".join(parts))
+    return page
