@@ -687,18 +687,20 @@ def _scan_attributes(xyz, cls, is_wall, y_first, rng, cfg: CityConfig) -> dict:
 
 
 def _write_footprints(path: Path, buildings, rng) -> None:
-    import geopandas
+    """The register: a GeoPackage layer of footprint polygons (pyogrio's raw writer: no pandas)."""
+    import pyogrio.raw
 
-    rows = {
-        "id": [b.id for b in buildings],
-        "status": ["under construction" if b.case == "no_points" else "in use" for b in buildings],
-        "year_built": [2025 if b.case == "no_points" else int(rng.integers(1890, 2021)) for b in buildings],
-        "area_m2": [round(b.footprint.area, 2) for b in buildings],
+    fields = {
+        "id": np.array([b.id for b in buildings], dtype=object),
+        "status": np.array(["under construction" if b.case == "no_points" else "in use" for b in buildings], dtype=object),
+        "year_built": np.array([2025 if b.case == "no_points" else int(rng.integers(1890, 2021)) for b in buildings], np.int32),
+        "area_m2": np.array([round(b.footprint.area, 2) for b in buildings]),
     }
-    gdf = geopandas.GeoDataFrame(rows, geometry=[b.footprint for b in buildings], crs=CRS)
     if path.exists():
         path.unlink()
-    gdf.to_file(path, layer=FOOTPRINTS_LAYER, driver="GPKG", engine="pyogrio")
+    pyogrio.raw.write(str(path), shapely.to_wkb(np.array([b.footprint for b in buildings], dtype=object)),
+                      list(fields.values()), list(fields), layer=FOOTPRINTS_LAYER, driver="GPKG",
+                      geometry_type="Polygon", crs=CRS)
 
 
 def _write_truth(path: Path, buildings) -> None:
