@@ -225,7 +225,7 @@ def contract_child(parent: np.ndarray, rng: np.random.Generator, cfg, min_inset:
 def _cut_lines(parent: np.ndarray, rng: np.random.Generator, span: float, m: int) -> list[np.ndarray]:
     """Segments long enough to cross the parent.
 
-    The parent's edges at reflex corners, extended (they cut the interior; up to four), plus one
+    The parent's edges at reflex corners, extended into the interior (up to four), plus one
     or two families of lines parallel to parent edges (a random edge chosen by length, and the
     edge most across it), spaced evenly with jitter through the parent's depth, so that ``m``
     children find cells of balanced size."""
@@ -236,24 +236,26 @@ def _cut_lines(parent: np.ndarray, rng: np.random.Generator, span: float, m: int
     inward = np.column_stack([-direction[:, 1], direction[:, 0]])
     prev = prv(edge)
     reflex = np.flatnonzero((prev[:, 0] * edge[:, 1] - prev[:, 1] * edge[:, 0]) < 0)  # vertex i
-    lines: list[tuple[np.ndarray, np.ndarray]] = []
-    reflex_edges = sorted({int(i) for i in reflex} | {int(i - 1) % n for i in reflex})
-    if len(reflex_edges) > 4:
-        reflex_edges = sorted(rng.choice(reflex_edges, size=4, replace=False).tolist())
-    for i in reflex_edges:
-        lines.append((parent[i], direction[i]))
+    segs: list[np.ndarray] = []
+    # extensions of the two edges at each reflex corner, as rays starting exactly at the corner
+    # (a full line through the corner would be noded a rounding error away from it)
+    rays = [(int(i), direction[i - 1]) for i in reflex] + [(int(i), -direction[i]) for i in reflex]
+    if len(rays) > 4:
+        rays = [rays[k] for k in sorted(rng.choice(len(rays), size=4, replace=False).tolist())]
+    for i, d in rays:
+        segs.append(np.array([parent[i], parent[i] + span * d]))
     a = int(rng.choice(n, p=length / length.sum()))
     b = int(np.argmax(np.abs(direction[:, 0] * direction[a, 1] - direction[:, 1] * direction[a, 0])))
     k_a = int(rng.integers(max(1, m - 1), m + 1))
     k_b = int(rng.integers(0, 2 if m <= 2 else 3))
-    if (k_a + 1) * (k_b + 1) < m + (1 if reflex_edges else 0):
+    if (k_a + 1) * (k_b + 1) < m + (1 if rays else 0):
         k_b += 1
     for e, k in ((a, k_a), (b, k_b)):
         depth = float(((parent - parent[e]) @ inward[e]).max())
         for j in range(1, k + 1):
-            t = (j + rng.uniform(-0.3, 0.3)) / (k + 1)
-            lines.append((parent[e] + t * depth * inward[e], direction[e]))
-    return [np.array([p - span * d, p + span * d]) for p, d in lines]
+            p = parent[e] + (j + rng.uniform(-0.3, 0.3)) / (k + 1) * depth * inward[e]
+            segs.append(np.array([p - span * direction[e], p + span * direction[e]]))
+    return segs
 
 
 def bisect_cells(parent: np.ndarray, rng: np.random.Generator, m: int = 2) -> tuple[list[np.ndarray], np.ndarray]:
@@ -266,10 +268,7 @@ def bisect_cells(parent: np.ndarray, rng: np.random.Generator, m: int = 2) -> tu
     segs = shapely.linestrings(_cut_lines(parent, rng, span, m))
     # node the whole lines with the ring (clipping first leaves end points a rounding error off
     # the ring, and polygonize drops such dangles); keep the faces inside the parent
-    # snap-rounded noding on a fine grid: a cut through a vertex would otherwise be noded a
-    # rounding error away from it, giving cells with near-duplicate vertices that GEOS then
-    # unions wrongly
-    noded = shapely.union_all(np.concatenate([[poly.exterior], segs]), grid_size=1e-9 * span)
+    noded = shapely.union_all(np.concatenate([[poly.exterior], segs]))
     cells = shapely.get_parts(shapely.polygonize(shapely.get_parts(noded)))
     cells = cells[shapely.area(cells) > 1e-3 * poly.area]
     shapely.prepare(poly)
