@@ -61,7 +61,8 @@ QUALITY_RUNS = (("denhaag", ALL_METHODS), ("rotterdam", ALL_METHODS), ("ahn3", A
 
 
 def make_report(out_docs: str | Path, model_path: str | None = None, plan: ReportPlan = ReportPlan(),
-                log: Callable[[str], None] = print, parts: tuple[str, ...] = ("quality", "speed", "sweeps", "pictures")) -> Path:
+                log: Callable[[str], None] = print, parts: tuple[str, ...] = ("quality", "speed", "sweeps", "pictures"),
+                quality_runs: tuple = QUALITY_RUNS) -> Path:
     from arcpro_geo.metrics.bench_data import load_cases
     from arcpro_geo.metrics.bench_methods import load_predictor
     from arcpro_geo.metrics.bench_pictures import picture_rows, render_grid
@@ -76,7 +77,7 @@ def make_report(out_docs: str | Path, model_path: str | None = None, plan: Repor
     settings = QualitySettings(lfd_limit=plan.lfd_limit)
     t0 = time.perf_counter()
     if "quality" in parts:
-        for name, methods in QUALITY_RUNS:
+        for name, methods in quality_runs:
             log(f"quality {name} ...")
             limit = plan.ngon if name.endswith("gon") else getattr(plan, name)
             r = run_quality(name, methods, predictor, info, limit=limit, settings=settings, log=log)
@@ -95,6 +96,7 @@ def make_report(out_docs: str | Path, model_path: str | None = None, plan: Repor
             cases, _ = load_cases(ds, limit=plan.picture_buildings)
             render_grid(picture_rows(cases, predictor), img_dir / f"bench_grid_{ds}.png")
     meta = {"plan": asdict(plan), "model": info, "seconds": time.perf_counter() - t0}
+    res_dir.mkdir(parents=True, exist_ok=True)
     (res_dir / "report_meta.json").write_text(json.dumps(meta, indent=1) + "\n")
     return write_page(out)
 
@@ -190,7 +192,7 @@ def write_page(out_docs: str | Path) -> Path:
               "## Den Haag and the paper's Table 2", "", HD_DISCUSSION, ""]
     if q["denhaag"]:
         parts += [comparison_markdown(q["denhaag"]), ""]
-    parts += ["The paper's Table 2 in full (Chen et al., *ArcPro*, CVPR 2025; their LFD is on the "
+    parts += ["The paper's Table 2 in full (Q. Huang, R. Zhang, K. Liu, M. Gong, H. Zhang, H. Huang, *ArcPro: Architectural Programs for Structured 3D Abstraction of Sparse Points*, CVPR 2025, Table 2; their LFD is on the "
               "original LightField scale, ours is not comparable in absolute value, see docs/metrics.md):", "",
               paper_table2_markdown(), ""]
     parts += ["## Quality tables", ""]

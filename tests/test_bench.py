@@ -1,0 +1,173 @@
+"""Benchmark runners: dataset loaders, Table 2 rows, R_s, writers, the report page, the CLI.
+
+A tiny randomly initialised checkpoint stands in for the shipped model: the tests check the
+machinery (every loader path, columns, failure counting, files), not the model's quality.
+"""
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from arcpro_geo.metrics.bench_data import HELD_OUT_SEED_BASE, BenchCase, load_cases
+from arcpro_geo.metrics.bench_quality import QualitySettings, run_quality, summarise_records
+from arcpro_geo.metrics.bench_report import COLUMNS, describe_checkpoint, write_quality
+
+FAST = QualitySettings(samples=500, lfd_limit=1, lfd_sets=2, best_of=2)
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    from arcpro_geo.model.checkpoint import build_metadata, save_checkpoint
+    from arcpro_geo.model.config import model_config
+    from arcpro_geo.model.net import ArcProModel
+
+    path = tmp_path_factory.mktemp("model") / "tiny.safetensors"
+    m = ArcProModel(model_config("tiny"))
+    save_checkpoint(path, m, build_metadata(m, step=3, samples_seen=96))
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def predictor(ckpt):
+    from arcpro_geo.metrics.bench_methods import load_predictor
+
+    return load_predictor(ckpt)
+
+
+@pytest.mark.parametrize("name", ["denhaag", "rotterdam", "ahn3", "synthetic", "synthetic-4gon", "synthetic-6gon"])
+def test_every_dataset_loads(name):
+    cases, spec = load_cases(name, limit=2)
+    assert len(cases) == 2 and spec.name == name
+    for c in cases:
+        assert c.points_m.ndim == 2 and c.points_m.shape[1] == 3 and len(c.points_m) >= 40
+        assert np.isfinite(c.points_m).all() and c.scale > 0
+        assert (c.reference is None) == (name == "ahn3")
+    if name in ("denhaag", "rotterdam"):
+        assert {c.group for c in cases} <= {"flat", "pitched"}
+        assert all(c.ground_z is not None for c in cases)
+    if name.startswith("synthetic"):
+        assert all(int(c.id.split("_")[1]) >= HELD_OUT_SEED_BASE > 2 ** 31 for c in cases)  # never trained on
+    if name.endswith("gon"):
+        n = int(name[-4])
+        assert all(len(c.truth.layers) == 1 and len(c.truth.layers[0].contour) == n for c in cases)
+
+
+def test_synthetic_is_reproducible_and_sweepable():
+    a, _ = load_cases("synthetic", limit=2)
+    b, _ = load_cases("synthetic", limit=2, synth_overrides={"n_points": (300, 300)})
+    assert [c.id for c in a] == [c.id for c in b]
+    assert all(len(c.points_m) == 300 for c in b)
+    assert np.array_equal(a[0].points_m, load_cases("synthetic", limit=1)[0][0].points_m)
+
+
+def test_quality_rows_have_table2_columns(predictor, ckpt):
+    r = run_quality("synthetic", ["arcpro", "arcpro-bestk", "obb", "lod1"], predictor, describe_checkpoint(ckpt),
+                    limit=2, settings=FAST)
+    rows = {row["method"]: row for row in r.rows}
+    assert set(rows) == {"arcpro", "arcpro-bestk", "obb", "lod1"}
+    for row in rows.values():
+        for key, _, _ in COLUMNS:
+            assert key in row
+        for key in ("layer_accuracy", "vertex_error", "root_vertices"):
+            assert key in row
+        assert row["n"] == 2 and row["n_lfd"] <= 1
+    assert rows["obb"]["n_vertices"] == 8 and rows["obb"]["n_faces"] == 12 and rows["obb"]["root_vertices"] == 4
+    assert rows["obb"]["hd_sq_unit"] == pytest.approx(np.mean([x["hd_unit"] ** 2 for x in r.records
+                                                                if x["method"] == "obb"]))
+    assert r.model["step"] == 3 and r.model["samples_seen"] == 96 and len(r.model["sha256"]) == 64
+
+
+def test_success_rate_counts_failures(predictor):
+    """A 5-point cloud is below the predictor's minimum: the model fails on it, the other case
+    counts, and the means are over the successful building only."""
+    good, _ = load_cases("synthetic", limit=1)
+    bad = BenchCase("tiny_cloud", good[0].points_m[:5], "all", good[0].reference, None, good[0].truth)
+    r = run_quality("synthetic", ["arcpro"], predictor, None, settings=FAST, cases=[good[0], bad], spec=_spec())
+    row = r.rows[0]
+    assert row["n"] == 2 and row["n_ok"] == 1 and row["success_rate"] == 0.5
+    failed = [x for x in r.records if not x["ok"]]
+    assert [x["id"] for x in failed] == ["tiny_cloud"] and failed[0]["hd_unit"] is None and failed[0]["error"]
+    assert row["hd_unit"] == pytest.approx([x for x in r.records if x["ok"]][0]["hd_unit"])
+    assert row["layer_accuracy"] <= 0.5  # the failure counts as a wrong layer count
+
+
+def _spec():
+    from arcpro_geo.metrics.bench_data import DatasetSpec
+
+    return DatasetSpec("synthetic", 2, 0, {})
+
+
+def test_groups_and_all_rows():
+    recs = [{"id": str(i), "group": g, "method": "obb", "ok": ok, "seconds": 0.1, "hd_unit": h, "lfd": None,
+             **{k: 1.0 for k in ("n_vertices", "n_faces", "n_planes", "hd_m", "hd_sq_unit", "chamfer_l1_unit",
+                                 "fit_rmse_m", "fit_p90_m")}}
+            for i, (g, ok, h) in enumerate([("flat", True, 0.1), ("flat", False, None), ("pitched", True, 0.3)])]
+    assert summarise_records(recs, "obb", "flat")["success_rate"] == 0.5
+    all_row = summarise_records(recs, "obb", "all")
+    assert all_row["n"] == 3 and all_row["success_rate"] == pytest.approx(2 / 3)
+    assert all_row["hd_unit"] == pytest.approx(0.2) and all_row["hd_unit_median"] == pytest.approx(0.2)
+
+
+def test_writers_and_ahn3_without_reference(tmp_path, predictor):
+    r = run_quality("ahn3", ["arcpro", "lod1"], predictor, None, limit=2, settings=FAST)
+    paths = write_quality(r, tmp_path)
+    assert set(paths) == {"md", "csv", "json"} and all(p.is_file() for p in paths.values())
+    md = paths["md"].read_text()
+    assert "| method | group | n | #V | #F | #P | R_s | fit RMSE (m)" in md and "HD (unit)" not in md
+    with open(paths["csv"]) as f:
+        rows = list(csv.DictReader(f))
+    assert [x["method"] for x in rows] == ["arcpro", "lod1"] and "fit_rmse_m" in rows[0]
+    d = json.loads(paths["json"].read_text())
+    assert d["dataset"]["name"] == "ahn3" and len(d["records"]) == 4 and d["rows"][0]["hd_unit"] is None
+
+
+def test_denhaag_flat_pitched_rows_and_report_page(tmp_path, predictor, ckpt):
+    from arcpro_geo.metrics.bench_docs import ReportPlan, make_report
+
+    plan = ReportPlan(denhaag=4, picture_buildings=1, lfd_limit=1)
+    page = make_report(tmp_path, ckpt, plan, log=lambda m: None, parts=("quality", "pictures"),
+                       quality_runs=(("denhaag", ("arcpro", "obb")),))
+    text = page.read_text()
+    assert "| ArcPro (paper) | 64 | 36 | 14 | 100% | 0.0154 | 3873 | 27 | 32 | 15 | 100% | 0.0219 | 4932 |" in text
+    assert "HD²" in text and "sha256 " in text and "step 3" in text
+    q = json.loads((tmp_path / "bench" / "quality_denhaag.json").read_text())
+    groups = {(r["method"], r["group"]) for r in q["rows"]}
+    assert ("arcpro", "all") in groups and ("obb", "all") in groups and len(groups) >= 4
+    assert (tmp_path / "images" / "bench_grid_denhaag.png").stat().st_size > 10_000
+    assert "images/bench_grid_denhaag.png" in text
+
+
+def test_sweep_plot(tmp_path):
+    from arcpro_geo.metrics.bench_sweeps import run_sweep, sweep_markdown, write_sweep
+
+    r = run_sweep("points", ["obb"], None, n_buildings=2, values=[200, 600], settings=FAST)
+    assert [p["value"] for p in r.points] == [200, 600] and all(p["n"] == 2 for p in r.points)
+    paths = write_sweep(r, tmp_path)
+    assert paths["png"].stat().st_size > 5_000 and "| 600 |" in sweep_markdown(r)
+
+
+def test_decode_speed_rows(predictor):
+    from arcpro_geo.metrics.bench_speed import decode_rows, speed_markdown, SpeedResult, _ratio
+
+    cases, _ = load_cases("synthetic", limit=2)
+    rows = decode_rows(predictor, [c.points_m for c in cases], repeats=1)
+    assert all(r.value > 0 and r.unit == "buildings/s" for r in rows)
+    by = {r.name: r for r in rows}
+    ratio = _ratio(by, "predict batched, KV cache", "predict batched, no KV cache", "KV cache / no cache")
+    md = speed_markdown(SpeedResult(tuple(rows), (ratio,), None, {}, {}))
+    assert "KV cache / no cache" in md
+
+
+def test_cli_quality_and_errors(tmp_path, ckpt):
+    from arcpro_geo.processing.cli import main
+
+    assert main(["bench", "quality", "--dataset", "rotterdam", "--limit", "2", "--methods", "arcpro,obb",
+                 "--model", ckpt, "--out", str(tmp_path), "--lfd-limit", "0", "--samples", "500"]) == 0
+    assert (tmp_path / "quality_rotterdam.csv").is_file()
+    assert main(["bench", "quality", "--dataset", "nowhere"]) == 2
+    assert main(["bench", "quality", "--dataset", "synthetic", "--methods", "arcpro,magic"]) == 2
+    assert main(["bench", "quality", "--dataset", "synthetic", "--limit", "1", "--methods", "arcpro",
+                 "--model", str(tmp_path / "missing.safetensors")]) == 3
