@@ -58,17 +58,20 @@ def _Z(rng):
 
 
 def _rectilinear(rng):
-    """Union of 2-4 overlapping axis-aligned rectangles (holes rejected by the caller)."""
-    shape = box(0, 0, rng.uniform(0.4, 1.0), rng.uniform(0.3, 0.8))
+    """Union of 2-4 overlapping axis-aligned rectangles on a 1/8 grid (the grid keeps edges from
+    nearly coinciding, so that the edge-ratio rule rarely rejects; holes rejected)."""
+    g = 8
+    w0, h0 = int(rng.integers(3, g + 1)), int(rng.integers(2, g))
+    shape = box(0, 0, w0, h0)
     for _ in range(int(rng.integers(1, 4))):
-        x0, y0, x1, y1 = shape.bounds
-        cx, cy = rng.uniform(x0, x1), rng.uniform(y0, y1)
-        w, h = rng.uniform(0.2, 0.6), rng.uniform(0.2, 0.6)
-        ox, oy = rng.uniform(-1, 0) * w, rng.uniform(-1, 0) * h
+        x0, y0, x1, y1 = (int(round(v)) for v in shape.bounds)
+        w, h = int(rng.integers(2, 5)), int(rng.integers(2, 5))
+        cx, cy = int(rng.integers(x0, x1)), int(rng.integers(y0, y1))
+        ox, oy = int(rng.integers(-w + 1, 1)), int(rng.integers(-h + 1, 1))
         shape = shape.union(box(cx + ox, cy + oy, cx + ox + w, cy + oy + h))
     if shape.geom_type != "Polygon" or shape.interiors:
         return None
-    return np.asarray(shape.exterior.coords)
+    return np.asarray(shape.exterior.coords) / g
 
 
 def _convex(rng, n=None):
@@ -85,16 +88,18 @@ def _convex(rng, n=None):
 
 
 def _concave(rng):
-    """A convex 5-6-gon with one vertex pushed inward past its neighbours' chord."""
-    pts = _convex(rng, int(rng.integers(5, 7)))
+    """A convex 4-6-gon with a V-shaped dent in one edge (a new reflex vertex pushed in from the
+    edge's midpoint by 20-80 % of half the edge's length)."""
+    pts = _convex(rng, int(rng.integers(4, 7)))
     if pts is None:
         return None
     pts = clean_ring(pts)
     k = int(rng.integers(len(pts)))
-    a, b = pts[k - 1], pts[(k + 1) % len(pts)]
-    mid = (a + b) / 2
-    pts[k] = mid + rng.uniform(0.2, 0.6) * (np.mean(pts, axis=0) - mid)
-    return pts
+    a, b = pts[k], pts[(k + 1) % len(pts)]
+    d = b - a
+    inward = np.array([-d[1], d[0]])  # left of a CCW edge, |inward| = |d|
+    dent = a + rng.uniform(0.3, 0.7) * d + rng.uniform(0.1, 0.4) * inward
+    return np.insert(pts, k + 1, dent, axis=0)
 
 
 _SHAPES = {"rect": _rect, "L": _L, "T": _T, "U": _U, "Z": _Z, "rectilinear": _rectilinear,
