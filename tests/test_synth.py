@@ -92,10 +92,10 @@ def test_children_pass_the_paper_validator():
         for layer in p.layers:
             xy = _xy(layer)
             if layer.parent is None:
-                assert valid_contour(xy, CFG), f"seed {seed}: root {layer.name}"
+                assert valid_contour(xy, CFG, margin=0.0), f"seed {seed}: root {layer.name}"
                 continue
             parent_area = signed_area(_xy(by_name[layer.parent]))
-            assert valid_contour(xy, CFG, parent_area=parent_area), f"seed {seed}: {layer.name}"
+            assert valid_contour(xy, CFG, parent_area=parent_area, margin=0.0), f"seed {seed}: {layer.name}"
             lengths = np.linalg.norm(np.roll(xy, -1, axis=0) - xy, axis=1)
             assert lengths.max() < CFG.max_edge_ratio * lengths.min()
             assert 0.15 * parent_area <= signed_area(xy) <= 0.85 * parent_area

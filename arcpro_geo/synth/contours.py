@@ -33,6 +33,8 @@ _COLLINEAR_SIN = 1e-6  # |sin| of a turn below which a vertex counts as collinea
 #: Smallest vertex-to-other-edge distance, of sqrt(area): rejects pinched rings and slivers that
 #: would touch themselves once rounded or quantised.
 MIN_CLEARANCE_FRAC = 0.01
+#: Relative slack kept from the validator's bounds while generating (see valid_contour).
+GENERATION_MARGIN = 1e-3
 
 
 def nxt(a: np.ndarray) -> np.ndarray:
@@ -122,20 +124,25 @@ def clearance(xy: np.ndarray) -> float:
     return math.sqrt(float(d.min()))
 
 
-def valid_contour(xy: np.ndarray, cfg, parent_area: float | None = None, min_feature: float = 0.0) -> bool:
+def valid_contour(xy: np.ndarray, cfg, parent_area: float | None = None, min_feature: float = 0.0,
+                  margin: float = GENERATION_MARGIN) -> bool:
     """The paper's validator plus the grammar's vertex limit (see the module docstring).
 
     ``min_feature`` (metres) is a floor on edge lengths and clearance (see
-    ``trees.representable``). The per-vertex rules run as one plain-Python pass (cheap, and most
-    rejections happen there); clearance and simplicity, the costly ones, run last."""
+    ``trees.representable``). ``margin`` tightens the bounds (relative; angles by 100x it in
+    degrees): generated contours keep clear of the limits, so that rounding the program's
+    coordinates cannot push them over; pass 0 to test the rules exactly. The per-vertex rules
+    run as one plain-Python pass (cheap, and most rejections happen there); clearance and
+    simplicity, the costly ones, run last."""
     n = len(xy)
     if n < 3 or n > cfg.max_vertices:
         return False
     pts = xy.tolist()
     area2 = 0.0
     lmin, lmax = math.inf, 0.0
-    cos_hi = math.cos(math.radians(cfg.min_angle_deg))  # angle >= min  <=>  cos <= cos_hi
-    cos_lo = math.cos(math.radians(cfg.max_angle_deg))
+    slack_deg = 100.0 * margin
+    cos_hi = math.cos(math.radians(cfg.min_angle_deg + slack_deg))  # angle >= min  <=>  cos <= cos_hi
+    cos_lo = math.cos(math.radians(cfg.max_angle_deg - slack_deg))
     for k in range(n):
         (x0, y0), (x1, y1), (x2, y2) = pts[k - 1], pts[k], pts[(k + 1) % n]
         area2 += x1 * y2 - x2 * y1
@@ -148,11 +155,11 @@ def valid_contour(xy: np.ndarray, cfg, parent_area: float | None = None, min_fea
         if c > cos_hi or c < cos_lo:
             return False
     area = 0.5 * area2
-    if area <= 0 or lmax >= cfg.max_edge_ratio * lmin or lmin < min_feature:
+    if area <= 0 or lmax >= cfg.max_edge_ratio * (1.0 - margin) * lmin or lmin < min_feature:
         return False
     if parent_area is not None:
         lo, hi = cfg.child_area_frac
-        if not lo * parent_area <= area <= hi * parent_area:
+        if not lo * (1.0 + margin) * parent_area <= area <= hi * (1.0 - margin) * parent_area:
             return False
     if clearance(xy) < max(MIN_CLEARANCE_FRAC * math.sqrt(area), min_feature):
         return False
