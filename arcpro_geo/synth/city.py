@@ -614,7 +614,8 @@ def _scan(blocks, area, segments, buildings, terrain, rngs, cfg: CityConfig):
     y_first = y0 + cfg.strip_spacing_m / 2
     bxyz, wall = _surface_points(buildings, y_first, rng, cfg)
     gx, gy, keep, cells = _ground(x0, y0, x1, y1, cfg.ground_density_m2, rng)
-    keep &= ~_inside_any(gx, gy, [b.footprint for b in buildings], cells)
+    pits = [b.footprint.buffer(0.3) for b in buildings if b.case == "no_points"]  # no returns, noise or not
+    keep &= ~_inside_any(gx, gy, [b.footprint for b in buildings if b.case != "no_points"] + pits, cells)
     gxyz = np.column_stack([gx[keep], gy[keep], terrain(gx[keep], gy[keep])])
     shed = next((b for b in buildings if b.case == "tiny_shed"), None)
     txyz, tret, tnret = _tree_points(_trees(segments, blocks, buildings, rngs["clutter"], cfg, shed), terrain, rng, cfg)
@@ -624,6 +625,8 @@ def _scan(blocks, area, segments, buildings, terrain, rngs, cfg: CityConfig):
     oz = terrain(ox, oy) + np.where(nrng.random(n_out) < 0.5, nrng.uniform(30, 150, n_out), -nrng.uniform(0.5, 5, n_out))
     parts = [(bxyz, BUILDING_CLASS), (gxyz, GROUND_CLASS), (txyz, VEGETATION_CLASS), (cxyz, UNCLASSIFIED_CLASS),
              (np.column_stack([ox, oy, oz]), NOISE_CLASS)]
+    out = parts[-1][0]  # trees and cars keep clear of every footprint by construction; outliers do not
+    parts[-1] = (out[~_inside_any(out[:, 0], out[:, 1], pits)], NOISE_CLASS)
     xyz = np.concatenate([p for p, _ in parts])
     cls = np.concatenate([np.full(len(p), c, np.uint8) for p, c in parts])
     ret = np.ones(len(xyz), np.uint8)
@@ -632,11 +635,9 @@ def _scan(blocks, area, segments, buildings, terrain, rngs, cfg: CityConfig):
     ret[t0:t0 + len(txyz)], nret[t0:t0 + len(txyz)] = tret, tnret
     is_wall = np.zeros(len(xyz), bool)
     is_wall[:len(bxyz)] = wall
-    xyz[:, :2] += nrng.normal(0.0, cfg.xy_noise_m, (len(xyz), 2))
-    xyz[:, 2] += nrng.normal(0.0, cfg.z_noise_m, len(xyz))
-    pits = [b.footprint for b in buildings if b.case == "no_points"]
-    keep = ~_inside_any(xyz[:, 0], xyz[:, 1], [p.buffer(0.3) for p in pits]) if pits else np.ones(len(xyz), bool)
-    return xyz[keep], cls[keep], ret[keep], nret[keep], is_wall[keep], y_first, nrng
+    noise = nrng.standard_normal((len(xyz), 3), dtype=np.float32)
+    xyz += noise * np.array([cfg.xy_noise_m, cfg.xy_noise_m, cfg.z_noise_m], np.float32)
+    return xyz, cls, ret, nret, is_wall, y_first, nrng
 
 
 # --- writing ---------------------------------------------------------------------------------------
