@@ -42,7 +42,7 @@ REASONS = {
 
 @dataclass(frozen=True)
 class PassOptions:
-    footprint_prior: bool = True
+    footprint_prior: bool = False
     prior_iou: float = 0.6
     prior_snap_m: float = 1.0
     fallback_rmse_m: float = 1.5
@@ -142,14 +142,20 @@ def _finish(tile, pts, program, error, predict_s, opts: PassOptions) -> Building
     try:
         if program is None:
             return b.fallback("predict_failed", error or "no program")
-        local = b.timed("ground_prior", apply_ground_prior, program, 0.0)
+        plain = b.timed("ground_prior", apply_ground_prior, program, 0.0)
+        local = plain
         if opts.footprint_prior:
-            local = b.timed("footprint_prior", apply_footprint_prior, local, b.footprint, opts.prior_iou,
+            local = b.timed("footprint_prior", apply_footprint_prior, plain, b.footprint, opts.prior_iou,
                             opts.prior_snap_m).program
         try:
             world, _, fit = b.compiled(local)
         except CompileError as e:
-            return b.fallback("compile_failed", str(e))
+            if local is plain:
+                return b.fallback("compile_failed", str(e))
+            try:  # the footprint prior made it uncompilable: keep the prediction without it
+                world, _, fit = b.compiled(plain)
+            except CompileError as e2:
+                return b.fallback("compile_failed", str(e2))
         if fit.rmse_m > opts.fallback_rmse_m:
             lod1 = lod1_program(b.footprint, pts, opts.lod1_percentile)
             if lod1 is not None:

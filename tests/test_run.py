@@ -135,9 +135,9 @@ def test_configuration_errors_exit_2_before_reading(inputs, tmp_path, monkeypatc
 def test_config_file_and_cli_precedence(inputs, tmp_path):
     cfg = tmp_path / "job.toml"
     cfg.write_text(f'[run]\npoints = ["{inputs["points"]}"]\nfootprints = "{inputs["footprints"]}"\n'
-                   'out = "rel/out"\nmin-points = 7\nworkers = 3\nformats = ["usd", "gpkg"]\nfootprint_prior = false\n')
+                   'out = "rel/out"\nmin-points = 7\nworkers = 3\nformats = ["usd", "gpkg"]\nfootprint_prior = true\n')
     o = resolve_options({"workers": 2}, cfg)
-    assert o.min_points == 7 and o.workers == 2 and o.formats == ("usd", "gpkg") and o.footprint_prior is False
+    assert o.min_points == 7 and o.workers == 2 and o.formats == ("usd", "gpkg") and o.footprint_prior is True
     assert o.out == str(tmp_path / "rel/out")  # relative to the config file
     j = tmp_path / "job.json"
     j.write_text(json.dumps({"points": inputs["points"], "footprints": inputs["footprints"], "out": "x",
