@@ -4,7 +4,7 @@
 breadth-first order) from one of six tree modes, and an augmented point cloud sampled from its
 exterior surface. See docs/synthesis.md.
 """
-from .config import DEFAULT_MODE_WEIGHTS, MODE_NAMES, PRESETS, SynthConfig, config_to_json, preset
+from .config import DEFAULT_CONFIG, DEFAULT_MODE_WEIGHTS, MODE_NAMES, PRESETS, SynthConfig, config_to_json, preset
 from .contours import valid_contour
 from .footprints import load_footprint_bank, procedural_footprint
 from .sample import Sample, make_sample
@@ -12,7 +12,7 @@ from .sampling import sample_points
 from .trees import synth_program
 
 __all__ = [
-    "DEFAULT_MODE_WEIGHTS", "MODE_NAMES", "PRESETS", "Sample", "SynthConfig", "config_to_json",
+    "DEFAULT_CONFIG", "DEFAULT_MODE_WEIGHTS", "MODE_NAMES", "PRESETS", "Sample", "SynthConfig", "config_to_json",
     "load_footprint_bank", "make_sample", "preset", "procedural_footprint", "sample_points",
     "synth_program", "valid_contour",
 ]

@@ -161,11 +161,14 @@ def _check_weights(name, pairs, known) -> None:
         raise ValueError(f"{name}: weights sum to zero")
 
 
+#: The default configuration (the paper's augmentation), shared as the default argument.
+DEFAULT_CONFIG = SynthConfig()
+
 #: Named configurations: ``paper`` (the defaults), ``airborne`` (airborne LiDAR look: roofs dense,
 #: walls sparse, segmented so no ground) and ``sfm`` (photogrammetric clouds that were not
 #: segmented: ground around the footprint, trees/cars/scattered outliers).
 PRESETS: dict[str, SynthConfig] = {
-    "paper": SynthConfig(),
+    "paper": DEFAULT_CONFIG,
     "airborne": SynthConfig(wall_weight=(0.01, 0.12), noise_scale=0.01),
     "sfm": SynthConfig(ground_prob=0.9, outlier_prob=0.8),
 }

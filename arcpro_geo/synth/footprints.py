@@ -175,9 +175,9 @@ def load_footprint_bank(paths, cfg=None, simplify_m: float | None = None) -> lis
     :func:`normalise_footprint`; those failing the validator or the vertex limit are left out.
     Raises FileNotFoundError for a missing file and ValueError for a file without polygons.
     """
-    from .config import SynthConfig
+    from .config import DEFAULT_CONFIG
 
-    cfg = cfg or SynthConfig()
+    cfg = cfg or DEFAULT_CONFIG
     simplify_m = cfg.footprint_simplify_m if simplify_m is None else simplify_m
     out: list[Contour] = []
     for path in paths:

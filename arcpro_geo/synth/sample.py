@@ -6,12 +6,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..dsl.program import Program
-from .config import SynthConfig
+from .config import DEFAULT_CONFIG, SynthConfig
 from .sampling import sample_points
 from .trees import synth_program
-
-_DEFAULT = SynthConfig()
-
 
 @dataclass(frozen=True)
 class Sample:
@@ -21,7 +18,7 @@ class Sample:
     seed: int
 
 
-def make_sample(seed: int, cfg: SynthConfig = _DEFAULT) -> Sample:
+def make_sample(seed: int, cfg: SynthConfig = DEFAULT_CONFIG) -> Sample:
     """The sample of ``seed``: ``np.random.default_rng(seed)`` is its only source of randomness,
     so the same seed and configuration give the same program and points on every machine and
     in every DataLoader worker."""

@@ -31,6 +31,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from ..dsl.program import Program
+from .config import DEFAULT_CONFIG, SynthConfig
 
 
 @dataclass(frozen=True)
@@ -320,11 +321,8 @@ def outlier_points(program: Program, count: int, extent: float, rng, cfg) -> np.
     return np.concatenate(parts)
 
 
-def sample_points(program: Program, rng: np.random.Generator, cfg=None) -> np.ndarray:
+def sample_points(program: Program, rng: np.random.Generator, cfg: SynthConfig = DEFAULT_CONFIG) -> np.ndarray:
     """An augmented point cloud of ``program``: (N, 3) float32 in the program's frame."""
-    from .config import SynthConfig
-
-    cfg = cfg or SynthConfig()
     s = surfaces(program)
     n = int(rng.integers(cfg.n_points[0], cfg.n_points[1] + 1))
     n_ground = int(round(rng.uniform(*cfg.ground_frac) * n)) if rng.random() < cfg.ground_prob else 0

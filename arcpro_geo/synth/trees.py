@@ -30,6 +30,7 @@ from shapely.geometry import Polygon
 
 from ..dsl.program import Layer, Program
 from ..dsl.tokens import canonicalize
+from .config import DEFAULT_CONFIG, SynthConfig
 from .contours import cell_children, clean_ring, clearance, contract_child, edge_lengths, valid_contour
 from .footprints import root_footprint
 
@@ -264,15 +265,12 @@ def representable(tree: _Tree, frac: float) -> bool:
     return True
 
 
-def synth_program(rng: np.random.Generator, cfg=None) -> tuple[Program, str]:
+def synth_program(rng: np.random.Generator, cfg: SynthConfig = DEFAULT_CONFIG) -> tuple[Program, str]:
     """A random valid program (world metres, canonical BFS order) and the mode that built it.
 
     A tree that misses its mode's minimum structure, or has features below
     ``cfg.min_feature_frac`` of its extent, is rebuilt on a new root (at most four times; then the
     last structurally complete tree, or finally whatever was built, is returned)."""
-    from .config import SynthConfig
-
-    cfg = cfg or SynthConfig()
     names = [k for k, _ in cfg.mode_weights]
     p = np.array([w for _, w in cfg.mode_weights], float)
     mode = names[int(rng.choice(len(names), p=p / p.sum()))]
