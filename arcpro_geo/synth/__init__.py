@@ -4,7 +4,8 @@
 breadth-first order) from one of six tree modes, and an augmented point cloud sampled from its
 exterior surface. See docs/synthesis.md.
 """
-from .config import DEFAULT_CONFIG, DEFAULT_MODE_WEIGHTS, MODE_NAMES, PRESETS, SynthConfig, config_to_json, preset
+from .config import (DEFAULT_CONFIG, DEFAULT_MODE_WEIGHTS, MODE_NAMES, PRESETS, SYNTH_VERSION, SynthConfig,
+                     config_to_json, preset)
 from .contours import valid_contour
 from .footprints import load_footprint_bank, procedural_footprint
 from .sample import Sample, make_sample
@@ -12,7 +13,7 @@ from .sampling import sample_points
 from .trees import synth_program
 
 __all__ = [
-    "DEFAULT_CONFIG", "DEFAULT_MODE_WEIGHTS", "MODE_NAMES", "PRESETS", "Sample", "SynthConfig", "config_to_json",
-    "load_footprint_bank", "make_sample", "preset", "procedural_footprint", "sample_points",
+    "DEFAULT_CONFIG", "DEFAULT_MODE_WEIGHTS", "MODE_NAMES", "PRESETS", "SYNTH_VERSION", "Sample", "SynthConfig",
+    "config_to_json", "load_footprint_bank", "make_sample", "preset", "procedural_footprint", "sample_points",
     "synth_program", "valid_contour",
 ]

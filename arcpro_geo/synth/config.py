@@ -16,6 +16,10 @@ from dataclasses import dataclass, fields, replace
 
 from ..dsl.grammar import GRAMMAR
 
+#: Version of the generator's behaviour: bump it when the same seed and configuration start to
+#: give different samples, so that a training run can record which data it saw.
+SYNTH_VERSION = "arcpro-synth/1"
+
 #: The six architectural tree modes and their default sampling ratios (see docs/synthesis.md).
 MODE_NAMES = ("single", "stacked", "podium_tower", "podium_towers", "multi_branch", "multi_root")
 DEFAULT_MODE_WEIGHTS = (

@@ -42,7 +42,7 @@ def _run(args) -> int:
     import json
 
     from arcpro_geo.processing.cli import EXIT_FATAL, EXIT_OK, EXIT_PARTIAL, UsageError
-    from arcpro_geo.synth import config_to_json, make_sample, preset
+    from arcpro_geo.synth import SYNTH_VERSION, config_to_json, make_sample, preset
     from arcpro_geo.synth.io import write_sample
 
     if args.count < 1:
@@ -59,7 +59,7 @@ def _run(args) -> int:
     except ValueError as e:
         raise UsageError(str(e)) from e
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "config.json").write_text(json.dumps({"preset": args.preset, "seed": args.seed, "count": args.count,
+    (args.out / "config.json").write_text(json.dumps({"generator": SYNTH_VERSION, "preset": args.preset, "seed": args.seed, "count": args.count,
                                                       "config": config_to_json(cfg)}, indent=1) + "\n")
     failures = 0
     with open(args.out / "manifest.jsonl", "w", encoding="utf-8") as manifest:
