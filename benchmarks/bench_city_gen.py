@@ -4,7 +4,8 @@
 
 Each size is generated once into its own folder (a temporary one unless --out is given); the
 stage times (layout = synthesis and placement, scan, write) come from the generator's log.
-Run it on an otherwise idle machine: on 2 shared cores a busy neighbour doubles every number.
+``cpu s`` is the process's CPU time (all threads): on 2 shared cores where other jobs run at a
+higher priority the wall-clock times mostly measure waiting, so compare CPU times there.
 """
 from __future__ import annotations
 
@@ -38,18 +39,18 @@ def main() -> None:
     log = logging.getLogger("arcpro_geo.synth.city")
     log.addHandler(stages)
     log.setLevel(logging.INFO)
-    print(f"{'buildings':>9} {'points':>10} {'total s':>8} {'layout s':>8} {'scan s':>7} {'write s':>7} "
+    print(f"{'buildings':>9} {'points':>10} {'total s':>8} {'cpu s':>7} {'layout s':>8} {'scan s':>7} {'write s':>7} "
           f"{'bldg/s':>7} {'Mpts/s':>7} {'LAZ MB':>7} {'peak RSS MB':>11}")
     with tempfile.TemporaryDirectory() as tmp:
         root = args.out or Path(tmp)
         for n in args.buildings:
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             city = make_demo_city(root / f"city_{n}", n_buildings=n, seed=args.seed)
-            total = time.perf_counter() - t
+            total, cpu = time.perf_counter() - t, time.process_time() - c
             layout, scan, write = (float(v) for v in re.findall(r"([0-9.]+) s", stages.text))
             laz_mb = sum(p.stat().st_size for p in city.laz_paths) / 1e6
             rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-            print(f"{n:>9} {city.n_points:>10} {total:>8.2f} {layout:>8.2f} {scan:>7.2f} {write:>7.2f} "
+            print(f"{n:>9} {city.n_points:>10} {total:>8.2f} {cpu:>7.2f} {layout:>8.2f} {scan:>7.2f} {write:>7.2f} "
                   f"{n / total:>7.1f} {city.n_points / total / 1e6:>7.2f} {laz_mb:>7.1f} {rss_mb:>11.0f}")
 
 

@@ -8,7 +8,9 @@ LiDAR survey (flight strips along x with a forward- and a backward-looking chann
 
 - roofs get the nominal density (``roof_density_m2``); a wall gets ``rho * max(0, n.r) / r_z`` per
   channel, i.e. only walls that face the sensor, sparsely (tan of the scan angle); only the outer
-  surface of the compiled mesh is sampled, so a roof under a higher layer gets no points;
+  surface is sampled (layer prisms minus what lies inside another prism: the surface the compiler
+  makes, checked against it in the tests, without paying for a boolean union per building), so a
+  roof under a higher layer gets no points;
 - ground (class 2) everywhere outside buildings, street and yard trees (class 5, multiple
   returns), parked cars (class 1), a few high and low outliers (class 7), building points class 6,
   a few cm of noise; points are stored in acquisition order (GPS time) as real files are.
@@ -26,7 +28,8 @@ mm scales, a WKT CRS record; one file with ``tiles=1``), ``footprints.gpkg`` (la
 ``footprints``: ``id``, ``status``, ``year_built``, ``area_m2``), ``truth.jsonl`` (one line per
 footprint: ``id``, ``case``, ``mode``, ``program`` in the core's JSON form, world coordinates) and
 ``city.json`` (the manifest). Everything is deterministic per seed; the LAZ files are
-byte-identical for the same seed and options.
+byte-identical for the same seed, options and synthesiser version. Every truth program passes
+``check_program``; the building count includes the hard cases.
 """
 from __future__ import annotations
 
