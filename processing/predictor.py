@@ -9,7 +9,6 @@ a module-level cache, so a worker loads its model once however many batches it r
 from __future__ import annotations
 
 import hashlib
-import inspect
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -97,70 +96,23 @@ def get_predictor(spec: PredictorSpec) -> Predictor:
 
 
 def _load(spec: PredictorSpec) -> Predictor:
-    try:
-        from arcpro_geo.model import Predictor as ModelPredictor  # the model package's own predictor
-    except ImportError:
-        ModelPredictor = None
-    if ModelPredictor is not None:
-        return _Wrapped(_load_model_predictor(ModelPredictor, spec), spec)
-    return _CheckpointPredictor(spec)
+    from arcpro_geo.model import Predictor as ModelPredictor
 
-
-def _strategy(spec: PredictorSpec):
-    from arcpro_geo.model.decode import Strategy
-
-    return Strategy(kind=spec.decoding, beam_size=spec.beam_size, seed=spec.seed)
-
-
-def _load_model_predictor(cls, spec: PredictorSpec):
-    kw = {"device": spec.device}
-    params = inspect.signature(cls.load).parameters
-    if "strategy" in params:
-        kw["strategy"] = _strategy(spec)
-    return cls.load(spec.path, **kw)
+    return _Wrapped(ModelPredictor.load(spec.path, device=spec.device), spec)
 
 
 class _Wrapped:
-    """Adapts ``arcpro_geo.model.Predictor`` to the protocol (ids from the spec)."""
+    """Adapts ``arcpro_geo.model.Predictor`` to the protocol: the decoding strategy and the
+    model ids come from the spec."""
 
     def __init__(self, inner, spec: PredictorSpec):
+        from arcpro_geo.model.decode import Strategy
+
         self.inner, self.model_hash, self.model_id = inner, spec.model_hash, spec.model_id
-        self._takes_ground = "ground_z" in inspect.signature(inner.predict).parameters
+        self.strategy = Strategy(kind=spec.decoding, beam_size=spec.beam_size, seed=spec.seed)
 
     def predict(self, points, ground_z=None):
-        if self._takes_ground:
-            return list(self.inner.predict(list(points), ground_z=ground_z))
-        return list(self.inner.predict(list(points)))
-
-
-class _CheckpointPredictor:
-    """Predict with the model package's public parts (checkpoint loader, point preparation,
-    grammar-masked ``generate``) for installations whose model package has no ``Predictor``
-    class: normalise each cloud, encode, decode greedily/beam, repair, de-normalise."""
-
-    def __init__(self, spec: PredictorSpec):
-        from arcpro_geo.model.checkpoint import load_model
-
-        self.model, _ = load_model(spec.path, device=spec.device)
-        self.strategy = _strategy(spec)
-        self.model_hash, self.model_id, self.device = spec.model_hash, spec.model_id, spec.device
-
-    def predict(self, points, ground_z=None):
-        from arcpro_geo.model.data import prepare_points
-        from arcpro_geo.model.decode import generate, tokens_to_program
-        from arcpro_geo.model.encoder import collate_voxels
-
-        if not len(points):
-            return []
-        prepared = [prepare_points(np.asarray(p, dtype=np.float64), self.model.cfg) for p in points]
-        coords, feats = collate_voxels([(c, f) for _, c, f in prepared])
-        batch = {"coords": coords.to(self.device), "feats": feats.to(self.device), "batch_size": len(points)}
-        memory, mask = self.model.encode(batch)
-        seqs = generate(self.model, memory.detach(), mask, self.strategy)
-        out = []
-        for (norm, _, _), cands in zip(prepared, seqs):
-            out.append(norm.program_from_unit(tokens_to_program(cands[0], self.model.grammar)))
-        return out
+        return list(self.inner.predict(list(points), ground_z=ground_z, strategy=self.strategy))
 
 
 def make_tiny_checkpoint(path) -> str:
