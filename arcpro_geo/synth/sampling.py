@@ -204,8 +204,8 @@ def surface_points(s: Surfaces, count: int, rng, cfg, minimum: int | None = None
 def drop_holes(pts: np.ndarray, ratio: float, anchors: int, rng) -> np.ndarray:
     """Remove ``ratio`` of the points in holes around ``anchors`` random points.
 
-    Each anchor gets a random relative radius; the points nearest to any anchor in that
-    anisotropic sense (distance / radius) go, so holes differ in size."""
+    Each anchor gets a random radius factor; the points with the smallest distance / factor to
+    any anchor go, so holes differ in size."""
     n_drop = int(round(ratio * len(pts)))
     if n_drop <= 0:
         return pts

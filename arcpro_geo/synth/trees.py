@@ -44,6 +44,7 @@ class _Node:
     h: float
     parent: int | None
     depth: int
+    feature_m: float = 0.0  # the min_feature its contour was validated against
     children: list[int] = field(default_factory=list)
 
 
@@ -92,9 +93,9 @@ class _Tree:
     def room(self) -> int:
         return self.cfg.max_layers - len(self.nodes)
 
-    def add(self, contour: np.ndarray, h: float, parent: int | None) -> int:
+    def add(self, contour: np.ndarray, h: float, parent: int | None, feature_m: float = 0.0) -> int:
         depth = 1 if parent is None else self.nodes[parent].depth + 1
-        self.nodes.append(_Node(contour, h, parent, depth))
+        self.nodes.append(_Node(contour, h, parent, depth, feature_m))
         k = len(self.nodes) - 1
         if parent is not None:
             self.nodes[parent].children.append(k)
@@ -130,7 +131,7 @@ class _Tree:
         for c in contours or []:
             h = self.fit_height(parent, self.storeys(*storeys))
             if h is not None:
-                out.append(self.add(c, h, parent))
+                out.append(self.add(c, h, parent, self.min_feature))
         return out
 
     def program(self) -> Program:
@@ -256,7 +257,8 @@ def representable(tree: _Tree, frac: float) -> bool:
     top = max(tree.top_of(i) for i in range(len(tree.nodes)))
     limit = frac * max(float((xy.max(axis=0) - xy.min(axis=0)).max()), top)
     for n in tree.nodes:
-        if edge_lengths(n.contour).min() < limit or clearance(n.contour) < limit:
+        checked = n.feature_m >= limit  # children were validated against the floor already
+        if not checked and (edge_lengths(n.contour).min() < limit or clearance(n.contour) < limit):
             return False
         if n.parent is not None:
             d = shapely.distance(shapely.linearrings(tree.nodes[n.parent].contour), shapely.points(n.contour))
