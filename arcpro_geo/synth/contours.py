@@ -23,6 +23,8 @@ rejects both spikes and near-collinear vertices, which is the purpose of the rul
 """
 from __future__ import annotations
 
+import bisect
+import itertools
 import math
 
 import numpy as np
@@ -35,6 +37,18 @@ _COLLINEAR_SIN = 1e-6  # |sin| of a turn below which a vertex counts as collinea
 MIN_CLEARANCE_FRAC = 0.01
 #: Relative slack kept from the validator's bounds while generating (see valid_contour).
 GENERATION_MARGIN = 1e-3
+
+
+def pick(rng: np.random.Generator, weights) -> int:
+    """Index drawn with probability proportional to ``weights`` (Generator.choice with ``p`` is
+    twenty times slower for the handful of options used here)."""
+    acc = list(itertools.accumulate(float(w) for w in weights))
+    return min(bisect.bisect_right(acc, rng.random() * acc[-1]), len(acc) - 1)
+
+
+def some(rng: np.random.Generator, n: int, k: int) -> np.ndarray:
+    """``k`` distinct indices of ``range(n)`` in random order."""
+    return rng.permutation(n)[:k]
 
 
 def nxt(a: np.ndarray) -> np.ndarray:
@@ -202,7 +216,7 @@ def contract_child(parent: np.ndarray, rng: np.random.Generator, cfg, min_inset:
         frac = rng.uniform(0.05, 0.3, size=n)
     else:
         selected = np.zeros(n, dtype=bool)
-        selected[rng.choice(n, size=int(rng.integers(1, n)), replace=False)] = True
+        selected[some(rng, n, int(rng.integers(1, n)))] = True
         frac = rng.uniform(0.15, 0.65, size=n)
     dist = np.where(selected, np.maximum(frac * depth, min_inset), 0.0)
     poly = None
@@ -248,10 +262,10 @@ def _cut_lines(parent: np.ndarray, rng: np.random.Generator, span: float, m: int
     # (a full line through the corner would be noded a rounding error away from it)
     rays = [(int(i), direction[i - 1]) for i in reflex] + [(int(i), -direction[i]) for i in reflex]
     if len(rays) > 4:
-        rays = [rays[k] for k in sorted(rng.choice(len(rays), size=4, replace=False).tolist())]
+        rays = [rays[k] for k in sorted(some(rng, len(rays), 4).tolist())]
     for i, d in rays:
         segs.append(np.array([parent[i], parent[i] + span * d]))
-    a = int(rng.choice(n, p=length / length.sum()))
+    a = pick(rng, length)
     b = int(np.argmax(np.abs(direction[:, 0] * direction[a, 1] - direction[:, 1] * direction[a, 0])))
     k_a = int(rng.integers(max(1, m - 1), m + 1))
     k_b = int(rng.integers(0, 2 if m <= 2 else 3))

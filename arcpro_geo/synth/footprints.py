@@ -17,7 +17,7 @@ import numpy as np
 import shapely
 from shapely.geometry import MultiPolygon, Polygon, box
 
-from .contours import clean_ring, valid_contour
+from .contours import clean_ring, pick, valid_contour
 
 Contour = np.ndarray  # (n, 2) float64, CCW, open ring
 
@@ -120,7 +120,7 @@ def procedural_footprint(rng: np.random.Generator, cfg, kind: str | None = None)
     p = np.array([w for _, w in cfg.footprint_weights], float)
     lo, hi = cfg.footprint_size_m
     for _ in range(cfg.max_attempts):
-        k = kind or kinds[int(rng.choice(len(kinds), p=p / p.sum()))]
+        k = kind or kinds[pick(rng, p)]
         raw = _SHAPES[k](rng)
         if raw is None:
             continue

@@ -31,7 +31,7 @@ from shapely.geometry import Polygon
 from ..dsl.program import Layer, Program
 from ..dsl.tokens import canonicalize
 from .config import DEFAULT_CONFIG, SynthConfig
-from .contours import cell_children, clean_ring, clearance, contract_child, edge_lengths, valid_contour
+from .contours import cell_children, clean_ring, clearance, contract_child, edge_lengths, pick, valid_contour
 from .footprints import root_footprint
 
 _HEIGHT_SKEW = 1.5  # exponent on a uniform draw: storeys and height limits favour low buildings
@@ -184,7 +184,7 @@ def _multi_branch(t: _Tree, root: np.ndarray) -> bool:
         if not leaves or t.room() <= 0:
             break
         leaf = leaves[int(rng.integers(len(leaves)))]
-        t.spawn(leaf, int(rng.choice([1, 2, 3], p=[0.4, 0.4, 0.2])), (1, 6))
+        t.spawn(leaf, 1 + pick(rng, (0.4, 0.4, 0.2)), (1, 6))
     return len(t.nodes) >= 3
 
 
@@ -275,7 +275,7 @@ def synth_program(rng: np.random.Generator, cfg: SynthConfig = DEFAULT_CONFIG) -
     last structurally complete tree, or finally whatever was built, is returned)."""
     names = [k for k, _ in cfg.mode_weights]
     p = np.array([w for _, w in cfg.mode_weights], float)
-    mode = names[int(rng.choice(len(names), p=p / p.sum()))]
+    mode = names[pick(rng, p)]
     ground_z = rng.uniform(*cfg.ground_z_m)
     tree = complete = None
     for _ in range(max(2, cfg.max_attempts // 3)):
