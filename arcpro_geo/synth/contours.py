@@ -296,9 +296,13 @@ def bisect_cells(parent: np.ndarray, rng: np.random.Generator, m: int = 2) -> tu
     cells = cells[shapely.contains_xy(poly, *shapely.get_coordinates(shapely.point_on_surface(cells)).T)]
     # raw rings, counter-clockwise, closing vertex dropped, collinear nodes kept: after noding,
     # neighbours share exactly equal segments
+    xy, which = shapely.get_coordinates(shapely.get_exterior_ring(cells), return_index=True)
+    bounds = np.flatnonzero(np.diff(which)) + 1
     rings = []
-    for c in shapely.orient_polygons(cells):
-        rings.append([tuple(v) for v in shapely.get_coordinates(c.exterior)[:-1].tolist()])
+    for r in np.split(xy, bounds):
+        ring = [tuple(v) for v in r[:-1].tolist()]
+        area2 = sum(x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in zip(ring, ring[1:] + ring[:1]))
+        rings.append(ring if area2 > 0 else ring[::-1])
     return rings, cells
 
 
@@ -348,40 +352,44 @@ def _union_ring(cells: list[list[tuple]], members: list[int]) -> np.ndarray | No
 
 def _seeds(areas, m, parent_area, cfg, rng) -> list[int]:
     """``m`` random seed cells, never one already larger than a child may be."""
-    ok = np.flatnonzero(areas <= cfg.child_area_frac[1] * parent_area)
-    return rng.permutation(ok)[:m].tolist()
+    limit = cfg.child_area_frac[1] * parent_area
+    ok = [k for k, a in enumerate(areas) if a <= limit]
+    return [ok[k] for k in rng.permutation(len(ok))[:m].tolist()]
 
 
 def _grow(cells, areas, adj, m, parent_area, rng, cfg) -> list[list[int]]:
     """``m`` disjoint regions of adjacent cells grown round-robin from random seeds, each up to a
-    random target area (never past the validator's upper bound)."""
+    random target area (never past the validator's upper bound). ``areas`` is a list."""
     lo, hi = cfg.child_area_frac
-    free = np.ones(len(cells), dtype=bool)
+    cap = hi * parent_area
+    free = [True] * len(cells)
     regions: list[list[int]] = []
+    sums: list[float] = []
     targets = []
     for s in _seeds(areas, m, parent_area, cfg, rng):
         regions.append([s])
+        sums.append(areas[s])
         free[s] = False
         targets.append(rng.uniform(lo, min(hi, 0.95 / m)) * parent_area)
     grown = True
     while grown:
         grown = False
         for r, members in enumerate(regions):
-            area = areas[members].sum()
+            area = sums[r]
             if area >= targets[r]:
                 continue
-            cand = sorted({j for i in members for j in adj[i] if free[j]})
-            cand = [j for j in cand if area + areas[j] <= hi * parent_area]
+            cand = sorted({j for i in members for j in adj[i] if free[j] and area + areas[j] <= cap})
             if cand:
                 j = cand[int(rng.integers(len(cand)))]
                 members.append(j)
+                sums[r] = area + areas[j]
                 free[j] = False
                 grown = True
     return regions
 
 
 def _region_contour(cells, polys, areas, members, parent_area, cfg, min_feature=0.0) -> np.ndarray | None:
-    if areas[members].sum() < cfg.child_area_frac[0] * parent_area:
+    if sum(areas[k] for k in members) < cfg.child_area_frac[0] * parent_area:
         return None
     outline = _union_ring(cells, members)
     if outline is None:
@@ -402,9 +410,8 @@ def cell_children(parent: np.ndarray, m: int, rng: np.random.Generator, cfg, tri
     if len(cells) < m:
         return None
     parent_area = signed_area(parent)
-    scale = math.sqrt(parent_area)
     adj = _adjacency(cells)
-    areas = shapely.area(polys)
+    areas = shapely.area(polys).tolist()
     for _ in range(trials):
         children = []
         for members in _grow(cells, areas, adj, m, parent_area, rng, cfg):
