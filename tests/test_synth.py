@@ -300,3 +300,57 @@ def test_features_survive_quantisation_in_the_unit_cube():
                 ring = shapely.linearrings(_xy(by_name[layer.parent]))
                 d = shapely.distance(ring, shapely.points(xy))
                 assert not ((d > 1e-3) & (d < 0.99 * CFG.min_feature_frac * ext)).any(), f"seed {seed}"
+
+
+def _prog(ground_z, *layers):
+    from arcpro_geo.dsl import Layer, Program
+
+    return Program(ground_z, tuple(Layer(n, p, h, tuple(map(tuple, c))) for n, p, h, c in layers))
+
+
+def test_hidden_faces_get_no_points_hand_made_cases():
+    cfg = SynthConfig(noise_scale=0.0, incomplete_ratio=(0.0, 0.0), n_points=(2000, 2000))
+    sq = lambda x0, y0, x1, y1: [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+    # a tower standing on the left half of a podium, flush with three podium facades
+    tower = _prog(0.0, ("L1", None, 4.0, sq(0, 0, 20, 10)), ("L2", "L1", 16.0, sq(0, 0, 10, 10)))
+    pts = sample_points(tower, np.random.default_rng(0), cfg).astype(np.float64)
+    on_podium_roof = np.abs(pts[:, 2] - 4.0) < 1e-6
+    assert on_podium_roof.any()
+    assert (pts[on_podium_roof, 0] >= 10 - 1e-6).all(), "roof under the tower was sampled"
+    assert (pts[:, 2] > 0).all()  # no ground face
+    # two roots side by side sharing the wall x = 10; the taller one shows its upper part
+    pair = _prog(2.0, ("L1", None, 6.0, sq(0, 0, 10, 8)), ("L2", None, 9.0, sq(10, 0, 18, 8)))
+    pts = sample_points(pair, np.random.default_rng(1), cfg).astype(np.float64)
+    shared = np.abs(pts[:, 0] - 10.0) < 1e-6
+    assert shared.any() and (pts[shared, 2] >= 2.0 + 6.0 - 1e-6).all(), "shared wall below the lower roof was sampled"
+    # overlapping roots: nothing inside the other prism
+    lap = _prog(0.0, ("L1", None, 5.0, sq(0, 0, 10, 10)), ("L2", None, 8.0, sq(6, 2, 16, 8)))
+    pts = sample_points(lap, np.random.default_rng(2), cfg).astype(np.float64)
+    inside_l2 = (pts[:, 0] > 6 + 1e-6) & (pts[:, 0] < 16 - 1e-6) & (pts[:, 1] > 2 + 1e-6) & (pts[:, 1] < 8 - 1e-6) & (pts[:, 2] < 8 - 1e-6)
+    inside_l1 = (pts[:, 0] > 1e-6) & (pts[:, 0] < 10 - 1e-6) & (pts[:, 1] > 1e-6) & (pts[:, 1] < 10 - 1e-6) & (pts[:, 2] < 5 - 1e-6)
+    assert not (inside_l1 | inside_l2).any()
+
+
+def test_density_follows_area_times_face_weight():
+    """With unit face weights a box's walls and roof get points in proportion to their areas."""
+    cfg = SynthConfig(noise_scale=0.0, incomplete_ratio=(0.0, 0.0), face_weight=(1.0, 1.0), n_points=(2000, 2000))
+    box = _prog(0.0, ("L1", None, 10.0, [(0, 0), (20, 0), (20, 10), (0, 10)]))
+    pts = sample_points(box, np.random.default_rng(3), cfg)
+    roof_share = float(np.mean(np.abs(pts[:, 2] - 10.0) < 1e-5))
+    assert roof_share == pytest.approx(200 / (200 + 600), abs=0.03)
+
+
+from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1), max_layers=st.integers(1, 16), max_vertices=st.integers(4, 16),
+       n_lo=st.integers(3, 400), preset_name=st.sampled_from(["paper", "airborne", "sfm"]))
+def test_any_seed_and_limits_give_a_valid_sample(seed, max_layers, max_vertices, n_lo, preset_name):
+    cfg = preset(preset_name, max_layers=max_layers, max_vertices=max_vertices, n_points=(n_lo, n_lo + 50))
+    s = make_sample(seed, cfg)
+    check_program(s.program)
+    assert len(s.program.layers) <= max_layers
+    assert all(len(l.contour) <= max_vertices for l in s.program.layers)
+    assert n_lo <= len(s.points) <= n_lo + 50 and np.isfinite(s.points).all()
+    assert s.mode in MODE_NAMES
