@@ -87,3 +87,23 @@ def test_cli_rejects_bad_options(tmp_path, capsys):
 
     assert main(["synth", "--count", "0", "--out", str(tmp_path)]) == 2
     assert main(["synth", "--count", "1", "--out", str(tmp_path), "--footprints", str(tmp_path / "x.gpkg")]) == 3
+
+
+def test_same_sample_in_a_fresh_process_with_another_hash_seed():
+    """DataLoader workers are separate processes: a seed must give the same sample in each."""
+    import hashlib
+    import os
+    import subprocess
+    import sys
+
+    code = ("import hashlib; from arcpro_geo.synth import make_sample; from arcpro_geo.dsl import format_program; "
+            "h = hashlib.sha256(); [h.update(make_sample(s).points.tobytes() + format_program(make_sample(s).program).encode()) "
+            "for s in range(5)]; print(h.hexdigest())")
+    env = dict(os.environ, PYTHONHASHSEED="12345", OMP_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.strip()
+    from arcpro_geo.dsl import format_program
+
+    h = hashlib.sha256()
+    for s in range(5):
+        h.update(make_sample(s).points.tobytes() + format_program(make_sample(s).program).encode())
+    assert out == h.hexdigest()
