@@ -256,7 +256,10 @@ def add_noise(pts: np.ndarray, extent: float, rng, cfg) -> np.ndarray:
 
 
 def _footprint(program: Program):
-    return shapely.union_all([Polygon(l.contour) for l in program.roots()])
+    roots = program.roots()
+    if len(roots) == 1:
+        return Polygon(roots[0].contour)
+    return shapely.union_all([Polygon(l.contour) for l in roots])
 
 
 def ground_points(program: Program, count: int, extent: float, rng, cfg) -> np.ndarray:
@@ -290,7 +293,8 @@ def outlier_points(program: Program, count: int, extent: float, rng, cfg) -> np.
     if count <= 0:
         return np.zeros((0, 3))
     fp = _footprint(program)
-    x0, y0, x1, y1 = fp.buffer(0.3 * extent).bounds
+    m = 0.3 * extent
+    x0, y0, x1, y1 = np.asarray(fp.bounds) + [-m, -m, m, m]
     z0 = program.ground_z
     shapely.prepare(fp)
     n_scatter = count // 3
