@@ -7,19 +7,20 @@ Children (paper §4.2, Fig. 4):
 * ``M = 1``: :func:`contract_child` moves selected edges of the parent inward by random distances
   (each new vertex is the intersection of two moved edge lines, so every child edge stays parallel
   to its parent edge and unselected edges stay flush with the parent's facade).
-* ``M >= 1``: :func:`cell_children` cuts the parent by lines that extend its edges (the edges at
-  reflex corners cut the interior) and by lines parallel to its edges at random depths, polygonises
-  the arrangement into cells and grows ``M`` disjoint regions of adjacent cells; each region's
-  union is one child.
+* ``M >= 1``: :func:`cell_children` cuts the parent by its edges at reflex corners, extended into
+  the interior, and by lines parallel to its edges at jittered even depths, polygonises the
+  arrangement into cells and grows ``M`` disjoint regions of adjacent cells; each region's
+  outline is one child.
 
 The validator (paper §5.1) accepts a contour when it is simple, every corner angle lies in
 ``[min_angle, max_angle]`` and the longest edge is less than ``max_edge_ratio`` times the shortest;
 a child's area must also be within ``child_area_frac`` of its parent's. We add a clearance rule
 (no vertex closer than 1 % of sqrt(area) to an edge it does not belong to) so that unions of cells
-that meet in a single point, which are simple only up to rounding, are rejected too. For the corner angle we use
-the angle between the two edges meeting at the vertex, ``min(θ, 360° - θ)`` of the interior angle
-``θ``: that makes a right-angled reflex corner (270°, every L-shape has one) count as 90°, and
-rejects both spikes and near-collinear vertices, which is the purpose of the rule.
+that meet in a single point, which are simple only up to rounding, are rejected too. For the
+corner angle we use the angle between the two edges meeting at the vertex, ``min(θ, 360° - θ)``
+of the interior angle ``θ``: that makes a right-angled reflex corner (270°, every L-shape has
+one) count as 90°, and rejects both spikes and near-collinear vertices, which is the purpose of
+the rule.
 """
 from __future__ import annotations
 

@@ -14,11 +14,13 @@ mode               ratio  tree
                           block's facades), each root sometimes with one child
 =================  =====  ============================================================================
 
-Heights are whole storeys (``storey_height_m`` each, jittered by up to 10 %), the number of storeys
-skewed towards low buildings, the highest roof within ``total_height_m`` of the ground; the ground z is uniform in ``ground_z_m``. A step that
-fails the validator is retried ``max_attempts`` times and then falls back to fewer children, so
-synthesis always terminates; a mode whose minimum structure cannot be built is retried with a new
-root, and the label finally reports what was built (``single`` for a lone layer).
+Heights are whole storeys (``storey_height_m`` each, jittered by up to 5 %), the number of
+storeys skewed towards low buildings, the highest roof within ``total_height_m`` of the ground;
+the ground z is uniform in ``ground_z_m``. A step that fails the validator is retried
+``max_attempts`` times and then falls back to fewer children, so synthesis always terminates; a
+mode whose minimum structure (or feature floor, see :func:`representable`) cannot be met is
+retried with a new root, and the label finally reports what was built (``single`` for a lone
+layer).
 """
 from __future__ import annotations
 
