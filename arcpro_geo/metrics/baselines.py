@@ -9,7 +9,7 @@ None when it cannot produce one (that None is what the success rate R_s counts).
   percentile of the roof heights (90th by default). Without a footprint the outline is the
   points' 2D convex hull (or a concave hull).
 - ``ransac_baseline``: plane detection and assembly, the family of PolyFit/KSR/City3D: planes by
-  iterative RANSAC (open3d ``segment_plane``) with the paper's detection parameters (1.5 m, 10
+  iterative RANSAC (seeded, with open3d normals) with the paper's detection parameters (1.5 m, 10
   supporting points, 40° normal agreement), roof planes (normal within ~70° of vertical) kept;
   the outline is split among them by the 2D Voronoi cells of their inliers; each region becomes a
   prism from the ground up to its plane, and the prisms are unioned (manifold3d). On sparse points
@@ -107,34 +107,64 @@ def lod1_baseline(points: Any, footprint: Any = None, ground_z: float | None = N
     return _extrude(poly, z0, float(np.percentile(pts[inside, 2], roof_percentile)))
 
 
+def _ransac_plane(pts: np.ndarray, distance_m: float, iterations: int, rng: np.random.Generator):
+    """The plane through 3 sampled points with the most points within ``distance_m``
+    (seeded numpy RANSAC: open3d's multi-threaded ``segment_plane`` does not repeat exactly)."""
+    n_pts = len(pts)
+    best_n, best_d, best_inl = None, 0.0, np.empty(0, dtype=np.int64)
+    for start in range(0, iterations, 256):
+        k = min(256, iterations - start)
+        tri = np.stack([rng.choice(n_pts, 3, replace=False) for _ in range(k)])
+        a, b, c = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
+        nrm = np.cross(b - a, c - a)
+        length = np.linalg.norm(nrm, axis=1)
+        ok = length > 1e-12
+        if not ok.any():
+            continue
+        nrm = nrm[ok] / length[ok, None]
+        d = -np.einsum("ij,ij->i", nrm, a[ok])
+        dist = np.abs(pts @ nrm.T + d)  # (N, k)
+        counts = (dist <= distance_m).sum(axis=0)
+        j = int(np.argmax(counts))
+        if counts[j] > len(best_inl):
+            best_n, best_d = nrm[j], float(d[j])
+            best_inl = np.flatnonzero(dist[:, j] <= distance_m)
+    return best_n, best_d, best_inl
+
+
 def detect_planes(pts: np.ndarray, distance_m: float = 1.5, min_support: int = 10, max_planes: int = 20,
                   normal_angle_deg: float = 40.0, knn: int = 10, iterations: int = 1000, seed: int = 0):
     """Iterative RANSAC: list of (unit normal (3,), offset d, inlier indices) with n.x + d = 0.
-    An inlier must be within ``distance_m`` of the plane and its estimated normal within
-    ``normal_angle_deg`` of the plane's; a plane with fewer than ``min_support`` such points ends
-    the search."""
+    An inlier must be within ``distance_m`` of the plane and its estimated normal (open3d, k
+    nearest neighbours) within ``normal_angle_deg`` of the plane's; a plane with fewer than
+    ``min_support`` such points ends the search. Deterministic for a seed."""
     import open3d as o3d
 
-    o3d.utility.random.seed(int(seed))
+    pts = np.asarray(pts, dtype=np.float64)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=min(knn, len(pts))))
     normals = np.asarray(pcd.normals)
+    rng = np.random.default_rng(seed)
     remaining = np.arange(len(pts))
     cos_tol = np.cos(np.radians(normal_angle_deg))
     planes = []
     while len(remaining) >= max(min_support, 3) and len(planes) < max_planes:
-        sub = pcd.select_by_index(remaining.tolist())
-        model, inl = sub.segment_plane(float(distance_m), 3, int(iterations))
-        n, d = np.asarray(model[:3], dtype=np.float64), float(model[3])
-        norm = np.linalg.norm(n)
-        if norm == 0 or not inl:
+        n, d, inl = _ransac_plane(pts[remaining], float(distance_m), int(iterations), rng)
+        if n is None or not len(inl):
             break
-        n, d = n / norm, d / norm
-        cand = remaining[np.asarray(inl)]
+        cand = remaining[inl]
         agree = np.abs(normals[cand] @ n) >= cos_tol
         support = cand[agree]
         if len(support) < min_support:
             break
+        # least-squares refit on the supporting points, then the support of the refit plane
+        centre = pts[support].mean(axis=0)
+        n = np.linalg.svd(pts[support] - centre, full_matrices=False)[2][-1]
+        d = float(-n @ centre)
+        near = remaining[np.abs(pts[remaining] @ n + d) <= distance_m]
+        refit = near[np.abs(normals[near] @ n) >= cos_tol]
+        if len(refit) >= min_support:
+            support = refit
         planes.append((n, d, support))
         remaining = np.setdiff1d(remaining, support)
     return planes
