@@ -19,10 +19,16 @@ def register(subparsers, summary: str) -> None:
     p.add_argument("--model", default=None, metavar="PATH", help="model checkpoint (default: the shipped model)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
     p.add_argument("--formats", default="all", help="export formats (default: all)")
-    p.add_argument("--no-footprint-prior", dest="footprint_prior", action="store_false",
-                   help="do not use the footprint prior")
+    p.add_argument("--footprint-prior", action=argparse.BooleanOptionalAction, default=_prior_default(),
+                   help="snap the predicted root outline to the footprint (default: as arcpro run)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_demo)
+
+
+def _prior_default() -> bool:
+    from arcpro_geo.processing.options import RunOptions
+
+    return RunOptions.__dataclass_fields__["footprint_prior"].default
 
 
 def _demo(args) -> int:
