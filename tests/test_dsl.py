@@ -177,3 +177,18 @@ def test_canonical_names_reorders_breadth_first():
     c = dfs.canonical_names()
     assert [(l.name, l.parent) for l in c.layers] == [("L1", None), ("L2", "L1"), ("L3", "L1"), ("L4", "L2")]
     check_program(c)
+
+
+def test_documented_examples_parse_canonically_and_compile():
+    import pathlib
+
+    from arcpro_geo.compiler import compile_program
+
+    folder = pathlib.Path(__file__).resolve().parents[1] / "docs" / "examples"
+    files = sorted(folder.glob("*.txt"))
+    assert len(files) >= 3
+    for f in files:
+        text = f.read_text()
+        p = parse_program(text)
+        assert format_program(p) == text, f.name
+        assert compile_program(p, id=f.stem).to_trimesh().is_watertight
