@@ -61,6 +61,8 @@ class RunOptions:
     device: str = _opt("cpu", "torch device for the model, e.g. cpu or cuda", group="model", hashed=False)
     decoding: str = _opt("greedy", "decoding strategy: greedy, beam or sample", group="model")
     beam_size: int = _opt(4, "beams for --decoding beam", group="model")
+    candidates: int = _opt(1, "best-of-K: decode K candidates (beams or samples; needs --decoding beam or sample) "
+                           "and keep the one that fits the building's points best", group="model")
     seed: int = _opt(0, "random seed (sampling decoder; recorded in the report)", group="model")
     batch_points: int = _opt(200_000, "points per model batch: buildings are gathered into batches of about "
                              "this many points (part of the configuration: batching changes floating-point sums)",
@@ -109,7 +111,11 @@ class RunOptions:
             _fail("out", "a run directory is required (--out DIR)")
         if self.decoding not in DECODINGS:
             _fail("decoding", f"must be one of {', '.join(DECODINGS)}, got {self.decoding!r}")
-        for name in ("beam_size", "batch_points", "workers", "chunk_size"):
+        if self.candidates > 1 and self.decoding == "greedy":
+            _fail("candidates", "best-of-K needs --decoding beam or sample (greedy gives one candidate)")
+        if self.decoding == "beam" and self.beam_size < self.candidates:
+            _fail("beam_size", f"must be at least --candidates ({self.candidates})")
+        for name in ("beam_size", "candidates", "batch_points", "workers", "chunk_size"):
             if getattr(self, name) < 1:
                 _fail(name, f"must be >= 1, got {getattr(self, name)}")
         if self.min_points < 1:

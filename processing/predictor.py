@@ -49,6 +49,7 @@ class PredictorSpec:
     decoding: str = "greedy"
     beam_size: int = 4
     seed: int = 0
+    candidates: int = 1
 
     @property
     def model_id(self) -> str:
@@ -64,7 +65,7 @@ def file_hash(path) -> str:
 
 
 def resolve_spec(path: str | None, device: str = "cpu", decoding: str = "greedy", beam_size: int = 4,
-                 seed: int = 0) -> PredictorSpec:
+                 seed: int = 0, candidates: int = 1) -> PredictorSpec:
     """Check the checkpoint up front (exists, readable, right grammar) without loading weights."""
     if path is None:
         if not DEFAULT_CHECKPOINT.is_file():
@@ -81,7 +82,7 @@ def resolve_spec(path: str | None, device: str = "cpu", decoding: str = "greedy"
         check_grammar(read_metadata(p), GRAMMAR, p)
     except CheckpointError as e:
         raise ModelLoadError(str(e)) from e
-    return PredictorSpec(str(p.resolve()), file_hash(p), device, decoding, beam_size, seed)
+    return PredictorSpec(str(p.resolve()), file_hash(p), device, decoding, beam_size, seed, candidates)
 
 
 _CACHE: dict[tuple, Predictor] = {}
@@ -89,7 +90,7 @@ _CACHE: dict[tuple, Predictor] = {}
 
 def get_predictor(spec: PredictorSpec) -> Predictor:
     """The predictor of ``spec``, loaded once per process (cache keyed by path, hash, decoding)."""
-    key = (spec.path, spec.model_hash, spec.device, spec.decoding, spec.beam_size, spec.seed)
+    key = (spec.path, spec.model_hash, spec.device, spec.decoding, spec.beam_size, spec.seed, spec.candidates)
     if key not in _CACHE:
         _CACHE[key] = _load(spec)
     return _CACHE[key]
@@ -109,7 +110,8 @@ class _Wrapped:
         from arcpro_geo.model.decode import Strategy
 
         self.inner, self.model_hash, self.model_id = inner, spec.model_hash, spec.model_id
-        self.strategy = Strategy(kind=spec.decoding, beam_size=spec.beam_size, seed=spec.seed)
+        self.strategy = Strategy(kind=spec.decoding, beam_size=spec.beam_size, seed=spec.seed,
+                                 candidates=spec.candidates)
 
     def predict(self, points, ground_z=None):
         return list(self.inner.predict(list(points), ground_z=ground_z, strategy=self.strategy))

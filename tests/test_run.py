@@ -123,6 +123,9 @@ def test_configuration_errors_exit_2_before_reading(inputs, tmp_path, monkeypatc
     assert main(base_args(inputs, out, "--formats", "pdf")) == 2
     assert main(base_args(inputs, out, "--points-crs", "EPSG:99999999")) == 2
     assert main(base_args(inputs, out, "--scheduler", "localhost:8786")) == 2
+    assert main(base_args(inputs, out, "--candidates", "3")) == 2  # best-of-K needs beam or sample
+    assert "candidates" in capsys.readouterr().err
+    assert main(base_args(inputs, out, "--decoding", "beam", "--beam-size", "2", "--candidates", "3")) == 2
     assert not out.exists()
     import arcpro_geo.processing.predictor as pred
 
@@ -156,3 +159,14 @@ def test_options_table_covers_every_option():
 
     table = options_markdown()
     assert all(f"`{f.name}`" in table for f in fields(RunOptions))
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "run.md").read_text()
+    assert table.strip() in docs, "docs/run.md's options table is stale: paste options_markdown()"
+
+
+def test_best_of_k_run_gives_every_footprint_a_verdict(inputs, tmp_path):
+    out = tmp_path / "bestk"
+    assert main(base_args(inputs, out, "--decoding", "beam", "--beam-size", "3", "--candidates", "3")) in (0, 1)
+    lines = [json.loads(l) for l in (out / "programs.jsonl").read_text().splitlines()]
+    assert len(lines) == len(inputs["ids"])
+    report = json.loads((out / "report.json").read_text())
+    assert report["config"]["candidates"] == 3
