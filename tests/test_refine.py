@@ -116,3 +116,24 @@ def test_random_near_misses_stay_valid():
         q = snap_program(p, 0.1)
         check_program(q)
         compile_program(q)
+
+
+def test_identical_stacked_layers_merge_without_changing_geometry():
+    from arcpro_geo.compiler import compile_program
+    from arcpro_geo.refine import merge_redundant_layers
+
+    sq = ((0.0, 0.0), (10.0, 0.0), (10.0, 8.0), (0.0, 8.0))
+    inner = ((2.0, 2.0), (6.0, 2.0), (6.0, 6.0), (2.0, 6.0))
+    p = Program(1.0, (
+        Layer("L1", None, 3.0, sq),
+        Layer("L2", "L1", 2.0, sq[1:] + sq[:1]),   # same outline, other start vertex
+        Layer("L3", "L2", 4.0, inner),
+        Layer("L4", "L3", 1.0, inner),
+    ))
+    m = merge_redundant_layers(p)
+    assert [(l.name, l.parent, l.h) for l in m.layers] == [("L1", None, 5.0), ("L2", "L1", 5.0)]
+    a, b = compile_program(p), compile_program(m)
+    assert a.volume == pytest.approx(b.volume) and a.n_faces == b.n_faces
+    # a child that only covers part of its parent, or one of two children, is kept
+    two = Program(0.0, (Layer("L1", None, 3.0, sq), Layer("L2", "L1", 1.0, inner), Layer("L3", "L1", 1.0, sq)))
+    assert merge_redundant_layers(two) is two

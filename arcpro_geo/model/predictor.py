@@ -41,16 +41,16 @@ class Prediction:
 
 
 def _snap(p: Program, threshold: float) -> Program:
-    try:
-        from arcpro_geo.refine import snap_program
-    except ImportError:
-        return p
+    """Snapping (paper §4.3), then merging stacked layers that snapping made identical to their
+    parent (no geometry changes; see arcpro_geo.refine.simplify)."""
+    from arcpro_geo.refine import merge_redundant_layers, snap_program
+
     try:
         q = snap_program(p, threshold)
         check_program(q)
-        return q
     except ProgramError:
-        return p
+        q = p
+    return merge_redundant_layers(q)
 
 
 def _with_ground(p: Program, ground_z: float) -> Program:
