@@ -42,7 +42,7 @@ REASONS = {
 
 @dataclass(frozen=True)
 class PassOptions:
-    footprint_prior: bool = False
+    footprint_prior: bool = True
     prior_iou: float = 0.6
     prior_snap_m: float = 1.0
     fallback_rmse_m: float = 1.5

@@ -70,7 +70,7 @@ class RunOptions:
     # --- the per-building pass ------------------------------------------------------------------
     min_points: int = _opt(20, "buildings with fewer selected points are skipped (too_few_points)",
                            group="building")
-    footprint_prior: bool = _opt(False, "use the footprint: snap or replace the predicted root outline by the "
+    footprint_prior: bool = _opt(True, "use the footprint: snap or replace the predicted root outline by the "
                                  "simplified footprint where they agree (see docs/run.md)", kind="flag",
                                  group="building")
     prior_iou: float = _opt(0.6, "footprint prior: replace the root contour when its IoU with the footprint is "
