@@ -60,7 +60,7 @@ def render_stage(usd_path: Path, png: Path, size=(1600, 1000)) -> Path:
         plotter.add_mesh(poly, scalars="rgb", rgb=True, show_edges=True, edge_color="#555555", line_width=0.5)
     plotter.camera_position = "iso"
     plotter.camera.elevation = -10
-    plotter.camera.zoom(1.9)
+    plotter.camera.zoom(1.5)
     png.parent.mkdir(parents=True, exist_ok=True)
     plotter.screenshot(str(png))
     plotter.close()
