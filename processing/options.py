@@ -61,6 +61,9 @@ class RunOptions:
     device: str = _opt("cpu", "torch device for the model, e.g. cpu or cuda", group="model", hashed=False)
     decoding: str = _opt("greedy", "decoding strategy: greedy, beam or sample", group="model")
     beam_size: int = _opt(4, "beams for --decoding beam", group="model")
+    refine: bool = _opt(False, "continuous refinement: fit heights and vertices to the points by gradient descent "
+                        "after decoding (kept only when the fit improves; about 8x slower per building)", kind="flag",
+                        group="model")
     candidates: int = _opt(1, "best-of-K: decode K candidates (beams or samples; needs --decoding beam or sample) "
                            "and keep the one that fits the building's points best", group="model")
     seed: int = _opt(0, "random seed (sampling decoder; recorded in the report)", group="model")

@@ -50,6 +50,7 @@ class PredictorSpec:
     beam_size: int = 4
     seed: int = 0
     candidates: int = 1
+    refine: bool = False
 
     @property
     def model_id(self) -> str:
@@ -65,7 +66,7 @@ def file_hash(path) -> str:
 
 
 def resolve_spec(path: str | None, device: str = "cpu", decoding: str = "greedy", beam_size: int = 4,
-                 seed: int = 0, candidates: int = 1) -> PredictorSpec:
+                 seed: int = 0, candidates: int = 1, refine: bool = False) -> PredictorSpec:
     """Check the checkpoint up front (exists, readable, right grammar) without loading weights."""
     if path is None:
         if not DEFAULT_CHECKPOINT.is_file():
@@ -82,7 +83,7 @@ def resolve_spec(path: str | None, device: str = "cpu", decoding: str = "greedy"
         check_grammar(read_metadata(p), GRAMMAR, p)
     except CheckpointError as e:
         raise ModelLoadError(str(e)) from e
-    return PredictorSpec(str(p.resolve()), file_hash(p), device, decoding, beam_size, seed, candidates)
+    return PredictorSpec(str(p.resolve()), file_hash(p), device, decoding, beam_size, seed, candidates, refine)
 
 
 _CACHE: dict[tuple, Predictor] = {}
@@ -90,7 +91,7 @@ _CACHE: dict[tuple, Predictor] = {}
 
 def get_predictor(spec: PredictorSpec) -> Predictor:
     """The predictor of ``spec``, loaded once per process (cache keyed by path, hash, decoding)."""
-    key = (spec.path, spec.model_hash, spec.device, spec.decoding, spec.beam_size, spec.seed, spec.candidates)
+    key = (spec.path, spec.model_hash, spec.device, spec.decoding, spec.beam_size, spec.seed, spec.candidates, spec.refine)
     if key not in _CACHE:
         _CACHE[key] = _load(spec)
     return _CACHE[key]
@@ -110,11 +111,12 @@ class _Wrapped:
         from arcpro_geo.model.decode import Strategy
 
         self.inner, self.model_hash, self.model_id = inner, spec.model_hash, spec.model_id
+        self.refine = spec.refine
         self.strategy = Strategy(kind=spec.decoding, beam_size=spec.beam_size, seed=spec.seed,
                                  candidates=spec.candidates)
 
     def predict(self, points, ground_z=None):
-        return list(self.inner.predict(list(points), ground_z=ground_z, strategy=self.strategy))
+        return list(self.inner.predict(list(points), ground_z=ground_z, strategy=self.strategy, refine=self.refine))
 
 
 def make_tiny_checkpoint(path) -> str:

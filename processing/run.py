@@ -85,7 +85,7 @@ class Prepared:
 def prepare(opts: RunOptions) -> Prepared:
     """Model spec and tiling plan: every configuration and input check, no point data read."""
     t0 = time.perf_counter()
-    spec = resolve_spec(opts.model, opts.device, opts.decoding, opts.beam_size, opts.seed, opts.candidates)
+    spec = resolve_spec(opts.model, opts.device, opts.decoding, opts.beam_size, opts.seed, opts.candidates, opts.refine)
     from arcpro_geo.tiling import TilingPlan
 
     plan = TilingPlan.prepare(list(opts.points), opts.footprints, opts.tiling_options())

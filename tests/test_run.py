@@ -163,10 +163,10 @@ def test_options_table_covers_every_option():
     assert table.strip() in docs, "docs/run.md's options table is stale: paste options_markdown()"
 
 
-def test_best_of_k_run_gives_every_footprint_a_verdict(inputs, tmp_path):
+def test_best_of_k_and_refined_run_gives_every_footprint_a_verdict(inputs, tmp_path):
     out = tmp_path / "bestk"
-    assert main(base_args(inputs, out, "--decoding", "beam", "--beam-size", "3", "--candidates", "3")) in (0, 1)
+    assert main(base_args(inputs, out, "--decoding", "beam", "--beam-size", "3", "--candidates", "3", "--refine")) in (0, 1)
     lines = [json.loads(l) for l in (out / "programs.jsonl").read_text().splitlines()]
     assert len(lines) == len(inputs["ids"])
     report = json.loads((out / "report.json").read_text())
-    assert report["config"]["candidates"] == 3
+    assert report["config"]["candidates"] == 3 and report["config"]["refine"] is True
