@@ -74,7 +74,8 @@ def main() -> None:
              ]
     for r in resumes:
         parts.append(f"# resumed at step {r['step']}:")
-        parts.append("arcpro train --config configs/small.toml --out runs/small --threads 1 --resume --steps 4600")
+        parts.append("arcpro train --config configs/small.toml --out runs/small --threads 1 --resume "
+                     f"--steps {meta.get('step')}")
     parts += [f"arcpro train --export-fp16 runs/small/best.safetensors arcpro_geo/model/weights/default.safetensors",
               "```", "",
               "The resolved configuration (model + training + synthesis) is in the checkpoint's metadata and "
@@ -109,7 +110,9 @@ def main() -> None:
               "tests after 100k steps x batch 128 on 8 GPUs; compare with the HD² column. The model here saw "
               f"{meta.get('samples_seen'):,} samples (about {meta.get('samples_seen', 0) / 12.8e6:.1%} of the paper's "
               "12.8 M) on one CPU core, trained on the general six-mode mix rather than the paper's 4-gon:6-gon mixes.", "",
-              "Full benchmark tables (Den Haag, Rotterdam, AHN3, sweeps, pictures) are in [benchmarks.md](benchmarks.md)."]
+              "Held-out synthetic buildings (input points / our mesh / the true program's mesh / the best baseline):", "",
+              "![synthetic picture grid](images/bench_grid_synthetic.png)", "",
+              "Full benchmark tables (Den Haag, Rotterdam, AHN3, sweeps, more pictures) are in [benchmarks.md](benchmarks.md)."]
     args.out.write_text("\n".join(parts) + "\n")
     print(args.out)
 
