@@ -60,11 +60,16 @@ class ModelConfig:
 
     @classmethod
     def from_json(cls, d: dict) -> "ModelConfig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown ModelConfig fields: {sorted(unknown)}")
-        return cls(**d)
+        return _from_known_fields(cls, d, "ModelConfig fields")
+
+
+def _from_known_fields(cls, d: dict, what: str):
+    """``cls(**d)``, refusing keys that are not fields of the dataclass (named in the error)."""
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(d) - known
+    if unknown:
+        raise ValueError(f"unknown {what}: {sorted(unknown)}; known: {sorted(known)}")
+    return cls(**d)
 
 
 MODEL_CONFIGS: dict[str, ModelConfig] = {
@@ -121,11 +126,7 @@ class TrainConfig:
 
     @classmethod
     def from_json(cls, d: dict) -> "TrainConfig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown [train] options: {sorted(unknown)}; known: {sorted(known)}")
-        return cls(**d)
+        return _from_known_fields(cls, d, "[train] options")
 
 
 @dataclass(frozen=True)
