@@ -16,9 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "delft"
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir", type=Path)
@@ -28,14 +25,14 @@ def main() -> None:
     from arcpro_geo.compiler import compile_program
     from arcpro_geo.dsl import program_from_json
     from arcpro_geo.metrics import mesh_distances, point_fit
-    from arcpro_geo.metrics.datasets import read_reference_buildings
+    from arcpro_geo.metrics.datasets import read_reference_buildings, shared_data_root
     from arcpro_geo.tiling import TilingOptions, TilingPlan
 
     report = json.loads((args.run_dir / "report.json").read_text())
     cfg = report["config"]
     lines = [json.loads(l) for l in (args.run_dir / "programs.jsonl").read_text().splitlines() if l.strip()]
     ours = {l["id"]: l for l in lines if l.get("program")}
-    lod1 = {b.id: b for b in read_reference_buildings(DATA / "lod1_3dfier.city.json").buildings}
+    lod1 = {b.id: b for b in read_reference_buildings(shared_data_root() / "delft" / "lod1_3dfier.city.json").buildings}
 
     opts = TilingOptions(points_crs=cfg.get("points_crs") or "EPSG:28992", buffer_m=cfg.get("buffer_m", 0.0))
     plan = TilingPlan.prepare([str(p) for p in cfg["points"]], cfg["footprints"], opts)
