@@ -122,6 +122,35 @@ def test_resume_continues_exactly(tmp_path):
         train(run_config(6), tmp_path / "a", progress=False)
 
 
+def test_warm_start_carries_weights_samples_and_lineage(tmp_path):
+    import dataclasses
+
+    train(run_config(4), tmp_path / "a", progress=False)
+    src = tmp_path / "a" / "last.safetensors"
+    with pytest.raises(CheckpointError, match="another --seed"):
+        train(run_config(2), tmp_path / "same-seed", progress=False, init_from=src)
+    cfg = run_config(2)
+    cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=7))
+    with pytest.raises(ValueError, match="only one"):
+        train(cfg, tmp_path / "both", resume=True, progress=False, init_from=src)
+    train(cfg, tmp_path / "b", progress=False, init_from=src)
+    _, meta = load_model(tmp_path / "b" / "last.safetensors")
+    assert meta["samples_seen"] == 16 + 8 and meta["seed"] == 7
+    assert meta["lineage"] == [{"checkpoint": "last.safetensors", "step": 4, "seed": 0, "samples_seen_total": 16,
+                                "vocab_hash": meta["vocab_hash"]}]
+    events = [json.loads(line) for line in (tmp_path / "b" / "log.jsonl").read_text().splitlines()]
+    assert events[0]["event"] == "init" and events[0]["samples_seen"] == 16
+    # a resumed warm start keeps its lineage
+    train(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=3)), tmp_path / "b", resume=True,
+          progress=False)
+    _, meta = load_model(tmp_path / "b" / "last.safetensors")
+    assert meta["samples_seen"] == 28 and len(meta["lineage"]) == 1
+    # seeds of the whole lineage are refused, not only the last one
+    cfg9 = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=7))
+    with pytest.raises(CheckpointError, match="seed 7"):
+        train(cfg9, tmp_path / "c", progress=False, init_from=tmp_path / "b" / "last.safetensors")
+
+
 def test_data_stream_is_a_function_of_the_step():
     ds = SynthBatches("model_synth:make_sample", {}, TINY, batch_size=3, run_seed=5)
     assert torch.equal(ds[4]["tokens"], ds[4]["tokens"])

@@ -137,8 +137,15 @@ class _Stop:
 
 
 def train(run: RunConfig, out_dir: str | Path, resume: bool = False, threads: int | None = None,
-          time_limit_minutes: float | None = None, progress: bool = True) -> dict:
-    """Train (or continue) a run in ``out_dir``; returns the last log record."""
+          time_limit_minutes: float | None = None, progress: bool = True,
+          init_from: str | Path | None = None) -> dict:
+    """Train (or continue) a run in ``out_dir``; returns the last log record.
+
+    ``init_from`` warm-starts a new run from the weights of another checkpoint (same model config
+    and grammar; fresh optimizer and schedule). Its samples count carries over, so ``samples_seen``
+    in this run's checkpoints is the total the weights have seen; its lineage is recorded in the
+    metadata. Use another ``seed`` than the checkpoint's runs, or the data stream repeats theirs.
+    """
     t = run.train
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -149,10 +156,18 @@ def train(run: RunConfig, out_dir: str | Path, resume: bool = False, threads: in
     opt = make_optimizer(model, t)
     step, samples, best, elapsed0 = 0, 0, math.inf, 0.0
     log_path = out / "log.jsonl"
+    lineage: list = []
+    if resume and init_from is not None:
+        raise ValueError("--resume continues a run, --init-from starts one: give only one")
     if resume:
         step, samples, best, elapsed0 = _restore(out, run, model, opt, device)
+        lineage = _read_lineage(out)
     elif (out / "last.safetensors").exists():
         raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    elif init_from is not None:
+        lineage = _warm_start(Path(init_from), run, model, device)
+        samples = lineage[-1]["samples_seen_total"]
+        (out / "lineage.json").write_text(json.dumps(lineage, indent=2))
     (out / "config.json").write_text(json.dumps(run.to_json(), indent=2))
     ds = SynthBatches(t.generator, t.synth, run.model, t.batch_size, t.seed)
     val = ds.validation_examples(t.val_size)
@@ -164,7 +179,7 @@ def train(run: RunConfig, out_dir: str | Path, resume: bool = False, threads: in
 
     def checkpoint(kind: str = "last") -> None:
         meta = build_metadata(model, step=step, samples_seen=samples, train_config=run.to_json(),
-                              seed=t.seed, elapsed_s=elapsed0 + time.time() - t_start)
+                              seed=t.seed, elapsed_s=elapsed0 + time.time() - t_start, lineage=lineage)
         save_train_state(out / "last.train.pt", {
             "step": step, "samples_seen": samples, "best_val_loss": best, "optimizer": opt.state_dict(),
             "torch_rng": torch.get_rng_state(), "elapsed_s": elapsed0 + time.time() - t_start,
@@ -175,6 +190,8 @@ def train(run: RunConfig, out_dir: str | Path, resume: bool = False, threads: in
 
     if resume:
         log({"event": "resume", "step": step, "samples_seen": samples})
+    elif lineage:
+        log({"event": "init", "step": 0, "samples_seen": samples, "init_from": lineage[-1]})
     t_start = last_ckpt = last_log = time.time()
     samples_at_log = samples
     deadline = t_start + 60 * time_limit_minutes if time_limit_minutes else math.inf
@@ -212,7 +229,8 @@ def train(run: RunConfig, out_dir: str | Path, resume: bool = False, threads: in
                 if v["val_loss"] < best:
                     best = v["val_loss"]
                     save_checkpoint(out / "best.safetensors", model, build_metadata(
-                        model, step=step, samples_seen=samples, train_config=run.to_json(), seed=t.seed, val=v))
+                        model, step=step, samples_seen=samples, train_config=run.to_json(), seed=t.seed, val=v,
+                        lineage=lineage))
             if now - last_ckpt >= 60 * t.checkpoint_minutes or stop.flag or now > deadline:
                 checkpoint()
                 last_ckpt = time.time()
@@ -242,6 +260,29 @@ def _restore(out: Path, run: RunConfig, model, opt, device) -> tuple[int, int, f
     if device.type == "cuda" and state["cuda_rng"].numel():
         torch.cuda.set_rng_state(state["cuda_rng"])
     return int(state["step"]), int(state["samples_seen"]), float(state["best_val_loss"]), float(state["elapsed_s"])
+
+
+def _warm_start(path: Path, run: RunConfig, model, device) -> list:
+    """Load ``path``'s weights into ``model``; returns the lineage (earlier runs, then this start)."""
+    from .checkpoint import CheckpointError, load_model
+
+    saved, meta = load_model(path, device)
+    if saved.cfg != run.model:
+        raise CheckpointError(f"--init-from: {path} has another model config ({meta['model_config']})")
+    if meta.get("seed") == run.train.seed or any(r.get("seed") == run.train.seed for r in meta.get("lineage", [])):
+        raise CheckpointError(f"--init-from: {path} was trained with seed {run.train.seed}; pass another --seed "
+                              "so this run does not replay its samples")
+    model.load_state_dict(saved.state_dict())
+    earlier = list(meta.get("lineage", []))
+    earlier.append({"checkpoint": path.name, "step": meta.get("step"), "seed": meta.get("seed"),
+                    "samples_seen_total": int(meta.get("samples_seen") or 0),
+                    "vocab_hash": meta.get("vocab_hash")})
+    return earlier
+
+
+def _read_lineage(out: Path) -> list:
+    f = out / "lineage.json"
+    return json.loads(f.read_text()) if f.exists() else []
 
 
 def _progress(enabled: bool, initial: int, total: int):

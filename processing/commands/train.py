@@ -21,6 +21,12 @@ def register(subparsers, summary: str) -> None:
     p.add_argument("--config", type=Path, help="training config (TOML), e.g. configs/small.toml")
     p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<config name>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from last.safetensors")
+    p.add_argument("--init-from", type=Path, default=None, metavar="CHECKPOINT",
+                   help="start a new run from this checkpoint's weights (same model config and grammar; fresh "
+                   "optimizer and schedule; its samples count carries over), e.g. the shipped "
+                   "arcpro_geo/model/weights/default.safetensors")
+    p.add_argument("--seed", type=int, default=None, help="data and init seed (overrides [train] seed); a warm start "
+                   "needs one its checkpoint was not trained with")
     p.add_argument("--steps", type=int, default=None, help="total training steps (overrides [train] steps; sets the schedule length)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (overrides [train] threads)")
     p.add_argument("--workers", type=int, default=None, help="DataLoader worker processes (overrides [train] num_workers)")
@@ -62,6 +68,8 @@ def run(args) -> int:
     overrides = {}
     if args.steps is not None:
         overrides["steps"] = args.steps
+    if args.seed is not None:
+        overrides["seed"] = args.seed
     if args.threads is not None:
         overrides["threads"] = args.threads
     if args.workers is not None:
@@ -72,8 +80,9 @@ def run(args) -> int:
         run_cfg = dataclasses.replace(run_cfg, train=dataclasses.replace(run_cfg.train, **overrides))
     out = args.out or Path("runs") / args.config.stem
     try:
-        rec = train(run_cfg, out, resume=args.resume, time_limit_minutes=args.time_limit, progress=not args.no_progress)
-    except (FileExistsError, FileNotFoundError, CheckpointError) as e:
+        rec = train(run_cfg, out, resume=args.resume, time_limit_minutes=args.time_limit, progress=not args.no_progress,
+                    init_from=args.init_from)
+    except (FileExistsError, FileNotFoundError, CheckpointError, ValueError) as e:
         raise UsageError(str(e)) from e
     print(f"run directory: {out}  last record: {rec}")
     return EXIT_OK
