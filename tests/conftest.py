@@ -7,3 +7,19 @@ import os
 
 for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ.setdefault(var, "1")
+
+import pytest
+
+from needs import NEEDS_PREFIX, REQUIRE_ENV
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Under ``ARCPRO_REQUIRE_EXTERNAL=1`` (CI), a skip for missing shared data or validators fails."""
+    outcome = yield
+    rep = outcome.get_result()
+    if rep.skipped and os.environ.get(REQUIRE_ENV) == "1":
+        reason = str(rep.longrepr[2]) if isinstance(rep.longrepr, tuple) else str(rep.longrepr)
+        if NEEDS_PREFIX in reason:
+            rep.outcome = "failed"
+            rep.longrepr = f"{reason} -- CI must have it ({REQUIRE_ENV}=1)"

@@ -2,7 +2,9 @@
 
 A program is ``SetGround(z)`` followed by ``CreateLayer`` statements. Each layer is a vertical prism
 of height ``h`` whose bottom stands on its parent's top (on the ground for a root) and whose
-cross-section is a simple, counter-clockwise polygon ``contour``. Values are frozen and compare
+cross-section is a simple, counter-clockwise polygon ``contour``. A layer may carry a ``roof``
+(:class:`Roof`); none means flat. The walls always rise ``h`` above the layer's base (the eave
+plane); a pitched roof adds ``rise`` above it, and children stand on the eave plane. Values are frozen and compare
 exactly; coordinates are world units (metres) unless a program is explicitly normalised.
 """
 from __future__ import annotations
@@ -15,12 +17,39 @@ from typing import Iterator
 Point2 = tuple[float, float]
 
 
+ROOF_TYPES = ("flat", "shed", "gable", "hip", "pyramid")
+
+
+@dataclass(frozen=True)
+class Roof:
+    """A roof primitive on a layer's eave plane (base + h).
+
+    ``type`` is one of :data:`ROOF_TYPES`; ``rise`` is the height (m) of the ridge or apex above
+    the eaves (> 0 for every pitched type); ``edge`` is the index k of the contour edge from vertex
+    k to k+1 that orients the roof: a gable's ridge runs parallel to it, a shed's low eave lies on
+    it and the roof rises away from it; hip and pyramid ignore it (it is 0 for them).
+    """
+
+    type: str
+    rise: float = 0.0
+    edge: int = 0
+
+    @property
+    def pitched(self) -> bool:
+        return self.type != "flat"
+
+
 @dataclass(frozen=True)
 class Layer:
     name: str
     parent: str | None  # None: stands on the ground (Φ)
     h: float
     contour: tuple[Point2, ...]
+    roof: Roof | None = None  # None: flat
+
+    @property
+    def pitched(self) -> bool:
+        return self.roof is not None and self.roof.pitched
 
     @property
     def area(self) -> float:
@@ -120,7 +149,7 @@ class Program:
         order = self.bfs()
         rename = {layer.name: f"L{i + 1}" for i, layer in enumerate(order)}
         layers = tuple(
-            Layer(rename[l.name], None if l.parent is None else rename[l.parent], l.h, l.contour)
+            Layer(rename[l.name], None if l.parent is None else rename[l.parent], l.h, l.contour, l.roof)
             for l in order
         )
         return Program(self.ground_z, layers)
@@ -129,7 +158,7 @@ class Program:
         """Apply ``fn(x, y) -> (x', y')`` to every contour vertex (orientation is preserved only
         by orientation-preserving maps)."""
         layers = tuple(
-            Layer(l.name, l.parent, l.h, tuple(tuple(map(float, fn(x, y))) for x, y in l.contour))
+            Layer(l.name, l.parent, l.h, tuple(tuple(map(float, fn(x, y))) for x, y in l.contour), l.roof)
             for l in self.layers
         )
         return Program(self.ground_z, layers)
@@ -140,6 +169,7 @@ class Program:
             Layer(
                 l.name, l.parent, float(l.h * scale),
                 tuple((float(x * scale + dx), float(y * scale + dy)) for x, y in l.contour),
+                None if l.roof is None else Roof(l.roof.type, float(l.roof.rise * scale), l.roof.edge),
             )
             for l in self.layers
         )

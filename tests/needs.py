@@ -1,0 +1,46 @@
+"""What a test needs from outside the repository: the shared real data and the real validators.
+
+A user's fresh clone has no ``../shared``: such tests skip there, with a reason that starts with
+:data:`NEEDS_PREFIX` and says what is missing. CI always has them, so ``.ci/run`` sets
+``ARCPRO_REQUIRE_EXTERNAL=1`` and ``conftest.py`` turns exactly those skips into failures.
+
+Use ``data = shared_data("delft")`` inside a test (or a fixture), or the markers
+``needs_shared("delft")`` / ``needs_tool(path_or_name)`` on a test.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+NEEDS_PREFIX = "needs external:"
+REQUIRE_ENV = "ARCPRO_REQUIRE_EXTERNAL"
+SHARED = Path(os.environ.get("ARCPRO_SHARED", Path(__file__).resolve().parents[2] / "shared"))
+
+
+def shared_path(rel: str) -> Path:
+    """``../shared/data/REL`` (or ``../shared/REL`` for ``validators/...``), without checking."""
+    if rel.startswith(("data/", "validators/", "notes/")):
+        return SHARED / rel
+    return SHARED / "data" / rel
+
+
+def shared_data(rel: str) -> Path:
+    """The shared file or folder, or a skip that names it."""
+    p = shared_path(rel)
+    if not p.exists():
+        pytest.skip(f"{NEEDS_PREFIX} shared data {p} is absent (CI has it beside the clone)")
+    return p
+
+
+def needs_shared(rel: str):
+    p = shared_path(rel)
+    return pytest.mark.skipif(not p.exists(), reason=f"{NEEDS_PREFIX} shared data {p} is absent")
+
+
+def needs_tool(name: str, why: str = ""):
+    """Skip unless ``name`` is an executable path or on PATH."""
+    found = (os.access(name, os.X_OK) if os.sep in name else shutil.which(name) is not None)
+    return pytest.mark.skipif(not found, reason=f"{NEEDS_PREFIX} tool {name} not found {why}".rstrip())
