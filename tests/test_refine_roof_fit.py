@@ -1,0 +1,60 @@
+"""Learning-free roof candidates recover the primitive that made the points."""
+import numpy as np
+import pytest
+
+from arcpro_geo.refine.roof_fit import fit_roofs, inradius, is_convex, orienting_edges, unit_shape
+
+RECT = [(0.0, 0.0), (12.0, 0.0), (12.0, 8.0), (0.0, 8.0)]
+ELL = [(0.0, 0.0), (10.0, 0.0), (10.0, 4.0), (4.0, 4.0), (4.0, 9.0), (0.0, 9.0)]
+
+
+def _points(contour, roof_type, edge, eave=6.0, rise=3.0, n=600, seed=0):
+    from shapely.geometry import Point, Polygon
+
+    rng = np.random.default_rng(seed)
+    poly = Polygon(contour)
+    lo, hi = np.min(contour, axis=0), np.max(contour, axis=0)
+    xy = rng.uniform(lo, hi, (4 * n, 2))
+    xy = xy[[poly.contains(Point(p)) for p in xy]][:n]
+    z = eave + rise * unit_shape(contour, roof_type, edge, xy) + rng.normal(0, 0.05, len(xy))
+    z[:25] += rng.uniform(2, 6, 25)  # chimneys and a tree
+    return np.column_stack([xy, z])
+
+
+def test_unit_shapes_on_the_rectangle():
+    xy = np.array([[6.0, 4.0], [0.0, 0.0], [6.0, 0.0], [12.0, 4.0], [2.0, 4.0]])
+    assert np.allclose(unit_shape(RECT, "gable", 0, xy), [1, 0, 0, 1, 1])   # ridge along x at y = 4
+    assert np.allclose(unit_shape(RECT, "gable", 1, xy), [1, 0, 1, 0, 1 / 3])
+    assert np.allclose(unit_shape(RECT, "shed", 0, xy), [0.5, 0, 0, 0.5, 0.5])  # low eave on y = 0
+    assert np.allclose(unit_shape(RECT, "hip", 0, xy), [1, 0, 0, 0, 0.5])
+    assert np.allclose(unit_shape(RECT, "pyramid", 0, xy), [1, 0, 0, 0, 1 / 3])
+    assert inradius(RECT) == pytest.approx(4.0)
+
+
+@pytest.mark.parametrize("roof_type,edge", [("flat", 0), ("shed", 0), ("shed", 1), ("gable", 0), ("gable", 1),
+                                            ("hip", 0), ("pyramid", 0)])
+def test_fit_recovers_the_primitive_despite_outliers(roof_type, edge):
+    best = fit_roofs(RECT, _points(RECT, roof_type, edge))[0]
+    layer = best.program.layers[0]
+    assert best.kind.split("@")[0] == roof_type
+    assert layer.h == pytest.approx(6.0, abs=0.05)
+    if roof_type != "flat":
+        assert layer.roof.rise == pytest.approx(3.0, abs=0.08)
+        if roof_type == "shed":
+            assert layer.roof.edge == edge
+        if roof_type == "gable":
+            assert layer.roof.edge % 2 == edge % 2  # either edge of the pair orients the same ridge
+    assert best.rmse_m < 0.08
+
+
+def test_non_convex_outline_gets_no_hip_or_pyramid():
+    assert not is_convex(ELL) and is_convex(RECT)
+    kinds = {f.kind.split("@")[0] for f in fit_roofs(ELL, _points(ELL, "gable", 0))}
+    assert "hip" not in kinds and "pyramid" not in kinds and "gable" in kinds
+    assert set(orienting_edges(ELL)) <= set(range(len(ELL)))
+
+
+def test_too_few_or_too_low_points_give_no_candidate():
+    assert fit_roofs(RECT, np.zeros((2, 3))) == []
+    low = _points(RECT, "flat", 0, eave=0.4)
+    assert fit_roofs(RECT, low) == []
