@@ -182,3 +182,43 @@ def test_cli_train_and_export(tmp_path):
     assert read_metadata(out / "last.safetensors")["step"] == 6
     assert main(["train", "--export-fp16", str(out / "last.safetensors"), str(tmp_path / "half.safetensors")]) == 0
     assert read_metadata(tmp_path / "half.safetensors")["exported_fp16"] is True
+
+
+def test_sigterm_to_the_process_group_checkpoints_with_a_synthesis_worker(tmp_path):
+    """A kill of the whole process group (what Ctrl-C in a terminal or a job scheduler does) must
+    checkpoint, not crash on the killed DataLoader worker. Triggered when the first training record
+    is logged, never after a sleep."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    cfg = tmp_path / "t.toml"
+    cfg.write_text('[model]\npreset = "tiny"\n[train]\nsteps = 100000\nbatch_size = 2\nwarmup_steps = 1\n'
+                   'log_every_steps = 1\nval_every_steps = 100000\nval_size = 2\nval_hd_size = 0\nnum_workers = 1\n'
+                   'generator = "model_synth:make_sample"\n')
+    out = tmp_path / "run"
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent))
+    proc = subprocess.Popen([sys.executable, "-m", "arcpro_geo.processing.cli", "train", "--config", str(cfg),
+                             "--out", str(out), "--no-progress"], env=env, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = out / "log.jsonl"
+    try:
+        while proc.poll() is None:
+            if log.exists() and '"event": "train"' in log.read_text():
+                break
+            try:
+                proc.wait(timeout=0.05)
+            except subprocess.TimeoutExpired:
+                pass
+        assert proc.poll() is None, proc.stderr.read()
+        os.killpg(proc.pid, signal.SIGTERM)
+        _, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, err[-2000:]
+    events = [json.loads(line)["event"] for line in log.read_text().splitlines()]
+    assert events[-1] == "checkpoint"
+    assert read_metadata(out / "last.safetensors")["step"] >= 1

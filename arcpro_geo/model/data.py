@@ -175,7 +175,14 @@ class StepSampler(torch.utils.data.Sampler):
 
 
 def _worker_init(_):
+    """Synthesis workers leave SIGINT/SIGTERM to the training process: a Ctrl-C or a ``kill`` of
+    the process group must reach only the loop, which checkpoints and then shuts its workers down
+    (a worker killed first would crash the loop before its checkpoint)."""
+    import signal
+
     torch.set_num_threads(1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 def make_loader(ds: SynthBatches, start: int, end: int, num_workers: int) -> torch.utils.data.DataLoader:
