@@ -1,0 +1,267 @@
+"""Airborne LiDAR scans of synthetic buildings: first returns of rays from above.
+
+What a real airborne tile gives a footprint is not a uniform sample of the building's surface:
+rays come from above at a scan angle of a few degrees, each returns the FIRST surface it meets
+(upper levels, roofs and trees hide what is below; walls get points only where the tilt exposes
+them), density is whatever the flight gave (0.2 to 30 points per m2), the cadastral footprint is
+the outline of the walls while the scanned roof overhangs it, and classification is imperfect.
+:func:`scan_building` simulates exactly that, analytically (no mesh, no boolean union):
+
+1. Rays: a jittered grid of spacing ``1 / sqrt(density)`` (scan lines along a random flight
+   direction) over the building's box plus a ground margin; every ray shares one direction,
+   ``scan_angle`` from the vertical towards a random azimuth.
+2. First return of each ray: the highest intersection with any layer's solid (its contour
+   extruded from its base to its roof surface ``eave + rise * f(x, y)``, the unit shapes of
+   :mod:`arcpro_geo.refine.roof_fit`), with a tree crown (an ellipsoid of 2-6 m over some roofs)
+   or with the ground plane. The scanned solids overhang the program's walls by ``overhang``
+   (every contour offset outwards, eaves at the same height).
+3. Range noise (Gaussian, sigma ``noise_m``) along the ray, classification: building (6), ground
+   (2), vegetation (5), with a share ``misclass`` of building/vegetation labels swapped.
+4. What the tiling stage hands the model: the building-class points inside the footprint (the
+   union of the program's root contours, i.e. the walls, not the overhanging roof).
+
+Everything draws from the one generator passed in, so a seed fixes the result.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+
+from arcpro_geo.dsl.program import Program
+from arcpro_geo.refine.roof_fit import edge_distances, unit_shape
+
+BUILDING, GROUND, VEGETATION = 6, 2, 5
+
+
+@dataclass(frozen=True)
+class AirborneConfig:
+    """Ranges drawn per building (uniform unless said otherwise)."""
+
+    density_ppm2: tuple[float, float] = (0.2, 30.0)  # log-uniform
+    scan_angle_deg: tuple[float, float] = (0.0, 20.0)
+    noise_m: tuple[float, float] = (0.03, 0.10)
+    overhang_m: tuple[float, float] = (0.2, 1.0)
+    tree_prob: float = 0.25  # probability of a tree crown touching the building
+    misclass: tuple[float, float] = (0.0, 0.03)
+    ground_margin_m: float = 0.5  # rays beyond the building's box (ground returns around it)
+    max_rays: int = 4096  # denser scans are thinned to this (the model reads at most ~2,000 points)
+
+    def __post_init__(self) -> None:
+        lo, hi = self.density_ppm2
+        if not 0 < lo <= hi:
+            raise ValueError(f"density_ppm2 must be 0 < lo <= hi, got {self.density_ppm2}")
+        if not 0 <= self.scan_angle_deg[0] <= self.scan_angle_deg[1] < 45:
+            raise ValueError(f"scan_angle_deg must lie in [0, 45), got {self.scan_angle_deg}")
+
+
+@dataclass(frozen=True)
+class Scan:
+    points: np.ndarray  # (N, 3) world metres: building-class points inside the footprint
+    all_points: np.ndarray  # (M, 3) every first return (building, ground, trees)
+    classes: np.ndarray  # (M,) uint8 classification of all_points
+    info: dict  # the drawn parameters
+
+
+def _offset(contour, d: float):
+    if d <= 0:
+        return np.asarray(contour, dtype=np.float64)
+    g = Polygon(contour).buffer(d, join_style="mitre", mitre_limit=3.0)
+    g = shapely.geometry.polygon.orient(g, 1.0)
+    return np.asarray(g.exterior.coords)[:-1]
+
+
+class _Solid:
+    """One layer as scanned: contour (overhang applied), base, eave, roof shape."""
+
+    def __init__(self, layer, base: float, overhang: float):
+        self.contour = _offset(layer.contour, overhang)
+        self.base, self.eave = base, base + layer.h
+        roof = layer.roof
+        self.type = "flat" if roof is None else roof.type
+        self.rise = 0.0 if roof is None else float(roof.rise)
+        self.edge = 0 if roof is None else int(roof.edge)
+        # the roof planes are those of the wall contour, continued over the overhang
+        self.roof_contour = np.asarray(layer.contour, dtype=np.float64)
+        self.poly = Polygon(self.contour)
+
+    def roof_z(self, xy: np.ndarray) -> np.ndarray:
+        if self.type == "flat":
+            return np.full(len(xy), self.eave)
+        # the roof planes of the wall contour, extended over the overhang (values may exceed the
+        # unit range there: the eave outside the walls sits lower, as on real buildings)
+        f = _unit_shape_unclipped(self.roof_contour, self.type, self.edge, xy)
+        return self.eave + self.rise * f
+
+
+def _unit_shape_unclipped(contour, roof_type: str, edge: int, xy: np.ndarray) -> np.ndarray:
+    c = np.asarray(contour, dtype=np.float64)
+    if roof_type in ("shed", "gable"):
+        dk = edge_distances(c, xy)[:, edge]
+        w = float(edge_distances(c, c)[:, edge].max())
+        if roof_type == "shed":
+            return dk / max(w, 1e-12)
+        return 1.0 - np.abs(dk - w / 2) / max(w / 2, 1e-12)
+    if roof_type == "hip":
+        from arcpro_geo.refine.roof_fit import inradius
+
+        return edge_distances(c, xy).min(axis=1) / max(inradius(c), 1e-12)
+    return unit_shape(c, roof_type, edge, xy) if roof_type != "pyramid" else _pyramid_unclipped(c, xy)
+
+
+def _pyramid_unclipped(c: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    apex = c.mean(axis=0)
+    a = c
+    d = np.roll(c, -1, axis=0) - c
+    u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    n = np.column_stack([-u[:, 1], u[:, 0]])
+    da = np.einsum("ek,ek->e", apex[None] - a, n)
+    dp = edge_distances(c, xy)
+    t = ((da[None] - dp) / np.maximum(da[None], 1e-12)).max(axis=1)
+    return 1.0 - t
+
+
+def _inside(poly, xy: np.ndarray) -> np.ndarray:
+    return shapely.contains_xy(poly, xy[:, 0], xy[:, 1])
+
+
+def _first_hits(solids: list[_Solid], start: np.ndarray, t: np.ndarray, ground_z: float):
+    """Highest hit z of each ray ``q(z) = start + z * t`` (start: its xy at z = 0), the index of the
+    solid it hit (-1: ground) and whether it hit a wall."""
+    n = len(start)
+    best = np.full(n, ground_z)
+    who = np.full(n, -1)
+    wall = np.zeros(n, dtype=bool)
+    tilted = float(np.hypot(*t)) > 1e-9
+    for k, s in enumerate(solids):
+        # roof: z = roof(q(z)); a contraction while slope * tan(angle) < 1, so iterate from the eave
+        z = s.roof_z(start + (s.eave + s.rise) * t)
+        for _ in range(60 if tilted and s.type != "flat" else 0):
+            z_new = s.roof_z(start + z[:, None] * t)
+            done = np.abs(z_new - z).max() < 1e-10
+            z = z_new
+            if done:
+                break
+        q = start + z[:, None] * t
+        ok = _inside(s.poly, q) & (z > best)
+        best[ok], who[ok], wall[ok] = z[ok], k, False
+        if not tilted:
+            continue
+        # walls: where the ray crosses each edge, between the base and the roof; only rays whose
+        # path between the base and the top changes side of the contour can cross a wall there
+        top = s.eave + max(s.rise, 0.0)
+        band = np.nonzero(_inside(s.poly, start + s.base * t) != _inside(s.poly, start + top * t))[0]
+        if not len(band):
+            continue
+        c = s.contour
+        a, d = c, np.roll(c, -1, axis=0) - c
+        # start + z t = a + s d  ->  2x2 per (ray, edge): [t, -d] [z, s]^T = a - start
+        det = t[0] * (-d[:, 1]) - t[1] * (-d[:, 0])
+        good = np.abs(det) > 1e-12
+        if not good.any():
+            continue
+        rhs = a[None, :, :] - start[band][:, None, :]  # (B, E, 2)
+        zc = (rhs[..., 0] * (-d[:, 1]) - rhs[..., 1] * (-d[:, 0])) / np.where(good, det, 1.0)
+        sc = (t[0] * rhs[..., 1] - t[1] * rhs[..., 0]) / np.where(good, det, 1.0)
+        valid = good[None] & (sc >= 0) & (sc <= 1) & (zc >= s.base)
+        if not valid.any():
+            continue
+        zc = np.where(valid, zc, -np.inf)
+        ri, ei = np.nonzero(valid)
+        qz = start[band][ri] + zc[ri, ei][:, None] * t
+        roof_at = s.roof_z(qz) if s.type != "flat" else np.full(len(ri), s.eave)
+        keep = zc[ri, ei] <= roof_at
+        zc_ok = np.full(zc.shape, -np.inf)
+        zc_ok[ri[keep], ei[keep]] = zc[ri[keep], ei[keep]]
+        zw = np.full(n, -np.inf)
+        zw[band] = zc_ok.max(axis=1)
+        ok = zw > best
+        best[ok], who[ok], wall[ok] = zw[ok], k, True
+    return best, who, wall
+
+
+def _trees(rng, program: Program, p: float):
+    """Zero or one tree crown (centre xyz, radii xyz) touching the building's outline."""
+    if rng.random() >= p:
+        return None
+    roots = shapely.union_all([Polygon(l.contour) for l in program.roots()])
+    ring = roots.exterior if roots.geom_type == "Polygon" else max(roots.geoms, key=lambda g: g.area).exterior
+    at = ring.interpolate(rng.random(), normalized=True)
+    r = rng.uniform(2.0, 5.0)
+    top = program.ground_z + program.max_height * rng.uniform(0.6, 1.2)
+    return np.array([at.x, at.y, top - r * 0.8]), np.array([r, r, r * rng.uniform(0.7, 1.1)])
+
+
+def _tree_hits(tree, start: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Highest z where each ray enters the crown ellipsoid (-inf where it misses)."""
+    if tree is None:
+        return np.full(len(start), -np.inf)
+    c, r = tree
+    # ray point: (start + z t, z); ellipsoid: sum(((p - c) / r)^2) = 1; quadratic in z
+    o = np.column_stack([start, np.zeros(len(start))]) - c
+    d = np.array([t[0], t[1], 1.0])
+    A = float(((d / r) ** 2).sum())
+    B = 2 * ((o / r ** 2) @ d)
+    C = ((o / r) ** 2).sum(axis=1) - 1
+    disc = B * B - 4 * A * C
+    z = np.full(len(start), -np.inf)
+    hit = disc >= 0
+    z[hit] = (-B[hit] + np.sqrt(disc[hit])) / (2 * A)
+    return z
+
+
+def scan_building(program: Program, rng: np.random.Generator, cfg: AirborneConfig = AirborneConfig()) -> Scan:
+    """One simulated airborne scan of ``program`` (world metres); see the module docstring."""
+    lo, hi = np.log(cfg.density_ppm2[0]), np.log(cfg.density_ppm2[1])
+    density = float(np.exp(rng.uniform(lo, hi)))
+    angle = math.radians(rng.uniform(*cfg.scan_angle_deg))
+    azimuth = rng.uniform(0, 2 * math.pi)
+    flight = rng.uniform(0, math.pi)
+    noise = rng.uniform(*cfg.noise_m)
+    overhang = rng.uniform(*cfg.overhang_m)
+    misclass = rng.uniform(*cfg.misclass)
+    # rays travel downwards, tilted towards -azimuth: q(z) = start + z * t with t the xy drift per metre up
+    t = math.tan(angle) * np.array([math.cos(azimuth), math.sin(azimuth)])
+
+    base = program.base_z()
+    solids = [_Solid(l, base[l.name], overhang) for l in program.layers]
+    xy_all = np.vstack([s.contour for s in solids])
+    top = program.ground_z + program.max_height + max((s.rise for s in solids), default=0.0)
+    lo_xy = xy_all.min(axis=0) - cfg.ground_margin_m - abs(top - program.ground_z) * abs(t)
+    hi_xy = xy_all.max(axis=0) + cfg.ground_margin_m + abs(top - program.ground_z) * abs(t)
+    box_area = float(np.prod(hi_xy - lo_xy))
+    spacing = 1.0 / math.sqrt(min(density, cfg.max_rays / max(box_area, 1e-9)))
+    # a grid along the flight direction, jittered by a third of the spacing
+    cx, cy = (lo_xy + hi_xy) / 2
+    half = float(np.hypot(*(hi_xy - lo_xy))) / 2
+    g = np.arange(-half, half + spacing, spacing)
+    gu, gv = np.meshgrid(g, g)
+    uv = np.column_stack([gu.ravel(), gv.ravel()]) + rng.uniform(-spacing / 3, spacing / 3, (gu.size, 2))
+    cf, sf = math.cos(flight), math.sin(flight)
+    xy = uv @ np.array([[cf, sf], [-sf, cf]]) + (cx, cy)
+    xy = xy[(xy >= lo_xy).all(axis=1) & (xy <= hi_xy).all(axis=1)]
+    start = xy - program.ground_z * t  # the ray's xy at z = 0
+
+    z, who, wall = _first_hits(solids, start, t, program.ground_z)
+    tree = _trees(rng, program, cfg.tree_prob)
+    zt = _tree_hits(tree, start, t)
+    in_tree = zt > z
+    z = np.where(in_tree, zt, z)
+    cls = np.where(who >= 0, BUILDING, GROUND).astype(np.uint8)
+    cls[in_tree] = VEGETATION
+    pts = np.column_stack([start + z[:, None] * t, z])
+    # range noise along the ray
+    d = np.array([t[0], t[1], 1.0]) / math.sqrt(1 + t @ t)
+    pts += rng.normal(0, noise, (len(pts), 1)) * d
+    swap = rng.random(len(cls)) < misclass
+    cls[swap & (cls == BUILDING)] = VEGETATION
+    cls[swap & in_tree] = BUILDING
+    footprint = shapely.union_all([Polygon(l.contour) for l in program.roots()])
+    keep = (cls == BUILDING) & shapely.contains_xy(footprint, pts[:, 0], pts[:, 1])
+    info = {"density_ppm2": density, "spacing_m": spacing, "scan_angle_deg": math.degrees(angle), "noise_m": noise,
+            "overhang_m": overhang, "tree": tree is not None, "misclass": misclass,
+            "wall_share": float((keep & wall & ~in_tree).sum() / max(keep.sum(), 1))}
+    return Scan(pts[keep], pts, cls, info)
