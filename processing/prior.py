@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 from shapely.geometry import Polygon
-from shapely.geometry.polygon import orient
 
-from arcpro_geo.dsl import GRAMMAR, Layer, Program, ProgramError, Tolerance, check_program
+from arcpro_geo.dsl import Layer, Program, ProgramError, Tolerance, check_program
+from arcpro_geo.refine.outline import simplify_outline
 from arcpro_geo.refine.snap import snap_point, snap_program
 
 MIN_LAYER_H_M = 0.1
@@ -33,26 +33,6 @@ MIN_PART_AREA_FRAC = 0.02
 class PriorOutcome:
     program: Program
     action: str  # "replaced", "snapped", "unchanged", "rejected"
-
-
-def simplify_outline(poly, max_vertices: int = GRAMMAR.max_vertices) -> tuple[tuple[float, float], ...] | None:
-    """The polygon's exterior (holes dropped: the DSL has none) as a CCW ring of at most
-    ``max_vertices`` vertices, simplified with the smallest Douglas-Peucker tolerance that fits."""
-    if poly is None or poly.is_empty:
-        return None
-    parts = [g for g in getattr(poly, "geoms", [poly]) if g.geom_type == "Polygon" and g.area > 0]
-    if not parts:
-        return None
-    shell = Polygon(max(parts, key=lambda g: g.area).exterior)
-    scale = max(np.sqrt(shell.area), 1e-6)
-    for tol in [0.0, *(scale * f for f in (0.002, 0.005, 0.01, 0.02, 0.04, 0.08, 0.15))]:
-        s = shell.simplify(tol, preserve_topology=True) if tol else shell.normalize()
-        s = orient(s, 1.0)
-        ring = list(s.exterior.coords)[:-1]
-        if 3 <= len(ring) <= max_vertices and s.is_valid and s.area > 0:
-            return tuple((float(x), float(y)) for x, y in ring)
-    rect = orient(shell.minimum_rotated_rectangle, 1.0)
-    return tuple((float(x), float(y)) for x, y in list(rect.exterior.coords)[:-1])
 
 
 def apply_ground_prior(program: Program, ground_z: float) -> Program:

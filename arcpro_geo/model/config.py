@@ -31,6 +31,7 @@ class ModelConfig:
     # --- input ------------------------------------------------------------------------------
     max_points: int = 4096                 # larger clouds are subsampled deterministically
     canonical_frame: bool = False          # rotate clouds onto their min-area-rectangle axes
+    footprint_tokens: bool = False         # read a building's footprint as memory tokens (arcpro_geo.model.footprint)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "encoder_channels", tuple(int(c) for c in self.encoder_channels))
@@ -119,6 +120,7 @@ class TrainConfig:
     val_hd_size: int = 32                  # buildings decoded for validity / Hausdorff distance
     device: str = "auto"                   # "auto" | "cpu" | "cuda"
     generator: str = "arcpro_geo.synth:make_sample"   # "module:function" (seed, cfg) -> Sample
+    footprint_dropout: float = 0.2         # share of samples shown without their footprint (footprint_tokens models)
     synth: dict = field(default_factory=dict)         # keyword arguments of SynthConfig
 
     def to_json(self) -> dict:

@@ -20,6 +20,7 @@ from arcpro_geo.dsl import GRAMMAR, Grammar, GrammarFSM, Normalization, Program,
 
 from .config import ModelConfig
 from .encoder import collate_voxels, voxelize
+from .footprint import collate_footprints
 from .net import teacher_states
 
 VAL_SEED_BASE = 2 ** 31
@@ -34,6 +35,7 @@ class Example:
     program_unit: Program         # target program in the unit frame (before quantisation)
     norm: Normalization
     seed: int
+    footprint: np.ndarray | None = None  # (V, 2) CCW ring in the unit frame (footprint_tokens models)
 
 
 def subsample(points: np.ndarray, max_points: int) -> np.ndarray:
@@ -52,8 +54,16 @@ def prepare_points(points: np.ndarray, cfg: ModelConfig) -> tuple[Normalization,
     return norm, coords, feats
 
 
-def make_example(program: Program, points: np.ndarray, cfg: ModelConfig, grammar: Grammar = GRAMMAR, seed: int = -1) -> Example | None:
-    """Normalise, canonicalise and tokenise one sample; None if it exceeds the grammar limits."""
+def footprint_to_unit(ring, norm: Normalization) -> np.ndarray:
+    """A world-frame footprint ring (V, 2) in the points' unit frame."""
+    xy = np.asarray(ring, dtype=np.float64)
+    return norm.points_to_unit(np.column_stack([xy, np.full(len(xy), norm.center[2])]))[:, :2].astype(np.float64)
+
+
+def make_example(program: Program, points: np.ndarray, cfg: ModelConfig, grammar: Grammar = GRAMMAR, seed: int = -1,
+                 footprint=None) -> Example | None:
+    """Normalise, canonicalise and tokenise one sample; None if it exceeds the grammar limits.
+    ``footprint`` (a world-frame ring) is kept only for models with ``footprint_tokens``."""
     if len(program.layers) > grammar.max_layers or any(len(l.contour) > grammar.max_vertices for l in program.layers):
         return None
     norm, coords, feats = prepare_points(points, cfg)
@@ -62,7 +72,8 @@ def make_example(program: Program, points: np.ndarray, cfg: ModelConfig, grammar
         tokens = np.asarray(encode(unit, grammar), dtype=np.int64)
     except ProgramError:
         return None
-    return Example(tokens, coords, feats, unit, norm, seed)
+    fp = footprint_to_unit(footprint, norm) if footprint is not None and cfg.footprint_tokens else None
+    return Example(tokens, coords, feats, unit, norm, seed, fp)
 
 
 def collate(examples: list[Example], grammar: Grammar = GRAMMAR, fsm: GrammarFSM | None = None) -> dict:
@@ -74,12 +85,16 @@ def collate(examples: list[Example], grammar: Grammar = GRAMMAR, fsm: GrammarFSM
         seq[i, :len(e.tokens)] = e.tokens
     inputs, targets = seq[:, :-1], seq[:, 1:]
     coords, feats = collate_voxels([(e.coords, e.feats) for e in examples])
-    return {
+    batch = {
         "coords": coords, "feats": feats, "batch_size": len(examples),
         "tokens": torch.from_numpy(np.ascontiguousarray(inputs)),
         "state": torch.from_numpy(teacher_states(inputs, fsm)),
         "targets": torch.from_numpy(np.ascontiguousarray(targets)),
     }
+    fp = collate_footprints([e.footprint for e in examples])
+    if fp is not None:
+        batch["fp_feats"], batch["fp_mask"] = fp
+    return batch
 
 
 def batch_to(batch: dict, device: torch.device) -> dict:
@@ -98,7 +113,7 @@ def resolve_generator(path: str, synth_kwargs: dict) -> tuple[Callable, object]:
         fn = getattr(mod, fn_name)
     except (ImportError, AttributeError) as e:
         raise ValueError(f"cannot load the sample generator {path!r}: {e}") from e
-    cfg_cls = getattr(mod, "SynthConfig", None)
+    cfg_cls = getattr(mod, "GENERATOR_CONFIG", None) or getattr(mod, "SynthConfig", None)
     as_tuple = lambda v: tuple(as_tuple(x) for x in v) if isinstance(v, list) else v  # TOML arrays
     synth_kwargs = {k: as_tuple(v) for k, v in synth_kwargs.items()}
     try:
@@ -116,8 +131,9 @@ class SynthBatches(torch.utils.data.Dataset):
     """Map-style dataset whose item ``i`` is the whole batch of training step ``i``."""
 
     def __init__(self, generator: str, synth_kwargs: dict, cfg: ModelConfig, batch_size: int, run_seed: int,
-                 grammar: Grammar = GRAMMAR, length: int = 10 ** 9):
+                 grammar: Grammar = GRAMMAR, length: int = 10 ** 9, footprint_dropout: float = 0.0):
         self.generator, self.synth_kwargs = generator, dict(synth_kwargs)
+        self.footprint_dropout = float(footprint_dropout)
         self.cfg, self.batch_size, self.run_seed, self.grammar, self.length = cfg, batch_size, run_seed, grammar, length
         self._fn = None
 
@@ -132,7 +148,17 @@ class SynthBatches(torch.utils.data.Dataset):
 
     def example(self, seed: int) -> Example | None:
         s = self._make()(seed, self._synth_cfg)
-        return make_example(s.program, s.points, self.cfg, self.grammar, seed)
+        footprint = None
+        if self.cfg.footprint_tokens:
+            # a second stream of the same seed: whether the footprint is shown, and its survey errors
+            rng = np.random.default_rng([seed, 0xF007])
+            if rng.random() >= self.footprint_dropout:
+                footprint = getattr(s, "footprint", None)
+                if footprint is None:
+                    from arcpro_geo.synth.cadastre import cadastral_footprint
+
+                    footprint = cadastral_footprint(s.program, rng, self.grammar.max_vertices)
+        return make_example(s.program, s.points, self.cfg, self.grammar, seed, footprint)
 
     def __getitem__(self, step: int) -> dict:
         examples = []

@@ -16,6 +16,7 @@ from arcpro_geo.dsl.fsm import N_PHASES, FSMState
 from .config import ModelConfig
 from .decoder import Decoder, KVCache
 from .encoder import Encoder
+from .footprint import FootprintEncoder
 
 NON_NUMERIC_TARGET = 0.95   # paper: non-numeric targets 0.95, the rest spread evenly
 NUMERIC_TARGET = 0.5        # paper: numeric targets 0.5 on the bin, 0.25 on each neighbour
@@ -78,6 +79,7 @@ class ArcProModel(nn.Module):
         self.encoder = Encoder(cfg)
         self.decoder = Decoder(cfg, grammar.vocab_size, grammar.max_sequence_length, N_PHASES,
                                grammar.max_vertices, grammar.max_layers)
+        self.footprint = FootprintEncoder(cfg.d_model, grammar.max_vertices) if cfg.footprint_tokens else None
         self.apply(self._init)
 
     @staticmethod
@@ -90,8 +92,13 @@ class ArcProModel(nn.Module):
             nn.init.normal_(m.weight, std=0.02)
 
     def encode(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
-        """-> memory (B, M, d), mask (B, M)."""
-        return self.encoder(batch["coords"], batch["feats"], batch["batch_size"])
+        """-> memory (B, M, d), mask (B, M): the point encoder's cells, then (footprint models, for
+        batches with ``fp_feats`` (B, V, 8) / ``fp_mask`` (B, V)) one token per footprint vertex."""
+        memory, mask = self.encoder(batch["coords"], batch["feats"], batch["batch_size"])
+        if self.footprint is not None and batch.get("fp_feats") is not None:
+            memory = torch.cat([memory, self.footprint(batch["fp_feats"]).to(memory.dtype)], 1)
+            mask = torch.cat([mask, batch["fp_mask"]], 1)
+        return memory, mask
 
     def decode_step(self, tokens, state, memory, mem_mask, cache: KVCache | None) -> torch.Tensor:
         """Logits (B, T, V) for new tokens (B, T) given the cache (None: the whole prefix)."""

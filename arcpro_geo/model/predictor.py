@@ -20,9 +20,10 @@ from scipy.spatial import cKDTree
 from arcpro_geo.dsl import DEFAULT_TOLERANCE, GRAMMAR, Layer, Normalization, Program, ProgramError, check_program, repair_program
 
 from .checkpoint import CheckpointError, load_model
-from .data import prepare_points, subsample
+from .data import footprint_to_unit, prepare_points, subsample
 from .decode import Strategy, generate, tokens_to_program
 from .encoder import collate_voxels
+from .footprint import collate_footprints
 from .surface import fit_error
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default.safetensors"
@@ -66,6 +67,15 @@ def _with_ground(p: Program, ground_z: float) -> Program:
     return Program(float(ground_z), tuple(layers))
 
 
+def _ccw(ring) -> np.ndarray:
+    r = np.asarray(ring, dtype=np.float64)
+    if len(r) > 3 and np.allclose(r[0], r[-1]):
+        r = r[:-1]
+    x, y = r[:, 0], r[:, 1]
+    area = 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    return r if area >= 0 else r[::-1]
+
+
 class Predictor:
     def __init__(self, model, meta: dict, device: str | torch.device = "cpu", min_points: int = MIN_POINTS):
         self.model, self.meta, self.device, self.min_points = model, meta, torch.device(device), min_points
@@ -92,14 +102,21 @@ class Predictor:
             return "point cloud contains NaN or infinite coordinates"
         return None
 
+    @property
+    def uses_footprints(self) -> bool:
+        """Whether the model reads footprints (``footprint_tokens``); others ignore them."""
+        return bool(self.cfg.footprint_tokens)
+
     def predict(self, clouds: list[np.ndarray], ground_z=None, strategy: Strategy = Strategy(), **kw) -> list[Program]:
         """World-coordinate programs, one per cloud (see :meth:`predict_detailed`)."""
         return [p.program for p in self.predict_detailed(clouds, ground_z, strategy, **kw)]
 
     @torch.no_grad()
     def predict_detailed(self, clouds: list[np.ndarray], ground_z=None, strategy: Strategy = Strategy(),
-                         refine: bool = False, batch_size: int = 32) -> list[Prediction]:
+                         refine: bool = False, batch_size: int = 32, footprints=None) -> list[Prediction]:
         """``ground_z``: None or a per-building list of known ground heights (None entries free).
+        ``footprints``: None or a per-building list of footprint rings ((V, 2), same frame as the
+        points; None entries: no footprint), read by models with ``footprint_tokens``.
         Raises ValueError naming every unusable cloud (check them first with :meth:`check_cloud`)."""
         bad = [(i, r) for i, c in enumerate(clouds) if (r := self.check_cloud(c)) is not None]
         if bad:
@@ -107,19 +124,32 @@ class Predictor:
         grounds = list(ground_z) if ground_z is not None else [None] * len(clouds)
         if len(grounds) != len(clouds):
             raise ValueError(f"{len(grounds)} ground heights for {len(clouds)} clouds")
+        rings = list(footprints) if footprints is not None else [None] * len(clouds)
+        if len(rings) != len(clouds):
+            raise ValueError(f"{len(rings)} footprints for {len(clouds)} clouds")
+        for i, r in enumerate(rings):
+            if r is not None and (np.asarray(r).ndim != 2 or np.asarray(r).shape[1] != 2 or len(r) < 3
+                                  or not np.isfinite(np.asarray(r, dtype=np.float64)).all()):
+                raise ValueError(f"footprint #{i}: expected a ring of at least 3 finite (x, y) vertices")
         order = np.argsort([len(c) for c in clouds], kind="stable")
         out: list[Prediction | None] = [None] * len(clouds)
         for s in range(0, len(order), batch_size):
             idx = order[s:s + batch_size]
-            for i, pred in zip(idx, self._batch([clouds[i] for i in idx], [grounds[i] for i in idx], strategy, refine)):
+            for i, pred in zip(idx, self._batch([clouds[i] for i in idx], [grounds[i] for i in idx], strategy, refine,
+                                                [rings[i] for i in idx])):
                 out[i] = pred
         return out
 
-    def _batch(self, clouds, grounds, strategy: Strategy, refine: bool) -> list[Prediction]:
+    def _batch(self, clouds, grounds, strategy: Strategy, refine: bool, rings=None) -> list[Prediction]:
         g = self.grammar
         prepared = [prepare_points(c, self.cfg) for c in clouds]
         coords, feats = collate_voxels([(c, f) for _, c, f in prepared])
         batch = {"coords": coords.to(self.device), "feats": feats.to(self.device), "batch_size": len(clouds)}
+        if self.uses_footprints and rings is not None:
+            fp = collate_footprints([None if r is None else footprint_to_unit(_ccw(r), n)
+                                     for r, (n, _, _) in zip(rings, prepared)])
+            if fp is not None:
+                batch["fp_feats"], batch["fp_mask"] = fp[0].to(self.device), fp[1].to(self.device)
         with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.device.type == "cuda"):
             memory, mask = self.model.encode(batch)
         gt = np.array([-1 if z is None else g.num0 + g.quantize("z", (z - n.center[2]) / n.scale)

@@ -169,7 +169,7 @@ def train(run: RunConfig, out_dir: str | Path, resume: bool = False, threads: in
         samples = lineage[-1]["samples_seen_total"]
         (out / "lineage.json").write_text(json.dumps(lineage, indent=2))
     (out / "config.json").write_text(json.dumps(run.to_json(), indent=2))
-    ds = SynthBatches(t.generator, t.synth, run.model, t.batch_size, t.seed)
+    ds = SynthBatches(t.generator, t.synth, run.model, t.batch_size, t.seed, footprint_dropout=t.footprint_dropout)
     val = ds.validation_examples(t.val_size)
 
     def log(rec: dict) -> dict:

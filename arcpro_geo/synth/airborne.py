@@ -24,8 +24,9 @@ Everything draws from the one generator passed in, so a seed fixes the result.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
@@ -33,6 +34,11 @@ from shapely.geometry import Polygon
 
 from arcpro_geo.dsl.program import Program
 from arcpro_geo.refine.roof_fit import edge_distances, unit_shape
+
+from .cadastre import cadastral_footprint
+from .config import DEFAULT_CONFIG, SynthConfig
+from .sample import Sample
+from .trees import synth_program
 
 BUILDING, GROUND, VEGETATION = 6, 2, 5
 
@@ -51,6 +57,10 @@ class AirborneConfig:
     max_rays: int = 4096  # denser scans are thinned to this (the model reads at most ~2,000 points)
 
     def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):  # TOML gives lists
+            v = getattr(self, f.name)
+            if isinstance(v, list):
+                object.__setattr__(self, f.name, tuple(v))
         lo, hi = self.density_ppm2
         if not 0 < lo <= hi:
             raise ValueError(f"density_ppm2 must be 0 < lo <= hi, got {self.density_ppm2}")
@@ -265,3 +275,49 @@ def scan_building(program: Program, rng: np.random.Generator, cfg: AirborneConfi
             "overhang_m": overhang, "tree": tree is not None, "misclass": misclass,
             "wall_share": float((keep & wall & ~in_tree).sum() / max(keep.sum(), 1))}
     return Scan(pts[keep], pts, cls, info)
+
+
+def _tuples(d: dict) -> dict:
+    return {k: tuple(tuple(x) if isinstance(x, list) else x for x in v) if isinstance(v, list) else v
+            for k, v in d.items()}
+
+
+@dataclass(frozen=True)
+class AirborneSampleConfig:
+    """Training samples of the GIS setting: ``program`` (SynthConfig fields: the programs),
+    ``scan`` (AirborneConfig fields: the simulated flight), and the fewest points a sample may have
+    (fewer is a building the run would skip: that scan is drawn again)."""
+
+    program: SynthConfig = DEFAULT_CONFIG
+    scan: AirborneConfig = field(default_factory=AirborneConfig)
+    min_points: int = 10
+    max_scans: int = 8
+
+    def __post_init__(self) -> None:
+        if isinstance(self.program, dict):
+            object.__setattr__(self, "program", SynthConfig(**_tuples(self.program)))
+        if isinstance(self.scan, dict):
+            object.__setattr__(self, "scan", AirborneConfig(**self.scan))
+        if self.min_points < 1 or self.max_scans < 1:
+            raise ValueError("min_points and max_scans must be >= 1")
+
+
+GENERATOR_CONFIG = AirborneSampleConfig  # what arcpro_geo.model.data builds from [train.synth]
+
+
+def make_airborne_sample(seed: int, cfg: AirborneSampleConfig = AirborneSampleConfig()) -> Sample:
+    """The GIS-setting sample of ``seed``: a synthetic program, its simulated airborne scan (the
+    building points inside its cadastral footprint) and that footprint."""
+    rng = np.random.default_rng(seed)
+    program, mode = synth_program(rng, cfg.program)
+    scan = None
+    for _ in range(cfg.max_scans):
+        scan = scan_building(program, rng, cfg.scan)
+        if len(scan.points) >= cfg.min_points:
+            break
+    pts = scan.points
+    if len(pts) < cfg.min_points:  # a tiny building under a sparse flight: fall back to a denser one
+        dense = dataclasses.replace(cfg.scan, density_ppm2=(cfg.scan.density_ppm2[1],) * 2)
+        pts = scan_building(program, rng, dense).points
+    footprint = cadastral_footprint(program, rng)
+    return Sample(program, pts.astype(np.float32), mode, int(seed), footprint)

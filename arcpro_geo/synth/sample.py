@@ -16,6 +16,7 @@ class Sample:
     points: np.ndarray  # (N, 3) float32, same frame as the program
     mode: str  # the tree mode that produced it (see arcpro_geo.synth.trees)
     seed: int
+    footprint: tuple | None = None  # the registered outline (world metres), where the generator makes one
 
 
 def make_sample(seed: int, cfg: SynthConfig = DEFAULT_CONFIG) -> Sample:
