@@ -12,12 +12,14 @@ contour edge from vertex k to k+1 and ``d_k(p)`` the distance of ``p`` from that
 (positive inside a counter-clockwise contour):
 
 * ``flat``: ``f = 0``;
-* ``shed`` on edge k: ``f = d_k / max_v d_k(v)`` (low eave on edge k, rising away from it);
-* ``gable`` along edge k: with ``w = max_v d_k(v)``, ``f = 1 - |d_k - w/2| / (w/2)`` (the ridge
+* ``shed`` on edge k: with ``[a, b]`` the range of ``d_k`` over the contour's vertices,
+  ``f = (d_k - a) / (b - a)`` (zero on edge k's line whenever edge k lies on the convex hull, one
+  at the farthest vertex);
+* ``gable`` along edge k: ``f = 1 - |d_k - m| / (m - a)`` with ``m = (a + b) / 2`` (the ridge
   parallel to edge k, halfway across the contour);
 * ``hip`` (convex contours): ``f = min_i d_i / r`` with ``r`` the largest ``min_i d_i`` inside the
   contour (equal slopes from every eave, the top at the rise);
-* ``pyramid`` (convex contours): the cone from the contour to the apex at its vertex centroid,
+* ``pyramid`` (convex contours): the cone from the contour to the apex above its area centroid,
   ``f = 1 - t`` where ``p = apex + t (q - apex)`` for ``q`` on the contour.
 
 Everything is in the building's local frame (metres, z above the ground at 0).
@@ -79,25 +81,43 @@ def unit_shape(contour, roof_type: str, edge: int, xy: np.ndarray) -> np.ndarray
     if roof_type == "flat":
         return np.zeros(len(xy))
     if roof_type in ("shed", "gable"):
-        dk = edge_distances(c, xy)[:, edge]
-        w = float(edge_distances(c, c)[:, edge].max())
-        if w <= 0:
-            return np.zeros(len(xy))
-        if roof_type == "shed":
-            return np.clip(dk / w, 0.0, 1.0)
-        return np.clip(1.0 - np.abs(dk - w / 2) / (w / 2), 0.0, 1.0)
+        return np.clip(unbounded_shape(c, roof_type, edge, xy), 0.0, 1.0)
     if roof_type == "hip":
         d = edge_distances(c, xy).min(axis=1)
         r = inradius(c)
         return np.clip(d / max(r, 1e-12), 0.0, 1.0)
     if roof_type == "pyramid":
-        apex = c.mean(axis=0)
+        return np.clip(unbounded_shape(c, roof_type, edge, xy), 0.0, 1.0)
+    raise ValueError(f"unknown roof type {roof_type!r}")
+
+
+def unbounded_shape(contour, roof_type: str, edge: int, xy: np.ndarray) -> np.ndarray:
+    """The same roof planes continued beyond the contour (an overhang: values below 0 outside the
+    eaves); inside the contour it equals :func:`unit_shape`."""
+    from shapely.geometry import Polygon
+
+    c = np.asarray(contour, dtype=np.float64)
+    if roof_type == "flat":
+        return np.zeros(len(xy))
+    if roof_type in ("shed", "gable"):
+        dk = edge_distances(c, xy)[:, edge]
+        dv = edge_distances(c, c)[:, edge]
+        a, b = float(dv.min()), float(dv.max())
+        if b - a <= 0:
+            return np.zeros(len(xy))
+        if roof_type == "shed":
+            return (dk - a) / (b - a)
+        m = 0.5 * (a + b)
+        return 1.0 - np.abs(dk - m) / (m - a)
+    if roof_type == "hip":
+        return edge_distances(c, xy).min(axis=1) / max(inradius(c), 1e-12)
+    if roof_type == "pyramid":
+        apex = np.asarray(Polygon(c).centroid.coords[0])
         a, _, n = _edge_frames(c)
         # distance of the apex from each edge line; for p, t = max_i (d_i(apex) - d_i(p)) / d_i(apex)
         da = np.einsum("ek,ek->e", apex[None] - a, n)
         dp = edge_distances(c, xy)
-        t = ((da[None] - dp) / np.maximum(da[None], 1e-12)).max(axis=1)
-        return np.clip(1.0 - t, 0.0, 1.0)
+        return 1.0 - ((da[None] - dp) / np.maximum(da[None], 1e-12)).max(axis=1)
     raise ValueError(f"unknown roof type {roof_type!r}")
 
 

@@ -33,7 +33,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from arcpro_geo.dsl.program import Program
-from arcpro_geo.refine.roof_fit import edge_distances, unit_shape
+from arcpro_geo.refine.roof_fit import unbounded_shape
 
 from .cadastre import cadastral_footprint
 from .config import DEFAULT_CONFIG, SynthConfig
@@ -103,35 +103,8 @@ class _Solid:
             return np.full(len(xy), self.eave)
         # the roof planes of the wall contour, extended over the overhang (values may exceed the
         # unit range there: the eave outside the walls sits lower, as on real buildings)
-        f = _unit_shape_unclipped(self.roof_contour, self.type, self.edge, xy)
+        f = unbounded_shape(self.roof_contour, self.type, self.edge, xy)
         return self.eave + self.rise * f
-
-
-def _unit_shape_unclipped(contour, roof_type: str, edge: int, xy: np.ndarray) -> np.ndarray:
-    c = np.asarray(contour, dtype=np.float64)
-    if roof_type in ("shed", "gable"):
-        dk = edge_distances(c, xy)[:, edge]
-        w = float(edge_distances(c, c)[:, edge].max())
-        if roof_type == "shed":
-            return dk / max(w, 1e-12)
-        return 1.0 - np.abs(dk - w / 2) / max(w / 2, 1e-12)
-    if roof_type == "hip":
-        from arcpro_geo.refine.roof_fit import inradius
-
-        return edge_distances(c, xy).min(axis=1) / max(inradius(c), 1e-12)
-    return unit_shape(c, roof_type, edge, xy) if roof_type != "pyramid" else _pyramid_unclipped(c, xy)
-
-
-def _pyramid_unclipped(c: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    apex = c.mean(axis=0)
-    a = c
-    d = np.roll(c, -1, axis=0) - c
-    u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
-    n = np.column_stack([-u[:, 1], u[:, 0]])
-    da = np.einsum("ek,ek->e", apex[None] - a, n)
-    dp = edge_distances(c, xy)
-    t = ((da[None] - dp) / np.maximum(da[None], 1e-12)).max(axis=1)
-    return 1.0 - t
 
 
 def _inside(poly, xy: np.ndarray) -> np.ndarray:
