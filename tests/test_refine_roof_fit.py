@@ -58,3 +58,39 @@ def test_too_few_or_too_low_points_give_no_candidate():
     assert fit_roofs(RECT, np.zeros((2, 3))) == []
     low = _points(RECT, "flat", 0, eave=0.4)
     assert fit_roofs(RECT, low) == []
+
+
+def test_shared_columns_equal_the_unit_shapes():
+    from arcpro_geo.refine.roof_fit import _shape_columns
+
+    rng = np.random.default_rng(5)
+    for c in (RECT, ELL, [(0.0, 0.0), (10.0, 0.0), (13.0, 6.0), (4.0, 9.0), (-1.0, 5.0)]):
+        xy = rng.uniform(-1, 13, (200, 2))
+        kinds = [("flat", 0), ("shed", 1), ("gable", 2), ("shed", 0)]
+        if is_convex(c):
+            kinds += [("hip", 0), ("pyramid", 0)]
+        F = _shape_columns(np.asarray(c, dtype=float), kinds, xy)
+        for j, (t, k) in enumerate(kinds):
+            assert np.allclose(F[:, j], unit_shape(c, t, k, xy)), (c, t, k)
+
+
+def test_inradius_matches_a_linear_programme():
+    from scipy.optimize import linprog
+
+    from arcpro_geo.refine.roof_fit import _edge_frames
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        ang = np.sort(rng.uniform(0, 2 * np.pi, rng.integers(3, 12)))
+        c = np.column_stack([np.cos(ang) * rng.uniform(3, 9), np.sin(ang) * rng.uniform(3, 9)])
+        from shapely.geometry import MultiPoint
+        c = np.asarray(MultiPoint(c).convex_hull.exterior.coords)[:-1][::-1]  # CCW
+        if len(c) < 3:
+            continue
+        from shapely.geometry import Polygon
+        if Polygon(c).exterior.is_ccw is False:
+            c = c[::-1]
+        a, _, n = _edge_frames(c)
+        res = linprog([0, 0, -1], A_ub=np.column_stack([-n, np.ones(len(n))]), b_ub=-np.einsum("ek,ek->e", n, a),
+                      bounds=[(None, None), (None, None), (0, None)], method="highs")
+        assert inradius(c) == pytest.approx(res.x[2], rel=1e-7, abs=1e-9)

@@ -122,17 +122,26 @@ def unbounded_shape(contour, roof_type: str, edge: int, xy: np.ndarray) -> np.nd
 
 
 def inradius(contour) -> float:
-    """max over the (convex) contour of the smallest distance to an edge line (a small LP, solved
-    by scipy's HiGHS: maximise r subject to n_i . p - n_i . a_i >= r)."""
-    from scipy.optimize import linprog
+    """max over the (convex) contour of the smallest distance to an edge line: the Chebyshev
+    centre is equidistant from three edge lines, so every triple of edges is solved at once (a 3x3
+    system each) and the largest feasible radius kept."""
+    from itertools import combinations
 
     c = np.asarray(contour, dtype=np.float64)
     a, _, n = _edge_frames(c)
-    # variables (x, y, r): minimise -r; constraints -n_i . p + r <= -n_i . a_i
-    A = np.column_stack([-n, np.ones(len(n))])
-    b = -np.einsum("ek,ek->e", n, a)
-    res = linprog([0, 0, -1], A_ub=A, b_ub=b, bounds=[(None, None), (None, None), (0, None)], method="highs")
-    return float(res.x[2]) if res.success else 0.0
+    off = np.einsum("ek,ek->e", n, a)  # d_i(p) = n_i . p - off_i
+    tri = np.array(list(combinations(range(len(c)), 3)))
+    # n_i . p - r = off_i for the three edges of each triple
+    A = np.concatenate([n[tri], -np.ones(tri.shape + (1,))], axis=2)  # (T, 3, 3)
+    b = off[tri]
+    det = np.linalg.det(A)
+    good = np.abs(det) > 1e-12
+    if not good.any():
+        return 0.0
+    sol = np.linalg.solve(A[good], b[good][..., None])[..., 0]  # (G, 3): x, y, r
+    d = sol[:, :2] @ n.T - off[None]  # (G, E)
+    feasible = (d >= sol[:, 2:3] - 1e-9 * max(1.0, float(np.abs(c).max()))).all(axis=1) & (sol[:, 2] > 0)
+    return float(sol[feasible, 2].max()) if feasible.any() else 0.0
 
 
 def orienting_edges(contour) -> list[int]:
@@ -157,19 +166,56 @@ def orienting_edges(contour) -> list[int]:
     return sorted(set(out))
 
 
-def _trimmed_lsq(z: np.ndarray, f: np.ndarray) -> tuple[float, float, float]:
-    """(eave, rise, trimmed rmse) of ``z ~ eave + rise * f``, refitted on the best residuals."""
-    keep = np.ones(len(z), dtype=bool)
-    pitched = np.ptp(f) > 1e-9
+def _trimmed_lsq(z: np.ndarray, F: np.ndarray, pitched: np.ndarray):
+    """Per column k of ``F`` (N, K): (eave, rise, trimmed rmse) of ``z ~ eave + rise * F[:, k]``
+    (rise fixed at 0 where ``pitched[k]`` is False), refitted on the best ``TRIM_KEEP`` residuals,
+    all columns at once (closed-form 2x2 normal equations with 0/1 weights)."""
+    n_pts, _ = F.shape
+    w = np.ones(F.shape)
+    n_keep = max(int(math.ceil(TRIM_KEEP * n_pts)), 1)
     for _ in range(TRIM_ROUNDS + 1):
-        if pitched:
-            A = np.column_stack([np.ones(keep.sum()), f[keep]])
-            (e, r), *_ = np.linalg.lstsq(A, z[keep], rcond=None)
-        else:
-            e, r = float(np.median(z[keep])), 0.0
-        res = np.abs(z - (e + r * f))
-        keep = res <= np.quantile(res, TRIM_KEEP)
-    return float(e), float(r), float(np.sqrt(np.mean(res[keep] ** 2)))
+        n = w.sum(0)
+        sf, sz = (w * F).sum(0), (w * z[:, None]).sum(0)
+        sff, sfz = (w * F * F).sum(0), (w * F * z[:, None]).sum(0)
+        det = n * sff - sf * sf
+        ok = pitched & (np.abs(det) > 1e-12 * np.maximum(n * sff, 1e-300))
+        r = np.where(ok, (n * sfz - sf * sz) / np.where(ok, det, 1.0), 0.0)
+        e = np.where(ok, (sz - r * sf) / np.maximum(n, 1), sz / np.maximum(n, 1))
+        res = np.abs(z[:, None] - (e + r * F))
+        thr = np.partition(res, n_keep - 1, axis=0)[n_keep - 1]
+        w = (res <= thr).astype(np.float64)
+    rmse = np.sqrt((w * res ** 2).sum(0) / np.maximum(w.sum(0), 1))
+    return e, r, rmse
+
+
+def _shape_columns(c: np.ndarray, kinds, xy: np.ndarray) -> np.ndarray:
+    """(N, K) unit shapes of every kind, sharing the point-to-edge distances (same values as
+    :func:`unit_shape`)."""
+    from shapely.geometry import Polygon
+
+    D = edge_distances(c, xy)
+    DV = edge_distances(c, c)
+    cols = []
+    for t, k in kinds:
+        if t == "flat":
+            cols.append(np.zeros(len(xy)))
+        elif t in ("shed", "gable"):
+            a, b = float(DV[:, k].min()), float(DV[:, k].max())
+            if b - a <= 0:
+                cols.append(np.zeros(len(xy)))
+            elif t == "shed":
+                cols.append(np.clip((D[:, k] - a) / (b - a), 0.0, 1.0))
+            else:
+                m = 0.5 * (a + b)
+                cols.append(np.clip(1.0 - np.abs(D[:, k] - m) / (m - a), 0.0, 1.0))
+        elif t == "hip":
+            cols.append(np.clip(D.min(axis=1) / max(inradius(c), 1e-12), 0.0, 1.0))
+        else:  # pyramid
+            apex = np.asarray(Polygon(c).centroid.coords[0])
+            da = edge_distances(c, apex[None])[0]
+            t_ = ((da[None] - D) / np.maximum(da[None], 1e-12)).max(axis=1)
+            cols.append(np.clip(1.0 - t_, 0.0, 1.0))
+    return np.column_stack(cols)
 
 
 def fit_roofs(outline, pts_local: np.ndarray, name: str = "L1") -> list[RoofFit]:
@@ -184,16 +230,17 @@ def fit_roofs(outline, pts_local: np.ndarray, name: str = "L1") -> list[RoofFit]
     kinds += [("shed", k) for k in edges] + [("gable", k) for k in edges]
     if is_convex(c):
         kinds += [("hip", 0), ("pyramid", 0)]
+    F = _shape_columns(c, kinds, xy)
+    pitched = np.array([t != "flat" for t, _ in kinds])
+    eave, rise, rmse = _trimmed_lsq(z, F, pitched)
     out = []
-    for roof_type, k in kinds:
-        f = unit_shape(c, roof_type, k, xy)
-        e, r, rmse = _trimmed_lsq(z, f)
-        if e < MIN_EAVE_M or not np.isfinite(rmse):
+    for (roof_type, k), e, r, err in zip(kinds, eave, rise, rmse):
+        if e < MIN_EAVE_M or not np.isfinite(err):
             continue
         if roof_type != "flat" and r < MIN_RISE_M:
             continue
-        roof = None if roof_type == "flat" else Roof(roof_type, r, k if roof_type in ("shed", "gable") else 0)
-        layer = Layer(name, None, e, tuple((float(x), float(y)) for x, y in c), roof)
+        roof = None if roof_type == "flat" else Roof(roof_type, float(r), k if roof_type in ("shed", "gable") else 0)
+        layer = Layer(name, None, float(e), tuple((float(x), float(y)) for x, y in c), roof)
         label = roof_type if roof_type in ("flat", "hip", "pyramid") else f"{roof_type}@{k}"
-        out.append(RoofFit(Program(0.0, (layer,)), rmse, label))
+        out.append(RoofFit(Program(0.0, (layer,)), float(err), label))
     return sorted(out, key=lambda f: f.rmse_m)

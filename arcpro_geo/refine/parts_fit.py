@@ -1,0 +1,152 @@
+"""Several roofed parts on one outline: split the footprint where the roof changes, fit each part.
+
+Real buildings under one registered footprint are often several houses (terraces split by party
+walls), a main house with an annex, or one roof with a change of eave height. One primitive on
+the whole outline cannot follow that. :func:`fit_parts` searches, greedily, for straight cuts
+across the outline (perpendicular to either axis of its minimum rectangle, at a few positions)
+that split it into parts whose own best primitive (:func:`arcpro_geo.refine.roof_fit.fit_roofs`)
+explains the points' heights much better, and returns the program of touching roots with one
+roof each. A cut is kept only if it lowers the robust cost ``sum(min(r_i^2, tau^2))`` of the
+height residuals by at least ``min_gain`` and every part keeps enough points and area, so a
+building that one roof explains stays one part.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from shapely.geometry import Polygon, box
+
+from arcpro_geo.dsl import Layer, Program
+
+from .outline import simplify_outline
+from .roof_fit import fit_roofs, unit_shape
+
+TAU_M = 0.6  # residuals beyond this count as outliers (chimneys, trees, neighbours)
+CUTS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)  # positions along each axis, as shares of its span
+MIN_GAIN = 0.15  # a cut must lower the robust cost by this share
+MIN_PART_POINTS = 25
+MIN_PART_AREA_M2 = 12.0
+
+
+@dataclass(frozen=True)
+class PartsFit:
+    program: Program
+    cost: float  # robust cost of the height residuals over all points
+    parts: int
+    kinds: tuple[str, ...]
+
+
+_UNSEARCHED = object()
+
+
+@dataclass
+class _Part:
+    ring: tuple
+    mask: np.ndarray  # which of the building's points lie in it
+    layer: Layer
+    kind: str
+    cost: float
+    split: object = None  # its best split once searched (_UNSEARCHED before)
+
+    def __post_init__(self):
+        self.split = _UNSEARCHED
+
+
+def _robust_cost(residual: np.ndarray, tau: float) -> float:
+    return float(np.minimum(residual ** 2, tau ** 2).sum())
+
+
+def _fit_part(ring, pts: np.ndarray, mask: np.ndarray, tau: float) -> _Part | None:
+    if mask.sum() < 3:
+        return None
+    fits = fit_roofs(ring, pts[mask])
+    if not fits:
+        return None
+    layer = fits[0].program.layers[0]
+    z = pts[mask, 2]
+    rt = "flat" if layer.roof is None else layer.roof.type
+    f = unit_shape(ring, rt, 0 if layer.roof is None else layer.roof.edge, pts[mask, :2])
+    model = layer.h + (0.0 if layer.roof is None else layer.roof.rise) * f
+    return _Part(ring, mask, layer, fits[0].kind, _robust_cost(z - model, tau))
+
+
+def _halves(poly: Polygon, origin: np.ndarray, axis: np.ndarray, at: float):
+    """The two sides of the line through ``origin + at * axis`` perpendicular to ``axis``."""
+    normal = np.array([-axis[1], axis[0]])
+    big = 1e4
+    c = origin + at * axis
+    a = c - big * axis
+    b = c + big * axis
+    left = Polygon([tuple(a + big * normal), tuple(c + big * normal), tuple(c - big * normal), tuple(a - big * normal)])
+    right = Polygon([tuple(c + big * normal), tuple(b + big * normal), tuple(b - big * normal), tuple(c - big * normal)])
+    return poly.intersection(left), poly.intersection(right)
+
+
+def _as_ring(geom):
+    if geom.is_empty or geom.area < MIN_PART_AREA_M2:
+        return None
+    if geom.geom_type != "Polygon":
+        parts = [g for g in getattr(geom, "geoms", []) if g.geom_type == "Polygon"]
+        if len(parts) != 1:
+            return None  # a cut that leaves a part in pieces is not a party wall
+        geom = parts[0]
+    return simplify_outline(geom)
+
+
+def _best_split(part: _Part, pts: np.ndarray, tau: float) -> tuple[_Part, _Part] | None:
+    poly = Polygon(part.ring)
+    rect = np.asarray(poly.minimum_rotated_rectangle.exterior.coords)[:4]
+    best, best_cost = None, part.cost * (1 - MIN_GAIN)
+    sel = np.nonzero(part.mask)[0]
+    for e in (rect[1] - rect[0], rect[2] - rect[1]):
+        span = float(np.hypot(*e))
+        if span < 2 * math.sqrt(MIN_PART_AREA_M2) / 2:
+            continue
+        axis = e / span
+        proj = (pts[sel, :2] - rect[0]) @ axis
+        lo = float(((rect - rect[0]) @ axis).min())
+        for q in CUTS:
+            at = lo + q * span
+            g1, g2 = _halves(poly, rect[0], axis, at)
+            r1, r2 = _as_ring(g1), _as_ring(g2)
+            if r1 is None or r2 is None:
+                continue
+            m1 = np.zeros(len(pts), dtype=bool)
+            m1[sel[proj < at]] = True
+            m2 = part.mask & ~m1
+            if m1.sum() < MIN_PART_POINTS or m2.sum() < MIN_PART_POINTS:
+                continue
+            p1, p2 = _fit_part(r1, pts, m1, tau), _fit_part(r2, pts, m2, tau)
+            if p1 is None or p2 is None:
+                continue
+            if p1.cost + p2.cost < best_cost:
+                best, best_cost = (p1, p2), p1.cost + p2.cost
+    return best
+
+
+def fit_parts(outline, pts_local: np.ndarray, max_parts: int = 4, tau: float = TAU_M) -> PartsFit | None:
+    """The best program of up to ``max_parts`` touching roofed roots on ``outline`` (local frame),
+    or None when not even one part can be fitted."""
+    pts = np.asarray(pts_local, dtype=np.float64)
+    ring = tuple(map(tuple, np.asarray(outline, dtype=np.float64)))
+    whole = _fit_part(ring, pts, np.ones(len(pts), dtype=bool), tau)
+    if whole is None:
+        return None
+    parts = [whole]
+
+    def split_of(p: _Part):  # searched once per part
+        if p.split is _UNSEARCHED:
+            p.split = _best_split(p, pts, tau) if p.mask.sum() >= 2 * MIN_PART_POINTS else None
+        return p.split
+
+    while len(parts) < max_parts:
+        options = [(i, s) for i, p in enumerate(parts) if (s := split_of(p)) is not None]
+        if not options:
+            break
+        i, (a, b) = min(options, key=lambda o: o[1][0].cost + o[1][1].cost - parts[o[0]].cost)
+        parts[i:i + 1] = [a, b]
+    layers = tuple(Layer(f"L{k + 1}", None, p.layer.h, p.ring, p.layer.roof) for k, p in enumerate(parts))
+    return PartsFit(Program(0.0, layers), sum(p.cost for p in parts), len(parts), tuple(p.kind for p in parts))

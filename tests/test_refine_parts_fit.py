@@ -1,0 +1,50 @@
+"""Several roofed parts on one footprint: cuts only where the roof changes."""
+import numpy as np
+import pytest
+
+from arcpro_geo.refine.parts_fit import fit_parts
+from arcpro_geo.refine.roof_fit import unit_shape
+
+RECT = ((0.0, 0.0), (24.0, 0.0), (24.0, 9.0), (0.0, 9.0))
+LEFT = ((0.0, 0.0), (12.0, 0.0), (12.0, 9.0), (0.0, 9.0))
+RIGHT = ((12.0, 0.0), (24.0, 0.0), (24.0, 9.0), (12.0, 9.0))
+
+
+def _pts(parts, n=1500, seed=0, noise=0.05):
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform([0, 0], [24, 9], (n, 2))
+    z = np.empty(n)
+    for (x0, x1), eave, roof, rise, edge in parts:
+        m = (xy[:, 0] >= x0) & (xy[:, 0] < x1)
+        c = ((x0, 0.0), (x1, 0.0), (x1, 9.0), (x0, 9.0))
+        z[m] = eave + rise * unit_shape(c, roof, edge, xy[m])
+    z += rng.normal(0, noise, n)
+    z[:30] += rng.uniform(1.5, 4, 30)  # chimneys
+    return np.column_stack([xy, z])
+
+
+def test_one_roof_stays_one_part():
+    pts = _pts([((0, 24), 6.0, "gable", 3.0, 0)])
+    fit = fit_parts(RECT, pts)
+    assert fit.parts == 1 and fit.kinds[0].startswith("gable")
+    layer = fit.program.layers[0]
+    assert layer.h == pytest.approx(6.0, abs=0.05) and layer.roof.rise == pytest.approx(3.0, abs=0.1)
+
+
+def test_two_houses_under_one_footprint_are_split_at_the_party_wall():
+    pts = _pts([((0, 12), 6.0, "gable", 3.0, 0), ((12, 24), 9.0, "shed", 2.0, 0)])
+    fit = fit_parts(RECT, pts)
+    assert fit.parts == 2
+    by_x = sorted(fit.program.layers, key=lambda l: min(x for x, _ in l.contour))
+    assert by_x[0].roof.type == "gable" and by_x[1].roof.type == "shed"
+    assert by_x[0].h == pytest.approx(6.0, abs=0.1) and by_x[1].h == pytest.approx(9.0, abs=0.1)
+    assert max(x for x, _ in by_x[0].contour) == pytest.approx(12.0, abs=24 * 0.1 + 1e-9)
+    from arcpro_geo.dsl import check_program
+    check_program(fit.program)
+
+
+def test_too_few_points_give_no_fit_and_max_parts_is_respected():
+    assert fit_parts(RECT, np.zeros((2, 3))) is None
+    pts = _pts([((0, 8), 5.0, "flat", 0.0, 0), ((8, 16), 9.0, "flat", 0.0, 0), ((16, 24), 13.0, "flat", 0.0, 0)], n=3000)
+    assert fit_parts(RECT, pts, max_parts=2).parts == 2
+    assert fit_parts(RECT, pts, max_parts=4).parts >= 3
