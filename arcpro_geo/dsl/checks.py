@@ -17,6 +17,11 @@ from .program import Program, polygon_area
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
+#: Largest magnitude of any coordinate, height or ground z (program units). Projected CRSs stay
+#: within about 2e7 m; beyond this, sums such as ground + heights or areas lose all precision or
+#: overflow (``ground_z = 1e308`` compiles to a mesh of volume NaN).
+MAX_ABS_VALUE = 1e8
+
 
 @dataclass(frozen=True)
 class Tolerance:
@@ -56,6 +61,9 @@ def check_program(program: Program, tol: Tolerance = DEFAULT_TOLERANCE, where=No
         raise ProgramCheckError(
             f"ground z must be a finite number, got {program.ground_z!r}", _loc(where, GROUND_NAME, "z", "ground_z")
         )
+    if abs(program.ground_z) > MAX_ABS_VALUE:
+        raise ProgramCheckError(f"ground z {program.ground_z:g} is out of range (|z| <= {MAX_ABS_VALUE:g})",
+                                _loc(where, GROUND_NAME, "z", "ground_z"))
     if len(layers) == 0:
         raise ProgramCheckError("a program needs at least one layer", "layers")
     if len(layers) > MAX_LAYERS:
@@ -90,6 +98,9 @@ def check_program(program: Program, tol: Tolerance = DEFAULT_TOLERANCE, where=No
                 f"height of {name} must be a positive finite number, got {layer.h!r}",
                 _loc(where, name, "h", f"layers[{i}].h"),
             )
+        if layer.h > MAX_ABS_VALUE:
+            raise ProgramCheckError(f"height of {name} {layer.h:g} is out of range (h <= {MAX_ABS_VALUE:g})",
+                                    _loc(where, name, "h", f"layers[{i}].h"))
         polys[name] = check_contour(layer.contour, tol, f"contour of {name}", _loc(where, name, "c", f"layers[{i}].contour"))
         if layer.parent is not None:
             parent_poly = polys[layer.parent]
@@ -111,6 +122,9 @@ def check_contour(contour, tol: Tolerance = DEFAULT_TOLERANCE, what: str = "cont
     for k, p in enumerate(contour):
         if len(p) != 2 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in p):
             raise ProgramCheckError(f"{what}: vertex {k} is not a pair of finite numbers: {p!r}", where)
+        if max(abs(p[0]), abs(p[1])) > MAX_ABS_VALUE:
+            raise ProgramCheckError(f"{what}: vertex {k} {tuple(p)!r} is out of range (|x|, |y| <= {MAX_ABS_VALUE:g})",
+                                    where)
     for k in range(n):
         if math.dist(contour[k], contour[(k + 1) % n]) <= tol.length * 1e-3:
             raise ProgramCheckError(f"{what}: vertices {k} and {(k + 1) % n} coincide", where)

@@ -10,8 +10,14 @@ accepts yields a program that passes :func:`check_program`:
 * a child is clipped to its parent (largest piece); a child that vanishes is dropped with its
   subtree;
 * if no root survives, the first root's vertices' bounding box (padded to ``min_size``) stands in.
+
+:func:`repair_program_report` also says what it did: one :class:`Repair` per change, with a kind
+from :data:`REPAIR_KINDS`, so that a pipeline can record that a program was changed (and how) instead
+of passing a clipped or substituted program off as the model's own.
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import shapely
 from shapely.geometry import MultiPolygon, Polygon
@@ -20,6 +26,29 @@ from shapely.geometry.polygon import orient
 from .checks import DEFAULT_TOLERANCE, Tolerance, check_contour
 from .errors import ProgramCheckError
 from .program import Layer, Program
+
+
+#: What a repair can do to a program, kind -> meaning (docs/run.md lists them).
+REPAIR_KINDS = {
+    "contour_fixed": "a contour had duplicate vertices, the wrong orientation or crossed itself and was "
+                     "replaced by the nearest valid polygon",
+    "height_fixed": "a layer with a height <= 0 got the minimum height",
+    "child_clipped": "a child sticking out of its parent was clipped to it",
+    "subtree_dropped": "a layer (and its children) vanished in the repair and was dropped",
+    "box_substituted": "no root layer survived: a box around the first root's vertices stands in for the program",
+}
+
+
+@dataclass(frozen=True)
+class Repair:
+    """One change :func:`repair_program_report` made; ``layer`` is the layer's name in the input."""
+
+    kind: str
+    layer: str | None
+    detail: str
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "layer": self.layer, "detail": self.detail}
 
 
 def _largest_polygon(geom) -> Polygon | None:
@@ -61,45 +90,81 @@ def _contour_of(poly: Polygon, tol: Tolerance) -> tuple[tuple[float, float], ...
 
 def repair_contour(contour, tol: Tolerance = DEFAULT_TOLERANCE, clip: Polygon | None = None):
     """A valid counter-clockwise contour close to ``contour`` (clipped to ``clip``), or None."""
+    return _repair_contour(contour, tol, clip)[0]
+
+
+def _repair_contour(contour, tol: Tolerance, clip: Polygon | None):
+    """(contour or None, fixed: the contour itself was invalid, clipped: it was cut to ``clip``)."""
     pts = []
     for p in contour:
         if not pts or pts[-1] != tuple(p):
             pts.append(tuple(p))
     while len(pts) > 1 and pts[0] == pts[-1]:
         pts.pop()
+    fixed = len(pts) != len(contour)
     if len(pts) < 3:
-        return None
+        return None, True, False
     try:
         return_ok = check_contour(tuple(pts), tol)
         if clip is None or clip.buffer(tol.length, join_style="mitre").covers(return_ok):
-            return tuple(pts)
+            return tuple(pts), fixed, False
     except ProgramCheckError:
-        pass
+        fixed = True
     poly = _largest_polygon(shapely.make_valid(Polygon(pts)))
     if poly is None:
-        return None
+        return None, True, False
     if clip is not None:
-        poly = _largest_polygon(poly.intersection(clip))
+        inside = _largest_polygon(poly.intersection(clip))
+        clipped = inside is None or inside.area < poly.area * (1 - 1e-9)
+        poly = inside
         if poly is None:
-            return None
+            return None, fixed, True
+    else:
+        clipped = False
     if poly.area < tol.area:
-        return None
-    return _contour_of(poly, tol)
+        return None, fixed, clipped
+    return _contour_of(poly, tol), fixed, clipped
 
 
 def repair_program(program: Program, tol: Tolerance = DEFAULT_TOLERANCE, min_size: float = 0.01) -> Program:
     """A program that passes :func:`check_program`, as close to ``program`` as the rules allow."""
+    return repair_program_report(program, tol, min_size)[0]
+
+
+def repair_program_report(program: Program, tol: Tolerance = DEFAULT_TOLERANCE,
+                          min_size: float = 0.01) -> tuple[Program, tuple[Repair, ...]]:
+    """:func:`repair_program` and what it changed (empty when the program was valid already)."""
     kept: dict[str, Polygon] = {}
     layers: list[Layer] = []
+    log: list[Repair] = []
+    dropped: set[str] = set()
     for l in program.layers:
         if l.parent is not None and l.parent not in kept:
+            dropped.add(l.name)
             continue  # parent dropped: drop the subtree
         h = l.h if l.h > 0 else min_size
-        c = repair_contour(l.contour, tol, kept.get(l.parent) if l.parent else None)
+        if not l.h > 0:
+            log.append(Repair("height_fixed", l.name, f"height {l.h:g} raised to {min_size:g}"))
+        parent_poly = kept.get(l.parent) if l.parent else None
+        c, fixed, clipped = _repair_contour(l.contour, tol, parent_poly)
+        if fixed:
+            log.append(Repair("contour_fixed", l.name, f"contour of {l.name} ({len(l.contour)} vertices) was not "
+                              "a simple counter-clockwise polygon"))
+        if clipped and c is not None:
+            lost = 1.0 - Polygon(c).area / max(abs(Polygon(l.contour).area), tol.area)
+            log.append(Repair("child_clipped", l.name, f"{l.name} clipped to its parent {l.parent} "
+                              f"({max(lost, 0.0):.0%} of its area removed)"))
         if c is None:
+            dropped.add(l.name)
             continue
         kept[l.name] = Polygon(c)
         layers.append(Layer(l.name, l.parent, float(h), c))
+    for name in sorted(dropped, key=[x.name for x in program.layers].index):
+        l = program.layer(name)
+        if l.parent is None or l.parent not in dropped:  # report the top of each dropped subtree once
+            lost = [x.name for x in program.layers if x.name in dropped and _descends(program, x.name, name)]
+            log.append(Repair("subtree_dropped", name, f"{name} vanished in the repair and was dropped"
+                              + (f" with {len(lost) - 1} descendant(s)" if len(lost) > 1 else "")))
     if not any(l.parent is None for l in layers):
         first = next((l for l in program.layers if l.parent is None), None)
         pts = list(first.contour) if first else [(0.0, 0.0)]
@@ -113,4 +178,16 @@ def repair_program(program: Program, tol: Tolerance = DEFAULT_TOLERANCE, min_siz
             y0, y1 = (y0 + y1) / 2 - min_size / 2, (y0 + y1) / 2 + min_size / 2
         h = first.h if first and first.h > 0 else min_size
         layers = [Layer("L1", None, float(h), ((x0, y0), (x1, y0), (x1, y1), (x0, y1)))]
-    return Program(program.ground_z, tuple(layers)).canonical_names()
+        log.append(Repair("box_substituted", first.name if first else None,
+                          f"no root layer survived; a {x1 - x0:.3g} x {y1 - y0:.3g} box stands in"))
+    return Program(program.ground_z, tuple(layers)).canonical_names(), tuple(log)
+
+
+def _descends(program: Program, name: str, ancestor: str) -> bool:
+    """Whether layer ``name`` is ``ancestor`` or one of its descendants."""
+    parent = {l.name: l.parent for l in program.layers}
+    while name is not None:
+        if name == ancestor:
+            return True
+        name = parent.get(name)
+    return False
