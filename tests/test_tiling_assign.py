@@ -65,10 +65,10 @@ def test_missing_crs_is_a_clear_error():
 
 @needs_data
 def test_wrong_crs_reports_both_extents():
-    with pytest.raises(NoOverlapError) as e:
-        TilingPlan.prepare(DELFT_LAZ, DELFT_FP, TilingOptions(points_crs="EPSG:4326"))
+    with pytest.raises(NoOverlapError) as e:  # UTM 31N: the same numbers, somewhere else
+        TilingPlan.prepare(DELFT_LAZ, DELFT_FP, TilingOptions(points_crs="EPSG:32631"))
     msg = str(e.value)
-    assert "points [84808.30, 447412.80, 85072.30, 447641.30] in EPSG:4326" in msg
+    assert "points [84808.30, 447412.80, 85072.30, 447641.30] in EPSG:32631" in msg
     assert "footprints [84825.87, 447456.72, 85056.51, 447624.07] in EPSG:28992" in msg
     assert "after reprojection" in msg and "bgt_pand.sqlite" in msg
 

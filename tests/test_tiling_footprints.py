@@ -114,7 +114,7 @@ def test_layer_choice(tmp_path):
     g = geopandas.GeoDataFrame({"id": ["x"]}, geometry=[shapely.box(0, 0, 5, 5)], crs="EPSG:28992")
     g.to_file(p, layer="a")
     g.to_file(p, layer="b")
-    with pytest.raises(FootprintFileError, match="several layers .*--layer"):
+    with pytest.raises(FootprintFileError, match="several layers .*--footprint-layer"):
         read_footprints(p)
     assert read_footprints(p, layer="b").layer == "b"
     with pytest.raises(TilingConfigError, match="no layer 'c'"):

@@ -43,5 +43,9 @@ class CRSMismatchError(InputError):
     """Point files disagree on their CRS."""
 
 
+class GeographicCRSError(InputError):
+    """The points are in a geographic CRS (degrees): heights and contours need metres."""
+
+
 class NoOverlapError(InputError):
     """Points and footprints do not overlap at all: almost always a wrong CRS."""

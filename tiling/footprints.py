@@ -1,8 +1,10 @@
 """Footprint reader: GeoJSON, GeoPackage, Shapefile, GeoParquet, SQLite/SpatiaLite.
 
 Policies (documented in docs/tiling.md):
-- ids: ``id_field`` if given (must exist, be non-null and unique), else the first of
-  ``AUTO_ID_FIELDS`` present that is non-null and unique, else the feature index. Ids are strings.
+- ids: ``id_field`` if given (must exist, be non-empty and unique), else the first of
+  ``AUTO_ID_FIELDS`` present that is non-empty (no null, NaN or blank value) and unique, else the
+  feature index. Ids are strings.
+- features with NaN/inf coordinates are rejected (``nonfinite_coordinates``).
 - invalid polygons are repaired with ``shapely.make_valid``; the repair is recorded on the
   footprint. Features with no usable polygon are rejected with a reason code.
 - MultiPolygons: ``multipolygon="largest"`` keeps the largest part (recording what was dropped);
@@ -67,6 +69,7 @@ def read_footprints(path, *, layer: str | None = None, id_field: str | None = No
         crs = target_crs
     geoms = shapely.force_2d(np.asarray(gdf.geometry.values, dtype=object))
     valid_geoms = geoms[~shapely.is_missing(geoms) & ~shapely.is_empty(geoms)]
+    valid_geoms = valid_geoms[[bool(np.isfinite(shapely.get_coordinates(g)).all()) for g in valid_geoms]]
     source_bounds = tuple(float(v) for v in shapely.total_bounds(valid_geoms)) if len(valid_geoms) else None
     reprojected = False
     if target_crs is not None and crs is not None and not same_crs(crs, target_crs):
@@ -112,11 +115,13 @@ def _read_frame(path: str, layer: str | None):
             poly = [str(n) for n, t in layers if t is None or "polygon" in str(t).lower()]
             if len(poly) != 1:
                 names = ", ".join(str(n) for n, _ in layers)
-                raise FootprintFileError(f"{path} has several layers ({names}); choose one with --layer", path)
+                raise FootprintFileError(f"{path} has several layers ({names}); choose one with --footprint-layer "
+                                         "(footprint_layer)", path)
             layer = poly[0]
         if layer is not None and layer not in [str(n) for n, _ in layers]:
             names = ", ".join(str(n) for n, _ in layers)
-            raise TilingConfigError(f"tiling: option layer: {path} has no layer {layer!r}; layers: {names}")
+            raise TilingConfigError(f"tiling: option footprint_layer (--footprint-layer): {path} has no layer "
+                                    f"{layer!r}; layers: {names}")
         return pyogrio.read_dataframe(path, layer=layer), layer
     except (pyogrio.errors.DataSourceError, pyogrio.errors.DataLayerError, OSError, ValueError) as e:
         if isinstance(e, TilingConfigError):
@@ -134,9 +139,10 @@ def _ids(gdf, id_field: str | None, path: str) -> tuple[list[str], str | None]:
             raise TilingConfigError(f"tiling: option id_field: {path} has no field {id_field!r}; "
                                     f"fields: {', '.join(map(str, gdf.columns))}")
         col = gdf[id_field]
-        if col.isna().any():
+        empty = _empty_ids(col)
+        if empty.any():
             raise FootprintFileError(f"{path}: id field {id_field!r} is empty for feature "
-                                     f"{int(np.flatnonzero(col.isna().to_numpy())[0])}", path)
+                                     f"{int(np.flatnonzero(empty)[0])}", path)
         dup = col[col.duplicated()]
         if len(dup):
             raise FootprintFileError(f"{path}: id field {id_field!r} is not unique (e.g. {dup.iloc[0]!r})", path)
@@ -144,9 +150,19 @@ def _ids(gdf, id_field: str | None, path: str) -> tuple[list[str], str | None]:
     for name in AUTO_ID_FIELDS:
         if name in gdf.columns:
             col = gdf[name]
-            if not col.isna().any() and not col.duplicated().any():
+            empty = _empty_ids(col)
+            if empty.any():  # like a null id: the field cannot name every building
+                log.warning("%s: field %r is empty for feature %d, so it is not used as the id (name a field with "
+                            "--id-field to make this an error)", path, name, int(np.flatnonzero(empty)[0]))
+                continue
+            if not col.duplicated().any():
                 return [_id_str(v) for v in col], name
     return [str(i) for i in range(len(gdf))], None
+
+
+def _empty_ids(col) -> np.ndarray:
+    """Null, NaN, empty or blank ids (a building needs a name in every output format)."""
+    return (col.isna() | col.map(lambda v: isinstance(v, str) and not v.strip())).to_numpy(dtype=bool)
 
 
 def _id_str(v) -> str:
@@ -167,6 +183,11 @@ def _polygons(geom, multipolygon: str, min_area_m2: float, area=lambda g: float(
     """(parts, repairs, None) or ([], [], (reason, message)) for one input geometry."""
     if geom is None or shapely.is_missing(geom) or geom.is_empty:
         return [], [], ("empty_geometry", "the feature has no geometry")
+    coords = shapely.get_coordinates(geom)
+    if not np.isfinite(coords).all():
+        k = int(np.flatnonzero(~np.isfinite(coords).all(axis=1))[0])
+        return [], [], ("nonfinite_coordinates", f"vertex {k} of the {geom.geom_type} is not finite "
+                        f"({float(coords[k, 0])}, {float(coords[k, 1])})")
     repairs: list[str] = []
     if not geom.is_valid:
         why = shapely.is_valid_reason(geom)

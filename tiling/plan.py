@@ -105,6 +105,7 @@ class TilingPlan:
 
             raise TilingConfigError("tiling: no point files given")
         sources = [open_point_source(p, options.nonfinite) for p in paths]
+        _check_finite_points(sources)
         crs = resolve_points_crs(sources, options.points_crs)
         fset = read_footprints(footprints_path, layer=options.layer, id_field=options.id_field,
                                target_crs=crs, source_crs=options.footprints_crs,
@@ -267,6 +268,20 @@ class TilingPlan:
 def tile_key(xy: tuple[float, float], tile_size_m: float) -> TileKey:
     """The grid tile (column, row) holding point ``xy``; the grid is anchored at the CRS origin."""
     return (int(math.floor(xy[0] / tile_size_m)), int(math.floor(xy[1] / tile_size_m)))
+
+
+def _check_finite_points(sources: list[PointSource]) -> None:
+    """A file whose every point has a NaN/inf coordinate, or a cloud without any point, cannot be
+    processed: a fatal input error naming the file, before any work."""
+    from .errors import PointFileError
+
+    for s in sources:
+        if s.info.count and s.info.bounds is None:
+            raise PointFileError(f"{s.path}: none of its {s.info.count} points has finite x, y and z coordinates "
+                                 "(NaN or inf in every point)", s.path)
+    if not any(s.info.count for s in sources):
+        names = ", ".join(os.path.basename(s.path) for s in sources)
+        raise PointFileError(f"the point files hold no points ({names})", sources[0].path)
 
 
 COVERAGE_GAP_M = 1.0  # file extents closer than twice this merge into one covered area

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import math
 import os
 from dataclasses import dataclass
 from typing import Iterator
@@ -17,8 +18,8 @@ from typing import Iterator
 import numpy as np
 import pyproj
 
-from .crs import crs_name
-from .errors import NonFiniteCoordinatesError, PointFileError
+from .crs import crs_name, horizontal
+from .errors import GeographicCRSError, NonFiniteCoordinatesError, PointFileError, TilingConfigError
 from .types import PointChunk
 
 log = logging.getLogger(__name__)
@@ -97,9 +98,13 @@ class LasSource(PointSource):
                 h = reader.header
                 crs = self._header_crs(h)
                 count = int(h.point_count)
+                _check_las_numbers(path, h)
                 bounds = (float(h.mins[0]), float(h.mins[1]), float(h.maxs[0]), float(h.maxs[1])) if count else None
                 self._dims = set(h.point_format.dimension_names)
                 version = f"{h.version.major}.{h.version.minor}"
+        except UnicodeDecodeError as e:
+            raise PointFileError(f"{path}: corrupt LAS header: {_undecodable_las_field(path) or 'a text field'} "
+                                 f"is not valid text ({e.reason} at byte {e.start})", path) from None
         except (laspy.errors.LaspyException, OSError, ValueError, RuntimeError) as e:
             raise PointFileError(f"{path}: not a readable LAS/LAZ file ({e})", path) from None
         self.info = SourceInfo(path, f"LAS {version}", count, bounds, crs)
@@ -134,6 +139,58 @@ class LasSource(PointSource):
         if offset < self.info.count:
             raise PointFileError(f"{self.path}: truncated: header promises {self.info.count} points, "
                                  f"only {offset} could be read", self.path)
+
+
+def _check_las_numbers(path: str, header) -> None:
+    """Scales must be finite and non-zero, offsets and the header's extent finite: otherwise every
+    coordinate is NaN, infinite or collapsed onto one value (a corrupt or wrongly written file)."""
+    for k, axis in enumerate("xyz"):
+        scale, offset = float(header.scales[k]), float(header.offsets[k])
+        if not math.isfinite(scale) or scale == 0.0:
+            raise PointFileError(f"{path}: LAS header field '{axis} scale' is {scale!r}; it must be a finite, non-zero "
+                                 "number (the file is corrupt or was written wrongly)", path)
+        if not math.isfinite(offset):
+            raise PointFileError(f"{path}: LAS header field '{axis} offset' is {offset!r}; it must be a finite number",
+                                 path)
+        if int(header.point_count):
+            for which, values in (("min", header.mins), ("max", header.maxs)):
+                if not math.isfinite(float(values[k])):
+                    raise PointFileError(f"{path}: LAS header field '{which} {axis}' is {float(values[k])!r}; it must "
+                                         "be a finite number", path)
+
+
+def _undecodable_las_field(path: str) -> str | None:
+    """Which text field of a LAS header (or of a VLR header) is not valid text, or None."""
+    import struct
+
+    try:
+        with open(path, "rb") as f:
+            head = f.read(375)
+            if len(head) < 227:
+                return None
+            fields = [("system identifier", 26, 32), ("generating software", 58, 32)]
+            for name, off, n in fields:
+                try:
+                    head[off:off + n].decode("utf-8")
+                except UnicodeDecodeError:
+                    return f"field '{name}'"
+            header_size, = struct.unpack("<H", head[94:96])
+            n_vlrs, = struct.unpack("<I", head[100:104])
+            f.seek(header_size)
+            for k in range(min(n_vlrs, 10_000)):
+                vh = f.read(54)
+                if len(vh) < 54:
+                    return None
+                for name, off, n in (("user id", 2, 16), ("description", 22, 32)):
+                    try:
+                        vh[off:off + n].decode("utf-8")
+                    except UnicodeDecodeError:
+                        return f"variable-length record {k}: field '{name}'"
+                length, = struct.unpack("<H", vh[20:22])
+                f.seek(length, os.SEEK_CUR)
+    except OSError:
+        return None
+    return None
 
 
 class Open3dSource(PointSource):
@@ -247,6 +304,11 @@ def resolve_points_crs(sources: list[PointSource], override: str | None) -> pypr
 
     if override is not None:
         crs = parse_crs(override, option="points_crs")
+        if horizontal(crs).is_geographic:
+            raise TilingConfigError(f"tiling: option points_crs (--points-crs): {override} is a geographic CRS "
+                                    f"({crs.name}, degrees); the points must be in a projected CRS in metres, e.g. "
+                                    f"the footprints' or a UTM zone: reproject them first (pdal translate with "
+                                    "filters.reprojection)")
         for s in sources:
             if s.info.crs is not None and not same_crs(s.info.crs, crs):
                 log.warning("%s: file CRS %s overridden by points_crs=%s", s.path, crs_name(s.info.crs), override)
@@ -260,6 +322,12 @@ def resolve_points_crs(sources: list[PointSource], override: str | None) -> pypr
             raise CRSMismatchError(f"point files disagree on their CRS: {first.path} is {crs_name(first.info.crs)}, "
                                    f"{s.path} is {crs_name(s.info.crs)}; reproject them or pass --points-crs "
                                    "to force one", s.path)
+    for s in with_crs:
+        if horizontal(s.info.crs).is_geographic:
+            raise GeographicCRSError(f"{s.path}: the points are in a geographic CRS ({crs_name(s.info.crs)}, "
+                                     f"{s.info.crs.name}: degrees, not metres); reproject the file to a projected "
+                                     "CRS in metres first (pdal translate with filters.reprojection), e.g. the "
+                                     "footprints' CRS or a UTM zone", s.path)
     without = [s for s in sources if s.info.crs is None]
     if without:
         raise CRSMismatchError(f"{without[0].path} has no CRS record while {first.path} is "
