@@ -1,11 +1,13 @@
 """The batched model pass: a batch of ``BuildingTile``s -> one ``BuildingResult`` each.
 
 predict (one batched call) -> ground prior -> footprint prior (optional) -> compile -> fit of the
-building's points to the mesh -> verdict. A building whose prediction cannot be used (the predictor
-failed on it, the program does not compile, or it fits its points far worse than a plain LOD1
-extrusion) falls back to the footprint extrusion and is ``degraded`` with the reason; when even
-that is impossible it is ``failed``. Nothing a single building does stops the batch: a predictor
-error on the whole batch is retried building by building, so only the culprit fails.
+building's points to the mesh -> verdict. A building whose prediction fits its points far worse
+than a plain LOD1 extrusion gets the extrusion and is ``degraded`` (``poor_fit``). A building whose
+prediction cannot be used at all (the predictor raised on it, the program does not compile) is
+``failed`` with the reason, and still gets the LOD1 extrusion as its model where one can be built
+(``fallback="lod1"``). A predictor error on the whole batch is retried building by building, so
+only the culprit fails; when every building of a batch of several fails the same way, the machinery
+itself is broken (the model cannot run): :class:`BatchFailedError` stops the run.
 
 Every value of a result is a pure function of the building, the model and the options, never of
 which other buildings share its batch, so any engine and any resume give identical output.
@@ -24,7 +26,7 @@ from arcpro_geo.compiler import CompileError, compile_program
 from arcpro_geo.dsl import Program, program_to_json
 from arcpro_geo.metrics.fit import point_fit
 
-from .predictor import PredictorSpec, get_predictor
+from .predictor import Predicted, PredictorSpec, get_predictor, predict_with_repairs
 from .prior import apply_footprint_prior, apply_ground_prior, lod1_program
 from .results import BuildingResult
 
@@ -32,12 +34,17 @@ log = logging.getLogger(__name__)
 
 #: Reason codes of degraded / failed buildings decided in this pass (docs/run.md).
 REASONS = {
-    "predict_failed": "the predictor raised an error for this building",
-    "compile_failed": "the predicted program does not compile to a valid solid",
+    "predict_failed": "the predictor raised an error for this building (LOD1 fallback, counted as failed)",
+    "compile_failed": "the predicted program does not compile to a valid solid (LOD1 fallback, counted as failed)",
     "poor_fit": "the prediction fits its points worse than the LOD1 extrusion, and worse than fallback_rmse_m",
     "no_fallback": "the LOD1 fallback could not be built either (unusable footprint or heights)",
     "internal_error": "an unexpected error while processing this building (message has the details)",
 }
+
+
+class BatchFailedError(RuntimeError):
+    """Every building of a batch failed in the predictor with the same error: not a per-building
+    verdict but broken machinery (the run stops; what was recorded stays for the resume)."""
 
 
 @dataclass(frozen=True)
@@ -62,21 +69,25 @@ def run_batch(tiles: Sequence, spec: PredictorSpec, opts: PassOptions) -> list[B
     predictor = get_predictor(spec)
     points = [t.xyz_local.astype(np.float64) for t in tiles]
     t0 = time.perf_counter()
-    programs, errors = _predict(predictor, points)
+    predicted, errors = _predict(predictor, points)
+    if len(tiles) > 1 and all(errors) and len(set(errors)) == 1:
+        raise BatchFailedError(f"the predictor failed on every one of the {len(tiles)} buildings of a batch with "
+                               f"the same error ({errors[0]}; first building {tiles[0].id}): the model or its "
+                               "environment is broken, not the buildings")
     per_building = (time.perf_counter() - t0) / max(len(tiles), 1)
     out = []
-    for tile, pts, prog, err in zip(tiles, points, programs, errors):
-        out.append(_finish(tile, pts, prog, err, per_building, opts))
+    for tile, pts, pred, err in zip(tiles, points, predicted, errors):
+        out.append(_finish(tile, pts, pred, err, per_building, opts))
     return out
 
 
-def _predict(predictor, points) -> tuple[list[Program | None], list[str | None]]:
+def _predict(predictor, points) -> tuple[list[Predicted | None], list[str | None]]:
     n = len(points)
     try:
-        progs = predictor.predict(points, ground_z=[0.0] * n)
-        if len(progs) != n:
-            raise RuntimeError(f"predictor returned {len(progs)} programs for {n} buildings")
-        return list(progs), [None] * n
+        preds = predict_with_repairs(predictor, points, [0.0] * n)
+        if len(preds) != n:
+            raise RuntimeError(f"predictor returned {len(preds)} programs for {n} buildings")
+        return list(preds), [None] * n
     except Exception as e:  # isolate: retry one by one so that only the failing building fails
         if n == 1:
             return [None], [f"{type(e).__name__}: {e}"]
@@ -94,14 +105,16 @@ class _Building:
         self.footprint = shapely.affinity.translate(tile.footprint.polygon, -self.ox, -self.oy)
         self.timings = {"predict": predict_s}
         self.stage = "predict"
+        self.repairs: tuple = ()
 
-    def result(self, status, program: Program | None, fit=None, reason=None, message=None) -> BuildingResult:
+    def result(self, status, program: Program | None, fit=None, reason=None, message=None,
+               fallback: str | None = None) -> BuildingResult:
         return BuildingResult(
             id=self.tile.id, status=status, reason=reason, stage=None if status == "ok" else self.stage,
             message=message, program=None if program is None else program_to_json(program),
             timings_s={k: round(v, 6) for k, v in self.timings.items()},
             fit_rmse=None if fit is None else fit.rmse_m, fit_p90=None if fit is None else fit.p90_m,
-            tile=tile_name(self.tile.tile), n_points=self.tile.n_points)
+            tile=tile_name(self.tile.tile), n_points=self.tile.n_points, fallback=fallback, repairs=self.repairs)
 
     def timed(self, stage: str, fn, *args):
         self.stage = stage
@@ -122,7 +135,8 @@ class _Building:
         return world, model, fit
 
     def fallback(self, reason: str, message: str) -> BuildingResult:
-        """The footprint LOD1 extrusion, marked degraded with ``reason``; failed if impossible."""
+        """The prediction is unusable: ``failed`` with ``reason``, and the footprint LOD1 extrusion
+        as its model when that can be built (``fallback="lod1"``)."""
         stage = self.stage
         local = self.timed("fallback", lod1_program, self.footprint, self.pts, self.opts.lod1_percentile)
         if local is None:
@@ -134,14 +148,17 @@ class _Building:
             self.stage = stage
             return self.result("failed", None, reason=reason, message=f"{message}; LOD1 fallback: {e}")
         self.stage = stage
-        return self.result("degraded", world, fit, reason=reason, message=message)
+        return self.result("failed", world, fit, reason=reason, message=f"{message}; LOD1 fallback written",
+                           fallback="lod1")
 
 
-def _finish(tile, pts, program, error, predict_s, opts: PassOptions) -> BuildingResult:
+def _finish(tile, pts, predicted: Predicted | None, error, predict_s, opts: PassOptions) -> BuildingResult:
     b = _Building(tile, pts, opts, predict_s)
     try:
-        if program is None:
+        if predicted is None:
             return b.fallback("predict_failed", error or "no program")
+        program = predicted.program
+        b.repairs = tuple(dict(r) for r in predicted.repairs)
         plain = b.timed("ground_prior", apply_ground_prior, program, 0.0)
         local = plain
         if opts.footprint_prior:
@@ -167,7 +184,8 @@ def _finish(tile, pts, program, error, predict_s, opts: PassOptions) -> Building
                     b.stage = "fit"
                     return b.result("degraded", lworld, lfit, reason="poor_fit",
                                     message=f"prediction fit RMSE {fit.rmse_m:.2f} m > {opts.fallback_rmse_m:g} m "
-                                            f"and worse than the LOD1 extrusion's {lfit.rmse_m:.2f} m")
+                                            f"and worse than the LOD1 extrusion's {lfit.rmse_m:.2f} m",
+                                    fallback="lod1")
         return b.result("ok", world, fit)
     except Exception as e:  # fault isolation: one building's unexpected error never stops the run
         log.exception("building %s: unexpected error in stage %s", tile.id, b.stage)

@@ -40,6 +40,23 @@ class Predictor(Protocol):
 
 
 @dataclass(frozen=True)
+class Predicted:
+    """A program and what the repair changed in it (``arcpro_geo.dsl.Repair`` dicts)."""
+
+    program: Program
+    repairs: tuple[dict, ...] = ()
+
+
+def predict_with_repairs(predictor, points, ground_z) -> list[Predicted]:
+    """Call ``predictor``: its optional ``predict_with_repairs`` when it has one (the shipped model
+    says what its repair step changed), else plain ``predict`` (nothing known about repairs)."""
+    fn = getattr(predictor, "predict_with_repairs", None)
+    if fn is not None:
+        return list(fn(points, ground_z))
+    return [Predicted(p) for p in predictor.predict(points, ground_z=ground_z)]
+
+
+@dataclass(frozen=True)
 class PredictorSpec:
     """How to build a predictor in any process: checkpoint path, its content hash, decoding."""
 
@@ -116,7 +133,11 @@ class _Wrapped:
                                  candidates=spec.candidates)
 
     def predict(self, points, ground_z=None):
-        return list(self.inner.predict(list(points), ground_z=ground_z, strategy=self.strategy, refine=self.refine))
+        return [p.program for p in self.predict_with_repairs(points, ground_z)]
+
+    def predict_with_repairs(self, points, ground_z=None) -> list[Predicted]:
+        preds = self.inner.predict_detailed(list(points), ground_z=ground_z, strategy=self.strategy, refine=self.refine)
+        return [Predicted(p.program, tuple(r.to_dict() for r in p.repairs)) for p in preds]
 
 
 def make_tiny_checkpoint(path) -> str:

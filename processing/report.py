@@ -15,14 +15,24 @@ from .results import STATUSES, BuildingResult
 
 PROGRAMS = "programs.jsonl"
 REPORT = "report.json"
+SUMMARY_FAILURES = 10  # failed buildings listed by name in the printed summary
 PER_BUILDING_STAGES = ("predict", "ground_prior", "footprint_prior", "compile", "fit", "fallback")
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_text(path, text: str) -> Path:
+    """Write ``text`` to a temporary file beside ``path`` and move it into place. The file gets
+    the permissions of any newly created file (0666 less the umask), not mkstemp's private 0600."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()
@@ -39,7 +49,8 @@ def program_line(r: BuildingResult, footprint_wkt: str | None, crs: str | None, 
     return {"id": r.id, "verdict": r.status, "reason": r.reason, "program": r.program,
             "fit_rmse": r.fit_rmse, "fit_p90": r.fit_p90, "footprint_wkt": footprint_wkt, "crs": crs,
             "model_id": model_id if r.program is not None else None, "tile": r.tile,
-            "stage": r.stage, "message": r.message, "n_points": r.n_points}
+            "stage": r.stage, "message": r.message, "n_points": r.n_points, "fallback": r.fallback,
+            "repairs": [dict(x) for x in r.repairs]}
 
 
 def write_programs(path, results: Iterable[BuildingResult], footprint_wkt: Mapping[str, str | None],
@@ -58,6 +69,21 @@ def counts_of(results: Iterable[BuildingResult]) -> tuple[dict[str, int], dict[s
             d = reasons.setdefault(r.status, {})
             d[r.reason] = d.get(r.reason, 0) + 1
     return counts, reasons
+
+
+def repair_counts(results: Iterable[BuildingResult]) -> dict[str, int]:
+    """Repair kind -> how many times the program repair did it, over all buildings."""
+    out: dict[str, int] = {}
+    for r in results:
+        for rep in r.repairs:
+            out[rep["kind"]] = out.get(rep["kind"], 0) + 1
+    return dict(sorted(out.items()))
+
+
+def failures(results: Iterable[BuildingResult]) -> list[dict]:
+    """The failed buildings: id, reason, stage, message and whether a LOD1 fallback was written."""
+    return [{"id": r.id, "reason": r.reason, "stage": r.stage, "message": r.message, "fallback": r.fallback}
+            for r in results if r.status == "failed"]
 
 
 def stage_sums(results: Iterable[BuildingResult]) -> dict[str, float]:
@@ -88,6 +114,15 @@ def summary_text(report: dict) -> str:
     lines = [f"{sum(c.values())} buildings: " + ", ".join(f"{c[s]} {s}" for s in STATUSES)]
     for status, reasons in report.get("reasons", {}).items():
         lines.append(f"  {status}: " + ", ".join(f"{k} {v}" for k, v in sorted(reasons.items())))
+    fails = report.get("failures", [])
+    for f in fails[:SUMMARY_FAILURES]:
+        lines.append(f"  failed {f['id']} ({f['reason']}, {f['stage']}): {f['message']}")
+    if len(fails) > SUMMARY_FAILURES:
+        lines.append(f"  ... and {len(fails) - SUMMARY_FAILURES} more failed buildings (report.json 'failures')")
+    repairs = report.get("repairs", {})
+    if repairs:
+        n = report.get("repaired_buildings", 0)
+        lines.append(f"repairs of predicted programs ({n} buildings): " + ", ".join(f"{k} {v}" for k, v in repairs.items()))
     wall = report["timings_s"]["wall"]
     lines.append("time per stage (s): " + ", ".join(f"{k} {v:.1f}" for k, v in wall.items()))
     bsum = report["timings_s"]["per_building_sum"]

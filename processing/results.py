@@ -12,8 +12,10 @@ STATUSES = ("ok", "degraded", "skipped", "failed")
 class BuildingResult:
     """Outcome of one footprint. ``program`` is the core's JSON form (a dict) or None.
 
-    ``reason`` is a short machine code (e.g. ``too_few_points``, ``decode_failed``); ``stage``
-    names where it was decided; ``timings_s`` maps stage name -> seconds.
+    ``reason`` is a short machine code (e.g. ``too_few_points``, ``predict_failed``); ``stage``
+    names where it was decided; ``timings_s`` maps stage name -> seconds. ``fallback`` says that
+    ``program`` is the LOD1 footprint extrusion (a degraded or failed building that still has a
+    model); ``repairs`` lists what the program repair changed in the prediction.
     """
 
     id: str
@@ -27,6 +29,8 @@ class BuildingResult:
     fit_p90: float | None = None  # 90th percentile of those distances
     tile: str | None = None  # the tiling grid cell, "col_row"
     n_points: int | None = None  # points handed to the model
+    fallback: str | None = None  # "lod1" when the program is the footprint extrusion, not the prediction
+    repairs: tuple[Mapping[str, Any], ...] = field(default=(), hash=False)  # what the repair changed in the prediction
 
     def __post_init__(self) -> None:
         if self.status not in STATUSES:
@@ -38,14 +42,16 @@ class BuildingResult:
         return {"id": self.id, "status": self.status, "reason": self.reason, "stage": self.stage,
                 "message": self.message, "program": None if self.program is None else dict(self.program),
                 "timings_s": dict(self.timings_s), "fit_rmse": self.fit_rmse, "fit_p90": self.fit_p90,
-                "tile": self.tile, "n_points": self.n_points}
+                "tile": self.tile, "n_points": self.n_points, "fallback": self.fallback,
+                "repairs": [dict(r) for r in self.repairs]}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "BuildingResult":
         return cls(id=str(d["id"]), status=d["status"], reason=d.get("reason"), stage=d.get("stage"),
                    message=d.get("message"), program=d.get("program"), timings_s=d.get("timings_s") or {},
                    fit_rmse=d.get("fit_rmse"), fit_p90=d.get("fit_p90"), tile=d.get("tile"),
-                   n_points=d.get("n_points"))
+                   n_points=d.get("n_points"), fallback=d.get("fallback"),
+                   repairs=tuple(d.get("repairs") or ()))
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))

@@ -17,11 +17,12 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from arcpro_geo.dsl import DEFAULT_TOLERANCE, GRAMMAR, Layer, Normalization, Program, ProgramError, check_program, repair_program
+from arcpro_geo.dsl import (DEFAULT_TOLERANCE, GRAMMAR, Layer, Normalization, Program, ProgramError, Repair, check_program,
+                            decode, repair_program_report)
 
 from .checkpoint import CheckpointError, load_model
 from .data import footprint_to_unit, prepare_points, subsample
-from .decode import Strategy, generate, tokens_to_program
+from .decode import Strategy, generate
 from .encoder import collate_voxels
 from .footprint import collate_footprints
 from .surface import fit_error
@@ -39,6 +40,7 @@ class Prediction:
     fit: float                       # two-sided point/surface distance (world units; nan if not scored)
     candidates: int
     refined: bool
+    repairs: tuple[Repair, ...] = ()  # what repair_program changed in the chosen candidate (unit, then world)
 
 
 def _snap(p: Program, threshold: float) -> Program:
@@ -160,8 +162,10 @@ class Predictor:
     def _choose(self, cloud, token_lists, norm: Normalization, ground, refine: bool) -> Prediction:
         thr = SNAP_BINS * self.grammar.bin_width("x")
         pts = subsample(np.asarray(cloud, dtype=np.float64), self.cfg.max_points)
-        units = [_snap(tokens_to_program(t, self.grammar), thr) for t in token_lists]
-        worlds = [self._to_world(u, norm, ground) for u in units]
+        decoded = [repair_program_report(decode(t, self.grammar), DEFAULT_TOLERANCE) for t in token_lists]
+        units = [_snap(u, thr) for u, _ in decoded]
+        repaired = [self._to_world(u, norm, ground) for u in units]
+        worlds = [w for w, _ in repaired]
         fits = [float("nan")]
         best = 0
         if len(worlds) > 1 or refine:
@@ -174,15 +178,16 @@ class Predictor:
 
             r = refine_program(units[best], norm.points_to_unit(pts))
             if r is not None:
-                cand = self._to_world(r, norm, ground)
+                cand = self._to_world(r, norm, ground)[0]
                 f = fit_error(cand, pts, tree=tree)
                 if f < fits[best]:
                     program, refined, fits[best] = cand, True, f
-        return Prediction(program, units[best], norm, fits[best], len(worlds), refined)
+        return Prediction(program, units[best], norm, fits[best], len(worlds), refined,
+                          decoded[best][1] + repaired[best][1])
 
     @staticmethod
-    def _to_world(unit: Program, norm: Normalization, ground) -> Program:
+    def _to_world(unit: Program, norm: Normalization, ground) -> tuple[Program, tuple[Repair, ...]]:
         w = norm.program_from_unit(unit)
         if ground is not None:
             w = _with_ground(w, float(ground))
-        return repair_program(w, DEFAULT_TOLERANCE)
+        return repair_program_report(w, DEFAULT_TOLERANCE)
