@@ -67,14 +67,16 @@ def write_obj(records: list[BuildingRecord], meta: CityMeta, path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     origin = city_origin(records)
-    lines = [f"# arcpro-geo city: {meta.title}",
+    from arcpro_geo.compiler.io import line_safe
+
+    lines = [f"# arcpro-geo city: {line_safe(meta.title)}",
              f"# origin {origin[0]:.3f} {origin[1]:.3f} {origin[2]:.3f} (add to every vertex for CRS {meta.crs})"]
     base = 1
     for r in records:
         if not r.has_geometry:
             continue
         m = r.model
-        lines.append(f"o {r.id}")
+        lines.append(f"o {line_safe(r.id)}")
         lines += [f"v {x:.4f} {y:.4f} {z:.4f}" for x, y, z in (m.vertices - origin)]
         lines += [f"f {a + base} {b + base} {c + base}" for a, b, c in m.faces]
         base += len(m.vertices)

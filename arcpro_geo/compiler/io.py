@@ -44,15 +44,21 @@ def face_colors(model: BuildingModel) -> np.ndarray:
     return table[model.face_kind]
 
 
+def line_safe(name: str) -> str:
+    """``name`` for a one-line text slot (OBJ ``o``, a PLY comment): line breaks and other
+    unprintable characters become ``_``, so an id can never start a line of its own."""
+    return "".join(ch if ch.isprintable() else "_" for ch in str(name)) or "_"
+
+
 def _obj_text(model: BuildingModel, name: str) -> str:
-    lines = ["# arcpro-geo building model", f"o {name}"]
+    lines = ["# arcpro-geo building model", f"o {line_safe(name)}"]
     lines += [f"v {x!r} {y!r} {z!r}" for x, y, z in model.vertices.tolist()]
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in model.faces.tolist()]
     return "\n".join(lines) + "\n"
 
 
 def _ply_bytes(model: BuildingModel, name: str) -> bytes:
-    safe = "".join(ch if ch.isprintable() and ch not in "\r\n" else "_" for ch in name)
+    safe = line_safe(name)
     header = "\n".join([
         "ply",
         "format binary_little_endian 1.0",
