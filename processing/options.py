@@ -14,6 +14,7 @@ import hashlib
 import json
 import math
 import os
+import tempfile
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping
@@ -112,12 +113,10 @@ class RunOptions:
             _fail("footprints", "a footprint file is required (--footprints FILE)")
         if not self.out:
             _fail("out", "a run directory is required (--out DIR)")
-        if self.decoding not in DECODINGS:
-            _fail("decoding", f"must be one of {', '.join(DECODINGS)}, got {self.decoding!r}")
-        if self.candidates > 1 and self.decoding == "greedy":
-            _fail("candidates", "best-of-K needs --decoding beam or sample (greedy gives one candidate)")
-        if self.decoding == "beam" and self.beam_size < self.candidates:
-            _fail("beam_size", f"must be at least --candidates ({self.candidates})")
+        try:
+            check_decoding(self.decoding, self.candidates, self.beam_size)
+        except _DecodingError as e:
+            _fail(e.option, str(e))
         for name in ("beam_size", "candidates", "batch_points", "workers", "chunk_size"):
             if getattr(self, name) < 1:
                 _fail(name, f"must be >= 1, got {getattr(self, name)}")
@@ -170,6 +169,24 @@ class RunOptions:
         d["model"] = model_hash
         text = json.dumps(d, sort_keys=True, default=list)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+class _DecodingError(ValueError):
+    def __init__(self, option: str, message: str):
+        super().__init__(message)
+        self.option = option
+
+
+def check_decoding(decoding: str, candidates: int, beam_size: int | None) -> None:
+    """The decoding rules every command shares (``run``, ``predict``): raises ValueError."""
+    if decoding not in DECODINGS:
+        raise _DecodingError("decoding", f"must be one of {', '.join(DECODINGS)}, got {decoding!r}")
+    if candidates < 1:
+        raise _DecodingError("candidates", f"must be >= 1, got {candidates}")
+    if candidates > 1 and decoding == "greedy":
+        raise _DecodingError("candidates", "best-of-K needs --decoding beam or sample (greedy gives one candidate)")
+    if beam_size is not None and decoding == "beam" and beam_size < candidates:
+        raise _DecodingError("beam_size", f"must be at least --candidates ({candidates})")
 
 
 def _fail(name: str, message: str):
@@ -254,15 +271,41 @@ def load_config_file(path) -> dict[str, Any]:
         name = key.replace("-", "_")
         if name not in known:
             raise RunConfigError(f"{path}: unknown option {key!r}; known options: {', '.join(sorted(known))}")
-        out[name] = _relative_to(path.parent, known[name], value)
+        out[name] = _relative_to(path.parent, known[name], value, path)
     return out
 
 
-def _relative_to(base: Path, f: dataclasses.Field, value):
+def _relative_to(base: Path, f: dataclasses.Field, value, path: Path):
     if f.name not in ("points", "footprints", "out", "model") or value is None:
         return value
-    rel = lambda p: os.fspath(p) if os.path.isabs(os.fspath(p)) else os.fspath(base / p)
-    return [rel(p) for p in value] if isinstance(value, list) else rel(value)
+    many = f.metadata["kind"] == "paths"
+    items = value if isinstance(value, list) and many else [value]
+    for v in items:
+        if not isinstance(v, str):
+            want = "a path (string) or a list of paths" if many else "a path (string)"
+            raise RunConfigError(f"{path}: option {f.name!r} must be {want}, got {type(v).__name__} {v!r}")
+    rel = lambda p: p if os.path.isabs(p) else os.fspath(base / p)
+    return [rel(p) for p in items] if isinstance(value, list) else rel(value)
+
+
+def check_out_dir(out) -> None:
+    """The run directory must be a directory we can write (or creatable in one): checked before
+    any data is read, by trying, since permission bits say nothing for root or on read-only mounts."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        _fail("out", f"{out} exists and is not a directory")
+    probe_in = out
+    while not probe_in.exists():
+        if probe_in.parent == probe_in:
+            break
+        probe_in = probe_in.parent
+    if not probe_in.is_dir():
+        _fail("out", f"{probe_in} is not a directory, so {out} cannot be created")
+    try:
+        tempfile.TemporaryDirectory(prefix=".arcpro-write-test-", dir=probe_in).cleanup()
+    except OSError as e:
+        what = "is not writable" if probe_in == out else f"cannot be created: {probe_in} is not writable"
+        _fail("out", f"{out} {what} ({e.strerror or e})")
 
 
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:

@@ -77,14 +77,15 @@ def test_cli_predict_writes_programs_and_survives_bad_files(ckpt, tmp_path, caps
     junk = tmp_path / "junk.ply"
     junk.write_text("not a ply")
     out = tmp_path / "out"
-    rc = main(["predict", str(good), str(xyz), str(few), str(junk), "--model", str(ckpt), "--out-dir", str(out)])
+    rc = main(["predict", str(good), str(xyz), str(few), str(junk), "--model", str(ckpt), "--out", str(out)])
     assert rc == 1
     err = capsys.readouterr().err
     assert "few.npy" in err and "fewer than the minimum" in err
     for stem in ("a", "b"):
         check_program(load_program(out / f"{stem}.json"))
     single = tmp_path / "one.txt"
-    assert main(["predict", str(good), "--model", str(ckpt), "-o", str(single), "--candidates", "2"]) == 0
+    assert main(["predict", str(good), "--model", str(ckpt), "-o", str(single), "--decoding", "beam", "--candidates", "2"]) == 0
+    assert main(["predict", str(good), "--model", str(ckpt), "-o", str(single), "--candidates", "2"]) == 2  # greedy: one candidate
     check_program(load_program(single))
     assert main(["predict", str(good), str(xyz), "--model", str(ckpt), "-o", str(single)]) == 2
 

@@ -176,9 +176,9 @@ def test_cli_train_and_export(tmp_path):
     cfg.write_text('[model]\npreset = "tiny"\n[train]\nsteps = 4\nbatch_size = 2\nwarmup_steps = 1\nval_every_steps = 4\n'
                    'val_size = 2\nval_hd_size = 1\nnum_workers = 0\ngenerator = "model_synth:make_sample"\n')
     out = tmp_path / "run"
-    assert main(["train", "--config", str(cfg), "--out", str(out), "--no-progress"]) == 0
-    assert main(["train", "--config", str(cfg), "--out", str(out), "--no-progress"]) == 2      # exists, no --resume
-    assert main(["train", "--config", str(cfg), "--out", str(out), "--resume", "--steps", "6", "--no-progress"]) == 0
+    assert main(["train", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
+    assert main(["train", "--config", str(cfg), "--out", str(out), "--quiet"]) == 2      # exists, no --resume
+    assert main(["train", "--config", str(cfg), "--out", str(out), "--resume", "--steps", "6", "--quiet"]) == 0
     assert read_metadata(out / "last.safetensors")["step"] == 6
     assert main(["train", "--export-fp16", str(out / "last.safetensors"), str(tmp_path / "half.safetensors")]) == 0
     assert read_metadata(tmp_path / "half.safetensors")["exported_fp16"] is True

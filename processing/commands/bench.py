@@ -35,6 +35,8 @@ def _model_arg(p) -> None:
 
 
 def register(subparsers, summary: str) -> None:
+    from arcpro_geo.processing.cli import add_deprecated
+
     p = subparsers.add_parser("bench", help=summary, epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
                               description="Measure reconstruction quality (the paper's Table 2 columns) "
                               "and speed, on real and synthetic buildings, against baselines.")
@@ -50,7 +52,9 @@ def register(subparsers, summary: str) -> None:
     q.add_argument("--lfd-limit", type=int, default=40, metavar="N",
                    help="compute the Light Field Distance on the first N buildings only (default 40; 0 = none)")
     q.add_argument("--samples", type=int, default=5000, help="surface samples per mesh for HD (default 5000)")
-    q.add_argument("--best-of", type=int, default=8, metavar="K", help="K of the best-of-K methods (default 8)")
+    q.add_argument("--candidates", type=int, default=8, metavar="K", dest="best_of",
+                   help="K of the best-of-K methods (default 8)")
+    add_deprecated(q, "--best-of", "--candidates", dest="best_of", type=int)
     _model_arg(q)
     q.set_defaults(func=_quality)
 
@@ -137,7 +141,7 @@ def _quality(args) -> int:
     if args.limit is not None and args.limit < 1:
         raise UsageError("--limit must be >= 1")
     if args.samples < 100 or args.lfd_limit < 0 or args.best_of < 2:
-        raise UsageError("need --samples >= 100, --lfd-limit >= 0, --best-of >= 2")
+        raise UsageError("need --samples >= 100, --lfd-limit >= 0, --candidates >= 2")
     try:
         methods = parse_methods(args.methods)
     except ValueError as e:

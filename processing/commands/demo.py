@@ -21,7 +21,7 @@ def register(subparsers, summary: str) -> None:
     p.add_argument("--formats", default="all", help="export formats (default: all)")
     p.add_argument("--footprint-prior", action=argparse.BooleanOptionalAction, default=_prior_default(),
                    help="snap the predicted root outline to the footprint (default: as arcpro run)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--quiet", action="store_true", help="no progress bars and no summary (as arcpro run)")
     p.set_defaults(func=_demo)
 
 
@@ -32,7 +32,7 @@ def _prior_default() -> bool:
 
 
 def _demo(args) -> int:
-    from arcpro_geo.processing.cli import UsageError
+    from arcpro_geo.processing.cli import EXIT_OK, EXIT_PARTIAL, UsageError
     from arcpro_geo.processing.commands.run import execute
     from arcpro_geo.processing.options import RunConfigError, RunOptions
 
@@ -44,15 +44,13 @@ def _demo(args) -> int:
                    formats=args.formats, workers=args.workers)
     except RunConfigError as e:
         raise UsageError(str(e)) from e
+    from arcpro_geo.processing.cli import FatalError
     from arcpro_geo.processing.predictor import ModelLoadError, resolve_spec
 
     try:
         resolve_spec(args.model)
     except ModelLoadError as e:
-        import sys
-
-        print(f"arcpro demo: error: {e}", file=sys.stderr)
-        return 2 if e.setup else 3
+        raise (UsageError if e.setup else FatalError)(str(e)) from None
     from arcpro_geo.synth.city import load_demo_city, make_demo_city
 
     try:
@@ -68,7 +66,7 @@ def _demo(args) -> int:
                       formats=args.formats, workers=args.workers, footprint_prior=args.footprint_prior,
                       quiet=args.quiet)
     code = execute(opts, "demo")
-    if code not in (0, 1):
+    if code not in (EXIT_OK, EXIT_PARTIAL):
         return code
     from arcpro_geo.processing.demo import demo_text, score_demo, write_accuracy
 

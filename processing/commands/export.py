@@ -35,7 +35,7 @@ def register(subparsers, summary: str) -> None:
 def _export(args) -> int:
     import dataclasses
 
-    from arcpro_geo.processing.cli import EXIT_FATAL, EXIT_OK, EXIT_PARTIAL, UsageError
+    from arcpro_geo.processing.cli import EXIT_OK, EXIT_PARTIAL, FatalError, UsageError
 
     from arcpro_geo.export.run_dir import RunDirError, load_run
     from arcpro_geo.export.write import parse_formats, write_outputs
@@ -47,11 +47,12 @@ def _export(args) -> int:
     try:
         records, meta = load_run(args.run_dir)
     except RunDirError as e:
-        print(f"arcpro export: error: {e}")
-        return EXIT_FATAL
+        raise FatalError(str(e)) from None
     if args.crs:
         meta = dataclasses.replace(meta, crs=args.crs)
     out_dir = args.out or (args.run_dir / "export")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UsageError(f"--out {out_dir}: exists and is not a directory")
     written = write_outputs(records, meta, out_dir, formats)
     for name, path in written.items():
         print(f"{name:12s} {path}")

@@ -35,7 +35,7 @@ def register(subparsers, summary: str) -> None:
 
 
 def _filter(args) -> int:
-    from arcpro_geo.processing.cli import EXIT_FATAL, EXIT_OK, UsageError
+    from arcpro_geo.processing.cli import EXIT_OK, FatalError, UsageError
 
     from arcpro_geo.export.filter import FilterError, compile_filter
     from arcpro_geo.export.filter_files import detect_format, filter_file
@@ -48,12 +48,15 @@ def _filter(args) -> int:
     except (FilterError, ValueError) as e:
         raise UsageError(str(e)) from e
     if not args.input.is_file():
-        print(f"arcpro filter: error: {args.input}: no such file")
-        return EXIT_FATAL
+        raise FatalError(f"{args.input}: no such file")
     try:
         ids = filter_file(args.input, expr, None if args.ids else args.output, fmt)
     except FilterError as e:
         raise UsageError(str(e)) from e
+    except ValueError as e:  # UnicodeDecodeError, JSONDecodeError, a malformed document or program attribute
+        raise FatalError(f"{args.input}: not a readable {fmt} file ({type(e).__name__}: {e})") from None
+    except (KeyError, TypeError, AttributeError, IndexError) as e:  # valid JSON of the wrong shape
+        raise FatalError(f"{args.input}: malformed {fmt} file ({type(e).__name__}: {e})") from None
     if args.ids:
         for bid in ids:
             print(bid)

@@ -13,29 +13,38 @@ def register(subparsers, summary: str) -> None:
         "predict", help=summary, description=(
             "Predict an architectural program for each input point cloud (one building per file; "
             ".ply .las .laz .xyz .npy). All inputs are decoded together in batches. Without -o or "
-            "--out-dir the programs are printed in canonical text form. A file that cannot be read or "
+            "--out the programs are printed in canonical text form. A file that cannot be read or "
             "has too few points is reported and skipped; the others still run (exit code 1 then)."),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("points", nargs="+", type=Path, metavar="POINTS", help="point cloud files, one building each")
+    from arcpro_geo.processing.cli import add_deprecated
+    from arcpro_geo.processing.options import DECODINGS, RunOptions
+
+    defaults = RunOptions.__dataclass_fields__
     p.add_argument("--model", type=Path, default=None, help="checkpoint (.safetensors); default: the shipped model")
     out = p.add_mutually_exclusive_group()
     out.add_argument("-o", "--output", type=Path, help="program file for a single input (.txt or .json)")
-    out.add_argument("--out-dir", type=Path, help="write <input stem>.json per input into this folder")
-    p.add_argument("--strategy", choices=["greedy", "beam", "sample"], default="greedy", help="decoding (default: greedy)")
+    out.add_argument("--out", type=Path, dest="out", metavar="DIR",
+                     help="write <input stem>.json per input into this folder (created)")
+    add_deprecated(out, "--out-dir", "--out", dest="out", type=Path)
+    p.add_argument("--decoding", choices=DECODINGS, default=defaults["decoding"].default,
+                   help="decoding strategy (default: %(default)s)")
+    add_deprecated(p, "--strategy", "--decoding", dest="decoding", choices=DECODINGS)
     p.add_argument("--candidates", type=int, default=1, metavar="K",
-                   help="best-of-K: decode K candidates (beam or samples) and keep the one that fits the points best")
+                   help=defaults["candidates"].metadata["help"])
     p.add_argument("--beam-size", type=int, default=None, help="beam width (default: max(4, K))")
     p.add_argument("--temperature", type=float, default=1.0, help="sampling temperature")
     p.add_argument("--top-k", type=int, default=0, help="sample among the k most likely tokens (0: all)")
     p.add_argument("--top-p", type=float, default=1.0, help="nucleus sampling mass (1: off)")
     p.add_argument("--seed", type=int, default=0, help="sampling seed")
     p.add_argument("--refine", action="store_true", help="fit heights and vertices to the points after decoding")
-    p.add_argument("--min-points", type=int, default=10, help="clouds with fewer points are rejected (default 10)")
+    p.add_argument("--min-points", type=int, default=defaults["min_points"].default,
+                   help="clouds with fewer points are rejected (default: %(default)s, as arcpro run)")
     p.add_argument("--batch-size", type=int, default=32, help="buildings decoded together")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, out=None, decoding=defaults["decoding"].default)
 
 
 def read_points(path: Path):
@@ -70,14 +79,20 @@ def run(args) -> int:
     from arcpro_geo.processing.cli import EXIT_FATAL, EXIT_OK, EXIT_PARTIAL, UsageError
 
     if args.output is not None and len(args.points) != 1:
-        raise UsageError("-o/--output takes a single input; use --out-dir for several")
+        raise UsageError("-o/--output takes a single input; use --out DIR for several")
     if args.output is not None and args.output.suffix.lower() not in (".txt", ".json"):
         raise UsageError(f"-o {args.output}: the program file must end in .txt or .json")
-    if args.candidates < 1:
-        raise UsageError("--candidates must be >= 1")
-    kind = args.strategy
-    if kind == "greedy" and args.candidates > 1:
-        kind = "beam"
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        raise UsageError(f"--out {args.out}: exists and is not a directory")
+    from arcpro_geo.processing.options import check_decoding
+
+    try:
+        check_decoding(args.decoding, args.candidates, args.beam_size)
+    except ValueError as e:
+        raise UsageError(f"--{getattr(e, 'option', 'decoding').replace('_', '-')}: {e}") from e
+    if args.min_points < 1:
+        raise UsageError(f"--min-points must be >= 1, got {args.min_points}")
+    kind = args.decoding
     try:
         import torch
 
@@ -115,13 +130,13 @@ def run(args) -> int:
     if not clouds:
         return EXIT_FATAL
     programs = predictor.predict(clouds, strategy=strategy, refine=args.refine, batch_size=args.batch_size)
-    if args.out_dir is not None:
-        args.out_dir.mkdir(parents=True, exist_ok=True)
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
     for path, program in zip(names, programs):
         if args.output is not None:
             save_program(program, args.output)
-        elif args.out_dir is not None:
-            save_program(program, args.out_dir / f"{path.stem}.json")
+        elif args.out is not None:
+            save_program(program, args.out / f"{path.stem}.json")
         else:
             print(f"# {path}")
             print(format_program(program))

@@ -1,12 +1,14 @@
 """``arcpro program``: check, show, convert, compile and render program files.
 
 A program file is the text form (``.txt``, one statement per line) or the JSON form (``.json``),
-chosen by the extension. Exit codes: 0 ok, 2 the program is invalid or cannot compile (the
-message says where), 3 a file is missing or cannot be read/written.
+chosen by the extension; a run's ``programs.jsonl`` is read too, one building picked with
+``--id ID``. Exit codes: 0 ok, 2 the program is invalid or cannot compile, or the id is not in
+the file (the message says where), 3 a file is missing or cannot be read/written.
 """
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -16,6 +18,9 @@ _EPILOG = """examples:
   arcpro program convert building.txt -o building.json
   arcpro program compile building.txt -o building.glb --snap 0.05
   arcpro program render building.txt -o building.png
+  arcpro program show runs/delft/programs.jsonl --id 0503100000019695     (one building of a run)
+
+FILE may be a run's programs.jsonl with --id ID choosing the building.
 """
 
 
@@ -32,6 +37,7 @@ def register(subparsers, summary: str) -> None:
                        "counter-clockwise contours, children inside parents, limits) and compile it, "
                        "checking that the mesh is watertight with the exact volume and footprint.")
     c.add_argument("file", type=Path, metavar="FILE")
+    _add_id(c)
     c.add_argument("--no-compile", action="store_true", help="only check the program rules")
     c.set_defaults(func=_check)
 
@@ -39,6 +45,7 @@ def register(subparsers, summary: str) -> None:
                        description="Print the layers as an indented tree (height, base and top z, "
                        "vertex count, area) followed by the attributes the filter can query.")
     s.add_argument("file", type=Path, metavar="FILE")
+    _add_id(s)
     s.set_defaults(func=_show)
 
     v = sub.add_parser("convert", help="convert between the text and JSON forms",
@@ -46,6 +53,7 @@ def register(subparsers, summary: str) -> None:
                        "(.json: JSON form, .txt: canonical text form).")
     v.add_argument("file", type=Path, metavar="IN")
     v.add_argument("-o", "--output", type=Path, required=True, metavar="OUT")
+    _add_id(v)
     v.set_defaults(func=_convert)
 
     m = sub.add_parser("compile", help="compile a program to a mesh (.obj, .ply, .glb)",
@@ -54,7 +62,8 @@ def register(subparsers, summary: str) -> None:
                        "colours by surface kind.")
     m.add_argument("file", type=Path, metavar="FILE")
     m.add_argument("-o", "--output", type=Path, required=True, metavar="OUT", help="OUT.obj, OUT.ply or OUT.glb")
-    m.add_argument("--id", default=None, help="building id used as the mesh name (default: FILE's stem)")
+    m.add_argument("--id", default=None, help="building id used as the mesh name (default: FILE's stem); with a "
+                   "programs.jsonl FILE, also the building to compile")
     _add_snap(m)
     m.set_defaults(func=_compile)
 
@@ -63,6 +72,7 @@ def register(subparsers, summary: str) -> None:
                        "their colours, face outlines drawn, oblique view from the south-west.")
     r.add_argument("file", type=Path, metavar="FILE")
     r.add_argument("-o", "--output", type=Path, required=True, metavar="PNG")
+    _add_id(r)
     r.add_argument("--size", type=int, nargs=2, default=(1200, 900), metavar=("W", "H"), help="picture size in pixels")
     _add_snap(r)
     r.set_defaults(func=_render)
@@ -71,6 +81,40 @@ def register(subparsers, summary: str) -> None:
 def _add_snap(parser) -> None:
     parser.add_argument("--snap", type=float, default=0.0, metavar="DIST",
                         help="snap child vertices to parent vertices/edges within DIST (world units) first")
+
+
+def _add_id(parser) -> None:
+    parser.add_argument("--id", default=None, metavar="ID",
+                        help="the building to read when FILE is a run's programs.jsonl")
+
+
+def _from_jsonl(path: Path, building_id: str | None):
+    """The program of building ``building_id`` in a run's ``programs.jsonl``."""
+    import json
+
+    from arcpro_geo.dsl import ProgramError, program_from_json
+    from arcpro_geo.processing.cli import UsageError
+
+    if building_id is None:
+        raise UsageError(f"{path} is a run's programs.jsonl: choose the building with --id ID")
+    with open(path, encoding="utf-8") as f:
+        for n, line in enumerate(f, start=1):
+            if not line.strip():
+                continue
+            try:
+                doc = json.loads(line)
+            except json.JSONDecodeError as e:
+                raise ProgramError(f"not a JSON line ({e.msg})", f"{path}:{n}") from None
+            if not isinstance(doc, dict) or str(doc.get("id")) != building_id:
+                continue
+            if doc.get("program") is None:
+                raise ProgramError(f"building {building_id} has no program (verdict {doc.get('verdict')}, "
+                                   f"reason {doc.get('reason')})", f"{path}:{n}")
+            try:
+                return program_from_json(doc["program"])
+            except ProgramError as e:
+                raise type(e)(e.message, f"{path}:{n}: {e.where}" if e.where else f"{path}:{n}") from None
+    raise UsageError(f"{path}: no building with id {building_id!r}")
 
 
 def _fail(message: str, code: int) -> int:
@@ -84,11 +128,17 @@ def _load(args):
     from arcpro_geo.processing.cli import EXIT_CONFIG, EXIT_FATAL
 
     try:
+        if args.file.suffix.lower() == ".jsonl":
+            if not args.file.is_file():
+                raise FileNotFoundError(f"program file not found: {args.file}")
+            return _from_jsonl(args.file, getattr(args, "id", None)), None
         return load_program(args.file), None
     except FileNotFoundError as e:
         return None, _fail(str(e), EXIT_FATAL)
-    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as e:
+    except (OSError, UnicodeDecodeError) as e:
         return None, _fail(f"cannot read {args.file}: {e}", EXIT_FATAL)
+    except RecursionError:
+        return None, _fail(f"{args.file}: nested too deeply to be a program", EXIT_CONFIG)
     except ProgramError as e:
         return None, _fail(str(e), EXIT_CONFIG)
 
@@ -103,8 +153,8 @@ def _compiled(args):
     if program is None:
         return None, code
     snap = getattr(args, "snap", 0.0)
-    if snap < 0:
-        raise UsageError(f"--snap must be >= 0, got {snap}")
+    if not (math.isfinite(snap) and snap >= 0):
+        raise UsageError(f"--snap must be a finite number >= 0, got {snap}")
     if snap > 0:
         program = snap_program(program, snap)
     try:

@@ -44,21 +44,47 @@ def _run(args) -> int:
     return execute(opts, "run")
 
 
-def execute(opts, command: str, prepared=None) -> int:
-    """Run ``opts`` and map every error tier to its exit code (shared with ``arcpro demo``)."""
-    import sys
+def _killed_worker() -> type:
+    """``distributed.KilledWorker`` (the Dask workers running a task kept dying), if installed."""
+    try:
+        from distributed.scheduler import KilledWorker
 
-    from arcpro_geo.processing.cli import EXIT_CONFIG, EXIT_FATAL
+        return KilledWorker
+    except ImportError:
+        class _Never(Exception):
+            pass
+
+        return _Never
+
+
+def execute(opts, command: str, prepared=None) -> int:
+    """Run ``opts`` and map every error tier to its exit code (shared with ``arcpro demo``).
+
+    Errors after the run started (a broken model, a crashed worker, a full disk) leave the manifest
+    consistent: the message says so, and the same command resumes."""
+    import sqlite3
+    import sys
+    from concurrent.futures.process import BrokenProcessPool
+
+    from arcpro_geo.processing.cli import (EXIT_CONFIG, EXIT_FATAL, EXIT_INTERRUPTED, EXIT_TERMINATED,
+                                           describe_os_error, terminated)
     from arcpro_geo.processing.manifest import ManifestMismatchError
+    from arcpro_geo.processing.modelpass import BatchFailedError
+    from arcpro_geo.processing.options import RunConfigError, check_out_dir
     from arcpro_geo.processing.predictor import ModelLoadError
     from arcpro_geo.processing.report import summary_text
     from arcpro_geo.processing.run import prepare, run_job
     from arcpro_geo.tiling import InputError, TilingConfigError
 
-    def fail(code: int, e: Exception) -> int:
-        print(f"arcpro {command}: error: {e}", file=sys.stderr)
+    def fail(code: int, e, resumable: bool = False) -> int:
+        hint = "; what was finished is kept in the manifest: rerun the same command to resume" if resumable else ""
+        print(f"arcpro {command}: error: {e}{hint}", file=sys.stderr)
         return code
 
+    try:
+        check_out_dir(opts.out)
+    except RunConfigError as e:
+        return fail(EXIT_CONFIG, e)
     try:
         prepared = prepared or prepare(opts)
     except ModelLoadError as e:
@@ -74,7 +100,21 @@ def execute(opts, command: str, prepared=None) -> int:
     except ConnectionError as e:
         return fail(EXIT_FATAL, e)
     except InputError as e:  # an unreadable chunk found while streaming (e.g. a truncated LAZ)
-        return fail(EXIT_FATAL, e)
+        return fail(EXIT_FATAL, e, resumable=True)
+    except BatchFailedError as e:
+        return fail(EXIT_FATAL, f"stopped: {e}", resumable=True)
+    except BrokenProcessPool as e:
+        return fail(EXIT_FATAL, f"a worker process died ({e or 'killed'}; out of memory?)", resumable=True)
+    except sqlite3.OperationalError as e:  # "database or disk is full", a locked or unwritable manifest
+        full = "full" in str(e)
+        return fail(EXIT_FATAL, f"{'no space left on the device' if full else 'the run manifest cannot be written'}"
+                    f" ({e})", resumable=True)
+    except OSError as e:
+        return fail(EXIT_FATAL, describe_os_error(e), resumable=True)
+    except _killed_worker() as e:
+        return fail(EXIT_FATAL, f"Dask workers died running a batch ({e})", resumable=True)
+    if outcome.interrupted:
+        return EXIT_TERMINATED if terminated() else EXIT_INTERRUPTED
     if outcome.report is not None and not opts.quiet:
         print(summary_text(outcome.report))
     return outcome.exit_code

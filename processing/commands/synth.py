@@ -6,6 +6,7 @@ written set can be regenerated or inspected sample by sample.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 _EPILOG = """examples:
@@ -41,7 +42,7 @@ def register(subparsers, summary: str) -> None:
 def _run(args) -> int:
     import json
 
-    from arcpro_geo.processing.cli import EXIT_FATAL, EXIT_OK, EXIT_PARTIAL, UsageError
+    from arcpro_geo.processing.cli import EXIT_OK, EXIT_PARTIAL, FatalError, UsageError
     from arcpro_geo.synth import SYNTH_VERSION, config_to_json, make_sample, preset
     from arcpro_geo.synth.io import write_sample
 
@@ -51,8 +52,7 @@ def _run(args) -> int:
         raise UsageError("--seed must be >= 0 (numpy seeds are non-negative)")
     for f in args.footprints:
         if not f.exists():
-            print(f"arcpro synth: footprint file not found: {f}")
-            return EXIT_FATAL
+            raise FatalError(f"footprint file not found: {f}")
     try:
         cfg = preset(args.preset, footprint_paths=tuple(str(f) for f in args.footprints),
                      footprint_bank_prob=args.footprint_prob)
@@ -73,7 +73,7 @@ def _run(args) -> int:
                 failures += 1
                 record = write_sample(sample, args.out, stem, mesh=False)
                 record["mesh_error"] = str(e)
-                print(f"arcpro synth: {stem}: mesh not written: {e}")
+                print(f"arcpro synth: {stem}: mesh not written: {e}", file=sys.stderr)
             manifest.write(json.dumps(record) + "\n")
     print(f"wrote {args.count} samples to {args.out} ({failures} without mesh)")
     return EXIT_PARTIAL if failures else EXIT_OK

@@ -7,6 +7,8 @@ from pathlib import Path
 
 
 def register(subparsers, summary: str) -> None:
+    from arcpro_geo.processing.cli import add_deprecated
+
     p = subparsers.add_parser(
         "train", help=summary, description=(
             "Train the ArcPro model on programs synthesised online (no dataset on disk). The config "
@@ -33,7 +35,8 @@ def register(subparsers, summary: str) -> None:
     p.add_argument("--time-limit", type=float, default=None, metavar="MINUTES",
                    help="checkpoint and stop after this many minutes (resume later with --resume)")
     p.add_argument("--device", default=None, choices=["auto", "cpu", "cuda"], help="overrides [train] device")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar (log.jsonl is still written)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (log.jsonl is still written)")
+    add_deprecated(p, "--no-progress", "--quiet", dest="quiet", inner="store_true")
     p.add_argument("--export-fp16", nargs=2, type=Path, metavar=("CHECKPOINT", "OUT"),
                    help="instead of training: re-save CHECKPOINT with fp16 weights as OUT (for shipping, e.g. "
                    "arcpro_geo/model/weights/default.safetensors)")
@@ -80,7 +83,7 @@ def run(args) -> int:
         run_cfg = dataclasses.replace(run_cfg, train=dataclasses.replace(run_cfg.train, **overrides))
     out = args.out or Path("runs") / args.config.stem
     try:
-        rec = train(run_cfg, out, resume=args.resume, time_limit_minutes=args.time_limit, progress=not args.no_progress,
+        rec = train(run_cfg, out, resume=args.resume, time_limit_minutes=args.time_limit, progress=not args.quiet,
                     init_from=args.init_from)
     except (FileExistsError, FileNotFoundError, CheckpointError, ValueError) as e:
         raise UsageError(str(e)) from e

@@ -1,0 +1,145 @@
+"""What a run says about itself: repairs recorded per building and counted, failures listed, file
+permissions, ids that cannot break OBJ lines, one exit-code table, one name per option."""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from arcpro_geo.dsl import Layer, Program, REPAIR_KINDS, check_program, repair_program, repair_program_report
+from arcpro_geo.processing.cli import EXIT_CODES, exit_codes_markdown, main
+
+from test_run_common import base_args, inputs, read_lines, report  # noqa: F401  (fixture)
+
+pytestmark = pytest.mark.timeout(300)
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+BOX = ((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0))
+
+
+def test_repair_report_names_every_change():
+    p = Program(0.0, (Layer("L1", None, 5.0, BOX),
+                      Layer("L2", "L1", 3.0, ((5.0, 5.0), (15.0, 5.0), (15.0, 8.0), (5.0, 8.0))),  # half outside
+                      Layer("L3", "L1", -1.0, ((1.0, 1.0), (2.0, 1.0), (2.0, 2.0), (1.0, 2.0))),  # height <= 0
+                      Layer("L4", "L1", 1.0, ((20.0, 20.0), (30.0, 20.0), (30.0, 30.0), (20.0, 30.0))),  # outside
+                      Layer("L5", "L4", 1.0, ((21.0, 21.0), (22.0, 21.0), (22.0, 22.0), (21.0, 22.0))),
+                      Layer("L6", "L2", 1.0, ((6.0, 6.0), (7.0, 7.0), (7.0, 6.0), (6.0, 7.0)))))  # bow tie
+    fixed, repairs = repair_program_report(p)
+    check_program(fixed)
+    assert fixed == repair_program(p)
+    kinds = [(r.kind, r.layer) for r in repairs]
+    assert kinds == [("child_clipped", "L2"), ("height_fixed", "L3"), ("contour_fixed", "L6"), ("subtree_dropped", "L4")]
+    assert "50% of its area removed" in repairs[0].detail and "1 descendant" in repairs[3].detail
+    assert {r.kind for r in repairs} <= set(REPAIR_KINDS)
+    _, none = repair_program_report(Program(0.0, (Layer("L1", None, 1.0, BOX),)))
+    assert none == ()
+    degenerate = Program(2.0, (Layer("L1", None, 1.0, ((0.0, 0.0), (1.0, 0.0), (0.0, 0.0), (1.0, 0.0))),))
+    boxed, repairs = repair_program_report(degenerate)
+    check_program(boxed)
+    assert [r.kind for r in repairs][-1] == "box_substituted"
+
+
+@pytest.fixture(scope="module")
+def finished(inputs, tmp_path_factory):
+    out = tmp_path_factory.mktemp("failures") / "r"
+    old = os.umask(0o022)
+    try:
+        code = main(base_args(inputs, out, "--formats", "cityjson,obj"))
+    finally:
+        os.umask(old)
+    return out, code
+
+
+def test_repairs_are_recorded_and_counted(finished):
+    out, _ = finished
+    lines, rep = read_lines(out), report(out)
+    per_kind: dict[str, int] = {}
+    for line in lines:
+        for r in line["repairs"]:
+            assert set(r) == {"kind", "layer", "detail"} and r["kind"] in REPAIR_KINDS
+            per_kind[r["kind"]] = per_kind.get(r["kind"], 0) + 1
+    assert rep["repairs"] == dict(sorted(per_kind.items()))
+    assert rep["repaired_buildings"] == sum(1 for l in lines if l["repairs"])
+    assert rep["repaired_buildings"] > 0  # the random tiny model's programs always need some repair
+    assert rep["failures"] == [] and rep["counts"]["failed"] == 0
+    assert all(l["fallback"] == ("lod1" if l["verdict"] == "degraded" else None) for l in lines)
+
+
+def test_run_files_follow_the_umask(finished):
+    out, _ = finished
+    modes = {p.name: p.stat().st_mode & 0o777 for p in out.iterdir() if p.is_file()}
+    for name in ("programs.jsonl", "report.json", "city.city.json", "city.obj"):
+        assert modes[name] == 0o644, (name, oct(modes[name]))
+
+
+def test_atomic_write_respects_a_strict_umask(tmp_path):
+    from arcpro_geo.processing.report import atomic_write_text
+
+    old = os.umask(0o077)
+    try:
+        path = atomic_write_text(tmp_path / "x.json", "{}")
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == 0o600
+
+
+def test_building_ids_cannot_inject_obj_lines(tmp_path):
+    from arcpro_geo.compiler import compile_program, export_mesh
+    from arcpro_geo.export.mesh import write_obj
+    from arcpro_geo.export.records import BuildingRecord, CityMeta
+
+    prog = Program(0.0, (Layer("L1", None, 3.0, BOX),))
+    evil = "a\nv 0 0 0\nf 1 1 1\rx\x00"
+    rec = BuildingRecord(id=evil, footprint=None, model=compile_program(prog, "b"), program=prog)
+    write_obj([rec], CityMeta(crs="EPSG:28992", title="t\nv 9 9 9"), tmp_path / "city.obj")
+    export_mesh(compile_program(prog, evil), tmp_path / "one.obj")
+    for name in ("city.obj", "one.obj"):
+        lines = (tmp_path / name).read_text().splitlines()
+        n_vertices = sum(1 for l in lines if l.startswith("v "))
+        assert n_vertices == len(compile_program(prog, "b").vertices), name
+        assert [l for l in lines if l.startswith("o ")] == ["o a_v 0 0 0_f 1 1 1_x_"], name
+
+
+def test_exit_code_table_is_the_declared_one_and_commands_use_it():
+    table = exit_codes_markdown()
+    assert table in (DOCS / "cli.md").read_text(), "docs/cli.md's exit-code table is stale: paste exit_codes_markdown()"
+    assert [c for c, _ in EXIT_CODES] == [0, 1, 2, 3, 130, 141, 143, 70]
+    import re
+
+    commands = Path(__file__).resolve().parents[1] / "processing" / "commands"
+    for path in commands.glob("*.py"):  # commands return the named codes, never bare numbers (but 0)
+        bare = re.findall(r"return (?:[1-9]\d*|\d+ if .+ else \d+)[ \t]*$", path.read_text(), re.M)
+        assert not bare, (path.name, bare)
+
+
+@pytest.mark.parametrize("old, new", [(["--strategy", "beam"], ["--decoding", "beam"]),
+                                      (["--out-dir", "{out}"], ["--out", "{out}"])])
+def test_deprecated_predict_spellings_still_work(inputs, tmp_path, capsys, old, new):
+    pts = tmp_path / "b.npy"
+    np.save(pts, np.random.default_rng(0).random((60, 3)) * 10)
+    fill = lambda args: [a.format(out=tmp_path / "o") for a in args]
+    assert main(["predict", str(pts), "--model", inputs["model"], *fill(new)]) == 0
+    first = capsys.readouterr()
+    assert "deprecated" not in first.err
+    assert main(["predict", str(pts), "--model", inputs["model"], *fill(old)]) == 0
+    again = capsys.readouterr()
+    assert f"arcpro: note: {old[0]} is deprecated; use {new[0]}" in again.err
+    assert again.out == first.out  # the same result either way
+    if "--out" in new:
+        assert json.loads((tmp_path / "o" / "b.json").read_text())["layers"]
+
+
+def test_option_names_agree_across_commands():
+    from arcpro_geo.processing.cli import build_parser
+    from arcpro_geo.processing.options import RunOptions
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command").choices
+    flags = {name: {s for a in p._actions for s in a.option_strings if a.help != "==SUPPRESS=="}
+             for name, p in sub.items()}
+    assert "--decoding" in flags["predict"] and "--strategy" not in flags["predict"]
+    assert "--out" in flags["predict"] and "--out-dir" not in flags["predict"]
+    assert "--quiet" in flags["train"] and "--no-progress" not in flags["train"]
+    predict = sub["predict"]
+    assert predict.get_default("min_points") == RunOptions.__dataclass_fields__["min_points"].default
