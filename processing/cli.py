@@ -25,7 +25,7 @@ EXIT_INTERNAL = 70  # sysexits.h EX_SOFTWARE
 
 #: The one table of exit codes, used by every command (docs/cli.md shows it).
 EXIT_CODES = (
-    (EXIT_OK, "finished; nothing failed (degraded and skipped buildings are not failures)"),
+    (EXIT_OK, "finished with nothing failed (degraded and skipped buildings are not failures)"),
     (EXIT_PARTIAL, "finished, but some items failed: buildings with verdict `failed` (they still have their "
                    "LOD1 fallback where one could be built), unreadable inputs of `predict`, samples without mesh"),
     (EXIT_CONFIG, "configuration or usage error: a bad option, flag or config file, an unusable output "
