@@ -23,7 +23,7 @@ import numpy as np
 import shapely.affinity
 
 from arcpro_geo.compiler import CompileError, compile_program
-from arcpro_geo.dsl import Program, program_to_json
+from arcpro_geo.dsl import Program, program_to_json, repair_program_report
 from arcpro_geo.metrics.fit import point_fit
 
 from .predictor import Predicted, PredictorSpec, get_predictor, predict_with_repairs
@@ -106,6 +106,7 @@ class _Building:
         self.timings = {"predict": predict_s}
         self.stage = "predict"
         self.repairs: tuple = ()
+        self.world_repairs: tuple = ()
 
     def result(self, status, program: Program | None, fit=None, reason=None, message=None,
                fallback: str | None = None) -> BuildingResult:
@@ -127,9 +128,17 @@ class _Building:
     def world(self, local: Program) -> Program:
         return local.affine(1.0, self.ox, self.oy, self.oz)
 
-    def compiled(self, local: Program):
-        """(world program, model, fit) of a local-frame program; CompileError propagates."""
+    def compiled(self, local: Program, predicted: bool = False):
+        """(world program, model, fit) of a local-frame program; CompileError propagates.
+
+        A predicted program is repaired once more in CRS coordinates: moving a valid program by
+        the origin (~1e5 m) rounds its vertices, which can make a thin contour cross itself; what
+        that repair changed is kept in ``world_repairs`` (added to the result's repairs when the
+        program is used)."""
         world = self.world(local)
+        if predicted:
+            world, repairs = repair_program_report(world)
+            self.world_repairs = tuple(dict(r.to_dict(), detail=f"in CRS coordinates: {r.detail}") for r in repairs)
         model = self.timed("compile", compile_program, world, self.tile.id)
         fit = self.timed("fit", point_fit, self.pts + (self.ox, self.oy, self.oz), model)
         return world, model, fit
@@ -165,14 +174,15 @@ def _finish(tile, pts, predicted: Predicted | None, error, predict_s, opts: Pass
             local = b.timed("footprint_prior", apply_footprint_prior, plain, b.footprint, opts.prior_iou,
                             opts.prior_snap_m).program
         try:
-            world, _, fit = b.compiled(local)
+            world, _, fit = b.compiled(local, predicted=True)
         except CompileError as e:
             if local is plain:
                 return b.fallback("compile_failed", str(e))
             try:  # the footprint prior made it uncompilable: keep the prediction without it
-                world, _, fit = b.compiled(plain)
+                world, _, fit = b.compiled(plain, predicted=True)
             except CompileError as e2:
                 return b.fallback("compile_failed", str(e2))
+        b.repairs += b.world_repairs
         if fit.rmse_m > opts.fallback_rmse_m:
             lod1 = lod1_program(b.footprint, pts, opts.lod1_percentile)
             if lod1 is not None:

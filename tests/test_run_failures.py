@@ -143,3 +143,30 @@ def test_option_names_agree_across_commands():
     assert "--quiet" in flags["train"] and "--no-progress" not in flags["train"]
     predict = sub["predict"]
     assert predict.get_default("min_points") == RunOptions.__dataclass_fields__["min_points"].default
+
+
+def test_program_made_invalid_by_the_move_to_crs_coordinates_is_repaired_and_recorded(inputs, tmp_path, monkeypatch):
+    """A valid local program whose reflex vertex sits 1e-13 m above an edge: moved by the tile
+    origin (~1e5 m) the vertex rounds onto the edge and the contour touches itself. That used to
+    be a compile failure; it is repaired in CRS coordinates and the repair is recorded."""
+    import arcpro_geo.processing.modelpass as modelpass
+
+    contour = ((0.0, 0.0), (10.0, 0.0), (10.0, 5.0), (5.0, 1e-13), (0.0, 5.0))
+    program = Program(0.0, (Layer("L1", None, 5.0, contour),))
+    check_program(program)
+
+    class Fixed:
+        model_id, model_hash = "fixed", "0" * 64
+
+        def predict(self, points, ground_z=None):
+            return [program for _ in points]
+
+    monkeypatch.setattr(modelpass, "get_predictor", lambda spec: Fixed())
+    out = tmp_path / "r"
+    assert main(base_args(inputs, out, "--no-footprint-prior", "--fallback-rmse-m", "1e9")) == 0
+    built = [l for l in read_lines(out) if l["program"] is not None]
+    assert built and all(l["verdict"] == "ok" for l in built)
+    for line in built:
+        assert [r["kind"] for r in line["repairs"]] == ["contour_fixed"]
+        assert line["repairs"][0]["detail"].startswith("in CRS coordinates: contour of L1")
+    assert report(out)["repairs"] == {"contour_fixed": len(built)}
