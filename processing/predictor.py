@@ -140,14 +140,19 @@ class _Wrapped:
         return [Predicted(p.program, tuple(r.to_dict() for r in p.repairs)) for p in preds]
 
 
-def make_tiny_checkpoint(path) -> str:
+def make_tiny_checkpoint(path, seed: int = 0) -> str:
     """Save a randomly initialised ``tiny`` model with the model package's checkpoint API (tests,
-    benchmarks and machinery checks: it runs the real predictor code path, with random output;
-    the saved file fixes the weights, so every run with it is reproducible)."""
+    benchmarks and machinery checks: it runs the real predictor code path, with random output).
+    The weights come from ``seed`` (the global torch RNG is left as it was), so every test
+    session sees the same model, and every run with the saved file is reproducible."""
+    import torch
+
     from arcpro_geo.model.checkpoint import build_metadata, save_checkpoint
     from arcpro_geo.model.config import model_config
     from arcpro_geo.model.net import ArcProModel
 
-    model = ArcProModel(model_config("tiny")).eval()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = ArcProModel(model_config("tiny")).eval()
     save_checkpoint(path, model, build_metadata(model, step=0, note="random initialisation (tests)"))
     return os.fspath(path)
