@@ -157,6 +157,9 @@ def _model_pass(opts, spec: PredictorSpec, plan, manifest, done: set[str], pendi
     except KeyboardInterrupt:
         engine.close(cancel=True)
         return True
+    except BaseException:  # the machinery stopped the run (a broken batch, a dead worker, a full disk)
+        engine.close(cancel=True)
+        raise
 
 
 def _outputs(opts, out: Path) -> dict[str, str]:
