@@ -80,6 +80,26 @@ def _geographic_laz(inp, tmp, mp):
     return _run(inp, tmp, points=str(path))
 
 
+def _points_around_footprints(inp, tmp, mp):
+    """Two clusters of points at opposite corners of a box that holds every footprint: the
+    extents overlap, yet no point lies in or near any footprint."""
+    import laspy
+    import pyproj
+
+    x0, y0, x1, y1 = (float(v) for v in __import__("shapely").total_bounds(_scene_boxes(inp)))
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    header.scales, header.offsets = np.array([0.001, 0.001, 0.001]), np.array([x0, y0, 0.0])
+    header.add_crs(pyproj.CRS.from_epsg(28992))
+    las = laspy.LasData(header)
+    k = np.arange(200) % 10
+    las.x = np.where(np.arange(200) < 100, x0 - 60 + k, x1 + 50 + k)
+    las.y = np.where(np.arange(200) < 100, y0 - 60 + k, y1 + 50 + k)
+    las.z = np.full(200, 2.0)
+    path = tmp / "corners.laz"
+    las.write(path)
+    return _run(inp, tmp, points=str(path))
+
+
 def _all_nan_xyz(inp, tmp, mp):
     path = tmp / "nan.xyz"
     path.write_text("x y z\n" + "nan nan nan\n" * 20)
@@ -321,6 +341,8 @@ CASES = [
     Case("las_y_scale_nan", _header_field(139, "<d", float("nan")), 3, "LAS header field 'y scale' is nan"),
     Case("las_x_offset_inf", _header_field(155, "<d", float("inf")), 3, "LAS header field 'x offset' is inf"),
     Case("las_vlr_not_text", _vlr_user_id, 3, "variable-length record 0: field 'user id' is not valid text"),
+    Case("no_point_near_any_footprint", _points_around_footprints, 3,
+         "not one of the 200 points read from corners.laz lies in or around any of the 10 footprints"),
     Case("xyz_all_nan", _all_nan_xyz, 3, "nan.xyz: none of its 20 points has finite x, y and z"),
     # footprints
     Case("empty_string_id", _empty_id, 3, "id field 'name' is empty for feature 1"),

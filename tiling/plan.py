@@ -144,6 +144,18 @@ class TilingPlan:
             f"({os.path.basename(fs.path)}). One of the CRSs is probably wrong: check --points-crs / "
             "--footprints-crs", fs.path)
 
+    def _no_point_near_any_footprint(self, files: list[FileStats]) -> None:
+        """The extents overlap, but not one point lies in or around any footprint: as fatal as no
+        overlap at all (a city of skipped buildings would hide it)."""
+        fs = self.footprint_set
+        read = sum(f.n_points_read for f in files)
+        raise NoOverlapError(
+            f"not one of the {read} points read from {', '.join(os.path.basename(f.path) for f in files)} lies in or "
+            f"around any of the {len(self.footprints)} footprints of {os.path.basename(fs.path)}, although their "
+            f"extents overlap (points {format_bounds(self.coverage.bounds, self.crs)}, footprints "
+            f"{format_bounds(fs.bounds, fs.crs)}); check --points-crs / --footprints-crs, or that these points "
+            "belong to these footprints", fs.path)
+
     def extent_of(self, f: Footprint) -> str:
         if self.coverage is None:
             return "outside"
@@ -180,6 +192,8 @@ class TilingPlan:
             stats[fi] = st
             if tile is not None:
                 yield tile
+        if wanted is None and stats and not any(st.n_candidates for st in stats.values()):
+            self._no_point_near_any_footprint(files)
         rejected = [FootprintStats(r.id, r.index, None, "rejected", r.reason, r.message, None)
                     for r in self.footprint_set.rejected if wanted is None]
         all_stats = sorted(list(stats.values()) + rejected, key=lambda s: (s.index, s.id))

@@ -99,8 +99,8 @@ def execute(opts, command: str, prepared=None) -> int:
         return fail(EXIT_CONFIG, e)
     except ConnectionError as e:
         return fail(EXIT_FATAL, e)
-    except InputError as e:  # an unreadable chunk found while streaming (e.g. a truncated LAZ)
-        return fail(EXIT_FATAL, e, resumable=True)
+    except InputError as e:  # found while streaming: a truncated LAZ, no point near any footprint
+        return fail(EXIT_FATAL, e)
     except BatchFailedError as e:
         return fail(EXIT_FATAL, f"stopped: {e}", resumable=True)
     except BrokenProcessPool as e:
