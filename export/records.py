@@ -37,6 +37,7 @@ class BuildingRecord:
     fit_p90: float | None = None
     model_id: str | None = None
     tile: str | None = None
+    source: str | None = None  # where the program came from: "model", "roof_fit" or "lod1" (docs/run.md)
 
     def __post_init__(self):
         if not isinstance(self.id, str) or not self.id:
@@ -87,7 +88,7 @@ def crs_from_url(url: str | None) -> str | None:
 
 
 #: Attribute names written for every building, in this order (see docs/formats.md).
-RECORD_KEYS = ("verdict", "reason", "fit_rmse", "fit_p90", "model_id", "tile")
+RECORD_KEYS = ("verdict", "reason", "source", "fit_rmse", "fit_p90", "model_id", "tile")
 
 
 def program_attributes(program: Program | None) -> dict:

@@ -58,7 +58,8 @@ def record_from_line(doc: dict, where: str, compile_models: bool = True) -> Buil
     num = {k: (float(doc[k]) if doc.get(k) is not None else None) for k in ("fit_rmse", "fit_p90")}
     return BuildingRecord(
         id=bid, footprint=_footprint(doc.get("footprint_wkt"), where), verdict=verdict, reason=reason,
-        model=model, program=program, model_id=doc.get("model_id"), tile=doc.get("tile"), **num,
+        model=model, program=program, model_id=doc.get("model_id"), tile=doc.get("tile"),
+        source=doc.get("source") if program is not None else None, **num,
     )
 
 
@@ -105,7 +106,7 @@ def write_run_programs(records: list[BuildingRecord], meta: CityMeta, path) -> P
         doc = {"id": r.id, "verdict": r.verdict, "reason": r.reason,
                "program": program_to_json(r.program) if r.program is not None else None,
                "fit_rmse": r.fit_rmse, "fit_p90": r.fit_p90, "model_id": r.model_id, "tile": r.tile,
-               "footprint_wkt": shapely.to_wkt(r.footprint, rounding_precision=-1) if r.footprint is not None else None, "crs": meta.crs}
+               "source": r.source, "footprint_wkt": shapely.to_wkt(r.footprint, rounding_precision=-1) if r.footprint is not None else None, "crs": meta.crs}
         lines.append(json.dumps(doc, ensure_ascii=False))
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path

@@ -1,8 +1,11 @@
 """The batched model pass: a batch of ``BuildingTile``s -> one ``BuildingResult`` each.
 
 predict (one batched call) -> ground prior -> footprint prior (optional) -> compile -> fit of the
-building's points to the mesh -> verdict. A building whose prediction fits its points far worse
-than a plain LOD1 extrusion gets the extrusion and is ``degraded`` (``poor_fit``). A building whose
+building's points to the mesh -> the fitted roof candidate (optional: the footprint split into
+roofed parts fitted to the points, :mod:`arcpro_geo.refine.parts_fit`) -> verdict. Of the model's
+program and the fitted candidate, the one that fits the points better is kept (``source`` says
+which); it is ``ok`` only if it fits at least as well as the footprint LOD1 extrusion, otherwise
+the extrusion is kept and the building is ``degraded`` (``lod1_fits_better``). A building whose
 prediction cannot be used at all (the predictor raised on it, the program does not compile) is
 ``failed`` with the reason, and still gets the LOD1 extrusion as its model where one can be built
 (``fallback="lod1"``). A predictor error on the whole batch is retried building by building, so
@@ -25,6 +28,8 @@ import shapely.affinity
 from arcpro_geo.compiler import CompileError, compile_program
 from arcpro_geo.dsl import Program, program_to_json, repair_program_report
 from arcpro_geo.metrics.fit import point_fit
+from arcpro_geo.refine.outline import simplify_outline
+from arcpro_geo.refine.parts_fit import fit_parts
 
 from .predictor import Predicted, PredictorSpec, get_predictor, predict_with_repairs
 from .prior import apply_footprint_prior, apply_ground_prior, lod1_program
@@ -32,11 +37,16 @@ from .results import BuildingResult
 
 log = logging.getLogger(__name__)
 
+#: The fitted roof candidate needs at least this many points (fewer cannot fix a pitch).
+MIN_FIT_POINTS = 10
+
 #: Reason codes of degraded / failed buildings decided in this pass (docs/run.md).
 REASONS = {
     "predict_failed": "the predictor raised an error for this building (LOD1 fallback, counted as failed)",
     "compile_failed": "the predicted program does not compile to a valid solid (LOD1 fallback, counted as failed)",
-    "poor_fit": "the prediction fits its points worse than the LOD1 extrusion, and worse than fallback_rmse_m",
+    "lod1_fits_better": "the footprint LOD1 extrusion fits the building's points better than any program: it is kept",
+    "poor_fit": "(with --no-fit-vs-lod1) the prediction fits its points worse than the LOD1 extrusion, and worse "
+                "than fallback_rmse_m",
     "no_fallback": "the LOD1 fallback could not be built either (unusable footprint or heights)",
     "internal_error": "an unexpected error while processing this building (message has the details)",
 }
@@ -53,11 +63,15 @@ class PassOptions:
     prior_iou: float = 0.6
     prior_snap_m: float = 1.0
     fallback_rmse_m: float = 1.5
-    lod1_percentile: float = 90.0
+    lod1_percentile: float = 70.0
+    fit_vs_lod1: bool = True
+    roof_fit: bool = True
+    roof_fit_parts: int = 4
 
     @classmethod
     def from_run(cls, o) -> "PassOptions":
-        return cls(o.footprint_prior, o.prior_iou, o.prior_snap_m, o.fallback_rmse_m, o.lod1_percentile)
+        return cls(o.footprint_prior, o.prior_iou, o.prior_snap_m, o.fallback_rmse_m, o.lod1_percentile,
+                   o.fit_vs_lod1, o.roof_fit, o.roof_fit_parts)
 
 
 def tile_name(key) -> str:
@@ -109,13 +123,14 @@ class _Building:
         self.world_repairs: tuple = ()
 
     def result(self, status, program: Program | None, fit=None, reason=None, message=None,
-               fallback: str | None = None) -> BuildingResult:
+               fallback: str | None = None, source: str | None = None) -> BuildingResult:
         return BuildingResult(
             id=self.tile.id, status=status, reason=reason, stage=None if status == "ok" else self.stage,
             message=message, program=None if program is None else program_to_json(program),
             timings_s={k: round(v, 6) for k, v in self.timings.items()},
             fit_rmse=None if fit is None else fit.rmse_m, fit_p90=None if fit is None else fit.p90_m,
-            tile=tile_name(self.tile.tile), n_points=self.tile.n_points, fallback=fallback, repairs=self.repairs)
+            tile=tile_name(self.tile.tile), n_points=self.tile.n_points, fallback=fallback, repairs=self.repairs,
+            source=source if source is not None else ("lod1" if fallback == "lod1" else None))
 
     def timed(self, stage: str, fn, *args):
         self.stage = stage
@@ -161,6 +176,50 @@ class _Building:
                            fallback="lod1")
 
 
+def _fitted_candidate(b: "_Building"):
+    """(world program, fit) of the learning-free roof candidate, or None."""
+    ring = simplify_outline(b.footprint)
+    if ring is None or len(b.pts) < MIN_FIT_POINTS:
+        return None
+    parts = b.timed("roof_fit", fit_parts, ring, b.pts, b.opts.roof_fit_parts)
+    if parts is None:
+        return None
+    try:
+        world, _, fit = b.compiled(parts.program)
+    except CompileError:
+        return None
+    return world, fit
+
+
+def _verdict(b: "_Building", world: Program, fit) -> BuildingResult:
+    """Choose between the model's program, the fitted roof candidate and the footprint LOD1 by how
+    well each fits the building's points (the RMSE of point-to-surface distances)."""
+    opts, source = b.opts, "model"
+    if opts.roof_fit:
+        cand = _fitted_candidate(b)
+        if cand is not None and cand[1].rmse_m < fit.rmse_m:
+            world, fit, source = cand[0], cand[1], "roof_fit"
+    if not opts.fit_vs_lod1 and fit.rmse_m <= opts.fallback_rmse_m:
+        return b.result("ok", world, fit, source=source)
+    lod1 = lod1_program(b.footprint, b.pts, opts.lod1_percentile)
+    lworld = lfit = None
+    if lod1 is not None:
+        try:
+            lworld, _, lfit = b.compiled(lod1)
+        except CompileError:
+            lfit = None
+    if lfit is None or fit.rmse_m <= lfit.rmse_m:
+        return b.result("ok", world, fit, source=source)
+    b.stage = "fit"
+    if opts.fit_vs_lod1:
+        return b.result("degraded", lworld, lfit, reason="lod1_fits_better", fallback="lod1", source="lod1",
+                        message=f"best program ({source}) fit RMSE {fit.rmse_m:.2f} m, the footprint LOD1 "
+                                f"extrusion's {lfit.rmse_m:.2f} m: the extrusion is kept")
+    return b.result("degraded", lworld, lfit, reason="poor_fit", fallback="lod1", source="lod1",
+                    message=f"prediction fit RMSE {fit.rmse_m:.2f} m > {opts.fallback_rmse_m:g} m "
+                            f"and worse than the LOD1 extrusion's {lfit.rmse_m:.2f} m")
+
+
 def _finish(tile, pts, predicted: Predicted | None, error, predict_s, opts: PassOptions) -> BuildingResult:
     b = _Building(tile, pts, opts, predict_s)
     try:
@@ -183,20 +242,7 @@ def _finish(tile, pts, predicted: Predicted | None, error, predict_s, opts: Pass
             except CompileError as e2:
                 return b.fallback("compile_failed", str(e2))
         b.repairs += b.world_repairs
-        if fit.rmse_m > opts.fallback_rmse_m:
-            lod1 = lod1_program(b.footprint, pts, opts.lod1_percentile)
-            if lod1 is not None:
-                try:
-                    lworld, _, lfit = b.compiled(lod1)
-                except CompileError:
-                    lfit = None
-                if lfit is not None and lfit.rmse_m < fit.rmse_m:
-                    b.stage = "fit"
-                    return b.result("degraded", lworld, lfit, reason="poor_fit",
-                                    message=f"prediction fit RMSE {fit.rmse_m:.2f} m > {opts.fallback_rmse_m:g} m "
-                                            f"and worse than the LOD1 extrusion's {lfit.rmse_m:.2f} m",
-                                    fallback="lod1")
-        return b.result("ok", world, fit)
+        return _verdict(b, world, fit)
     except Exception as e:  # fault isolation: one building's unexpected error never stops the run
         log.exception("building %s: unexpected error in stage %s", tile.id, b.stage)
         return b.result("failed", None, reason="internal_error", message=f"{type(e).__name__}: {e}")

@@ -81,9 +81,21 @@ class RunOptions:
                             "at least this", group="building")
     prior_snap_m: float = _opt(1.0, "footprint prior: snap root vertices to the footprint within this distance",
                                group="building")
-    fallback_rmse_m: float = _opt(1.5, "a prediction whose fit RMSE exceeds this and is worse than the footprint "
-                                  "LOD1 extrusion is replaced by it (degraded, poor_fit)", group="building")
-    lod1_percentile: float = _opt(90.0, "roof-height percentile of the LOD1 fallback extrusion", group="building")
+    fit_vs_lod1: bool = _opt(True, "a building is ok only where its program fits its points at least as well as "
+                             "the footprint LOD1 extrusion; elsewhere the extrusion is kept (degraded, "
+                             "lod1_fits_better). Off: only the fixed fallback_rmse_m rule", kind="flag",
+                             group="building")
+    fallback_rmse_m: float = _opt(1.5, "with --no-fit-vs-lod1: a prediction whose fit RMSE exceeds this and is "
+                                  "worse than the footprint LOD1 extrusion is replaced by it (degraded, poor_fit)",
+                                  group="building")
+    lod1_percentile: float = _opt(70.0, "roof-height percentile of the LOD1 extrusion (3dfier's default)",
+                                  group="building")
+    roof_fit: bool = _opt(True, "also fit a learning-free candidate to each building: its footprint split into "
+                          "up to roof_fit_parts parts, each with the roof primitive that fits its points best; "
+                          "the better-fitting of it and the model's program is kept", kind="flag",
+                          group="building")
+    roof_fit_parts: int = _opt(4, "most parts of the fitted candidate (1 = one roof on the whole footprint)",
+                               group="building")
     # --- tiling ---------------------------------------------------------------------------------
     buffer_m: float = _opt(0.0, "points this far outside a footprint still belong to it", group="tiling")
     classes: tuple[int, ...] | None = _opt(None, "LAS building classes, e.g. 6 (default auto: class 6 if "
@@ -127,6 +139,8 @@ class RunOptions:
                 _fail(name, f"must be a finite number >= 0, got {getattr(self, name)}")
         if not 0.0 < self.prior_iou <= 1.0:
             _fail("prior_iou", f"must be in (0, 1], got {self.prior_iou}")
+        if not 1 <= self.roof_fit_parts <= 8:
+            _fail("roof_fit_parts", f"must be in 1..8, got {self.roof_fit_parts}")
         if not 0.0 <= self.lod1_percentile <= 100.0:
             _fail("lod1_percentile", f"must be in [0, 100], got {self.lod1_percentile}")
         if self.scheduler is not None and not self.scheduler.startswith(("tcp://", "tls://", "inproc://")):

@@ -16,7 +16,7 @@ from .results import STATUSES, BuildingResult
 PROGRAMS = "programs.jsonl"
 REPORT = "report.json"
 SUMMARY_FAILURES = 10  # failed buildings listed by name in the printed summary
-PER_BUILDING_STAGES = ("predict", "ground_prior", "footprint_prior", "compile", "fit", "fallback")
+PER_BUILDING_STAGES = ("predict", "ground_prior", "footprint_prior", "compile", "fit", "roof_fit", "fallback")
 
 
 def _umask() -> int:
@@ -50,6 +50,7 @@ def program_line(r: BuildingResult, footprint_wkt: str | None, crs: str | None, 
             "fit_rmse": r.fit_rmse, "fit_p90": r.fit_p90, "footprint_wkt": footprint_wkt, "crs": crs,
             "model_id": model_id if r.program is not None else None, "tile": r.tile,
             "stage": r.stage, "message": r.message, "n_points": r.n_points, "fallback": r.fallback,
+            "source": r.source,
             "repairs": [dict(x) for x in r.repairs]}
 
 
@@ -77,6 +78,15 @@ def repair_counts(results: Iterable[BuildingResult]) -> dict[str, int]:
     for r in results:
         for rep in r.repairs:
             out[rep["kind"]] = out.get(rep["kind"], 0) + 1
+    return dict(sorted(out.items()))
+
+
+def source_counts(results: Iterable[BuildingResult]) -> dict[str, int]:
+    """Where the programs came from: ``model``, ``roof_fit`` (the fitted candidate) or ``lod1``."""
+    out: dict[str, int] = {}
+    for r in results:
+        if r.program is not None and r.source:
+            out[r.source] = out.get(r.source, 0) + 1
     return dict(sorted(out.items()))
 
 
@@ -119,6 +129,9 @@ def summary_text(report: dict) -> str:
         lines.append(f"  failed {f['id']} ({f['reason']}, {f['stage']}): {f['message']}")
     if len(fails) > SUMMARY_FAILURES:
         lines.append(f"  ... and {len(fails) - SUMMARY_FAILURES} more failed buildings (report.json 'failures')")
+    sources = report.get("sources", {})
+    if sources:
+        lines.append("programs from: " + ", ".join(f"{k} {v}" for k, v in sources.items()))
     repairs = report.get("repairs", {})
     if repairs:
         n = report.get("repaired_buildings", 0)

@@ -30,6 +30,7 @@ class BuildingResult:
     tile: str | None = None  # the tiling grid cell, "col_row"
     n_points: int | None = None  # points handed to the model
     fallback: str | None = None  # "lod1" when the program is the footprint extrusion, not the prediction
+    source: str | None = None  # where the program came from: "model", "roof_fit" or "lod1"
     repairs: tuple[Mapping[str, Any], ...] = field(default=(), hash=False)  # what the repair changed in the prediction
 
     def __post_init__(self) -> None:
@@ -42,7 +43,7 @@ class BuildingResult:
         return {"id": self.id, "status": self.status, "reason": self.reason, "stage": self.stage,
                 "message": self.message, "program": None if self.program is None else dict(self.program),
                 "timings_s": dict(self.timings_s), "fit_rmse": self.fit_rmse, "fit_p90": self.fit_p90,
-                "tile": self.tile, "n_points": self.n_points, "fallback": self.fallback,
+                "tile": self.tile, "n_points": self.n_points, "fallback": self.fallback, "source": self.source,
                 "repairs": [dict(r) for r in self.repairs]}
 
     @classmethod
@@ -50,7 +51,7 @@ class BuildingResult:
         return cls(id=str(d["id"]), status=d["status"], reason=d.get("reason"), stage=d.get("stage"),
                    message=d.get("message"), program=d.get("program"), timings_s=d.get("timings_s") or {},
                    fit_rmse=d.get("fit_rmse"), fit_p90=d.get("fit_p90"), tile=d.get("tile"),
-                   n_points=d.get("n_points"), fallback=d.get("fallback"),
+                   n_points=d.get("n_points"), fallback=d.get("fallback"), source=d.get("source"),
                    repairs=tuple(d.get("repairs") or ()))
 
     def to_json(self) -> str:

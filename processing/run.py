@@ -29,8 +29,8 @@ from .modelpass import PassOptions, tile_name
 from .options import RunOptions
 from .predictor import PredictorSpec, resolve_spec
 from .progress import Progress
-from .report import (PROGRAMS, REPORT, atomic_write_text, counts_of, failures, now_iso, repair_counts, stage_sums,
-                     versions, write_programs)
+from .report import (PROGRAMS, REPORT, atomic_write_text, counts_of, failures, now_iso, repair_counts, source_counts,
+                     stage_sums, versions, write_programs)
 from .results import BuildingResult
 
 log = logging.getLogger(__name__)
@@ -193,7 +193,8 @@ def _finish(opts, spec, plan, out: Path, results, wall, t_start, started_at, res
     report = {
         "title": out.name, "run_dir": str(out), "crs": plan.crs, "counts": counts, "reasons": reasons,
         "n_footprints": len(results), "failures": failures(results), "repairs": repair_counts(results),
-        "repaired_buildings": sum(1 for r in results if r.repairs), "model_id": spec.model_id,
+        "repaired_buildings": sum(1 for r in results if r.repairs), "sources": source_counts(results),
+        "model_id": spec.model_id,
         "model": {"id": spec.model_id, "hash": spec.model_hash, "path": spec.path, "decoding": spec.decoding},
         "seed": opts.seed, "config": opts.to_dict(), "config_hash": opts.config_hash(spec.model_hash),
         "versions": versions(), "engine": {"workers": opts.workers, "scheduler": opts.scheduler},
