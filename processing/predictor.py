@@ -67,7 +67,7 @@ def file_hash(path) -> str:
 
 def resolve_spec(path: str | None, device: str = "cpu", decoding: str = "greedy", beam_size: int = 4,
                  seed: int = 0, candidates: int = 1, refine: bool = False) -> PredictorSpec:
-    """Check the checkpoint up front (exists, readable, right grammar) without loading weights."""
+    """Check the checkpoint up front (exists, readable, a known grammar) without loading weights."""
     if path is None:
         if not DEFAULT_CHECKPOINT.is_file():
             raise ModelLoadError(f"no --model given and the shipped default checkpoint is missing ({DEFAULT_CHECKPOINT}); "
@@ -76,11 +76,10 @@ def resolve_spec(path: str | None, device: str = "cpu", decoding: str = "greedy"
     p = Path(path)
     if not p.is_file():
         raise ModelLoadError(f"model checkpoint not found: {p}")
-    from arcpro_geo.model.checkpoint import CheckpointError, check_grammar, read_metadata
-    from arcpro_geo.dsl import GRAMMAR
+    from arcpro_geo.model.checkpoint import CheckpointError, grammar_of, read_metadata
 
     try:
-        check_grammar(read_metadata(p), GRAMMAR, p)
+        grammar_of(read_metadata(p), p)
     except CheckpointError as e:
         raise ModelLoadError(str(e)) from e
     return PredictorSpec(str(p.resolve()), file_hash(p), device, decoding, beam_size, seed, candidates, refine)

@@ -22,6 +22,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from arcpro_geo.dsl import Layer, Program, ProgramError, Tolerance, check_program
+from arcpro_geo.dsl.repair import repair_roof
 from arcpro_geo.refine.outline import simplify_outline
 from arcpro_geo.refine.snap import snap_point, snap_program
 
@@ -39,7 +40,7 @@ def apply_ground_prior(program: Program, ground_z: float) -> Program:
     """Ground set to ``ground_z``, root heights changed so that every top stays put; a root whose
     top would end below the new ground keeps a minimal height above it."""
     dz = program.ground_z - ground_z
-    layers = tuple(Layer(l.name, l.parent, max(l.h + dz, MIN_LAYER_H_M) if l.parent is None else l.h, l.contour)
+    layers = tuple(Layer(l.name, l.parent, max(l.h + dz, MIN_LAYER_H_M) if l.parent is None else l.h, l.contour, l.roof)
                    for l in program.layers)
     return Program(float(ground_z), layers)
 
@@ -61,7 +62,7 @@ def _clip_children(program: Program, roots: dict[str, tuple]) -> Program | None:
     out = []
     for layer in program.bfs():
         if layer.parent is None:
-            out.append(Layer(layer.name, None, layer.h, contours[layer.name]))
+            out.append(Layer(layer.name, None, layer.h, contours[layer.name], repair_roof(layer, contours[layer.name])))
             continue
         if layer.parent in dropped:
             dropped.add(layer.name)
@@ -79,7 +80,7 @@ def _clip_children(program: Program, roots: dict[str, tuple]) -> Program | None:
             dropped.add(layer.name)
             continue
         contours[layer.name] = ring
-        out.append(Layer(layer.name, layer.parent, layer.h, ring))
+        out.append(Layer(layer.name, layer.parent, layer.h, ring, repair_roof(layer, ring)))
     names = [l.name for l in program.layers if l.name not in dropped]
     by_name = {l.name: l for l in out}
     return Program(program.ground_z, tuple(by_name[n] for n in names)) if names else None

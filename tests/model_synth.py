@@ -2,7 +2,8 @@
 
 Same interface as ``arcpro_geo.synth``: ``make_sample(seed, cfg) -> Sample(program, points, mode,
 seed)`` with world-metre programs and points; rectangles or L-shapes, rotated, with an optional
-inset child layer, points sampled on walls and roofs with a little noise.
+inset child layer, optionally a gable or hip roof on the main layer (``roof_prob``), points
+sampled on walls and roofs with a little noise.
 """
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from arcpro_geo.dsl import Layer, Program
+from arcpro_geo.dsl import Layer, Program, Roof
 from arcpro_geo.model.surface import sample_surface
 
 
@@ -21,6 +22,7 @@ class SynthConfig:
     max_points: int = 600
     child_prob: float = 0.5
     noise_m: float = 0.05
+    roof_prob: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -48,7 +50,11 @@ def make_sample(seed: int, cfg: SynthConfig = SynthConfig()) -> Sample:
         mode = "L"
     a, dx, dy = rng.uniform(-math.pi, math.pi), rng.uniform(-100, 100), rng.uniform(-100, 100)
     gz = float(rng.uniform(-5, 20))
-    layers = [Layer("L1", None, float(rng.uniform(3, 25)), _rot(base, a, dx, dy))]
+    roof = None
+    if cfg.roof_prob > 0 and rng.random() < cfg.roof_prob:
+        roof = Roof("gable", float(rng.uniform(2, 5)), 0) if rng.random() < 0.5 else Roof("hip", float(rng.uniform(2, 5)))
+        mode += "+" + roof.type
+    layers = [Layer("L1", None, float(rng.uniform(3, 25)), _rot(base, a, dx, dy), roof)]
     if rng.random() < cfg.child_prob:
         m = min(w, d) * rng.uniform(0.1, 0.25)
         cw = min(w, d) * 0.4

@@ -222,3 +222,109 @@ def test_sigterm_to_the_process_group_checkpoints_with_a_synthesis_worker(tmp_pa
     events = [json.loads(line)["event"] for line in log.read_text().splitlines()]
     assert events[-1] == "checkpoint"
     assert read_metadata(out / "last.safetensors")["step"] >= 1
+
+
+def test_checkpoints_carry_their_grammar_and_unknown_ones_are_refused(tmp_path):
+    from arcpro_geo.dsl import FLAT_GRAMMAR
+    from arcpro_geo.model.predictor import DEFAULT_WEIGHTS, Predictor
+
+    torch.manual_seed(2)
+    flat = ArcProModel(TINY, FLAT_GRAMMAR).eval()
+    path = tmp_path / "flat.safetensors"
+    save_checkpoint(path, flat, build_metadata(flat, step=0))
+    meta = read_metadata(path)
+    assert meta["grammar_version"] == "arcpro-grammar/1" and meta["vocab_hash"] == "c3809c812bf07380"
+    loaded, _ = load_model(path)
+    assert loaded.grammar == FLAT_GRAMMAR and loaded.decoder.phase.num_embeddings == 16
+    with pytest.raises(CheckpointError, match="arcpro-grammar/1 .* but grammar arcpro-grammar/2"):
+        load_model(path, grammar=GRAMMAR)
+    odd = tmp_path / "odd.safetensors"
+    save_checkpoint(odd, flat, dict(build_metadata(flat), grammar_version="arcpro-grammar/7"))
+    with pytest.raises(CheckpointError, match="arcpro-grammar/7 .* does not know"):
+        load_model(odd)
+    from arcpro_geo.processing.predictor import ModelLoadError, resolve_spec
+    with pytest.raises(ModelLoadError, match="does not know"):
+        resolve_spec(str(odd))
+    # the predictor decodes with the model's own grammar: flat programs from a flat model
+    pts = [make_sample(3, dataclasses.replace(_synth_cfg(), roof_prob=1.0)).points]
+    out = Predictor.load(path).predict(pts)
+    assert all(l.roof is None for l in out[0].layers)
+    roofed = ArcProModel(TINY, GRAMMAR).eval()
+    save_checkpoint(tmp_path / "roofs.safetensors", roofed, build_metadata(roofed, step=0))
+    p2 = Predictor.load(tmp_path / "roofs.safetensors")
+    assert p2.grammar == GRAMMAR
+    assert len(p2.predict(pts)[0].layers) >= 1
+    # the shipped model is a flat one and still loads
+    shipped, meta = load_model(DEFAULT_WEIGHTS)
+    assert shipped.grammar == FLAT_GRAMMAR and meta["vocab_hash"] == "c3809c812bf07380"
+
+
+def _synth_cfg():
+    from model_synth import SynthConfig
+
+    return SynthConfig()
+
+
+def test_grown_model_matches_the_flat_one_on_flat_tokens_then_trains_roofs(tmp_path):
+    from arcpro_geo.dsl import FLAT_GRAMMAR, GrammarFSM
+    from arcpro_geo.model.grow import grow_model
+    from arcpro_geo.model.net import teacher_states
+
+    cfg = run_config(2)
+    flat_run = dataclasses.replace(cfg, grammar="flat")
+    train(flat_run, tmp_path / "flat", progress=False)
+    old, _ = load_model(tmp_path / "flat" / "last.safetensors")
+    assert old.grammar == FLAT_GRAMMAR
+    torch.manual_seed(5)
+    new = grow_model(old, GRAMMAR).eval()
+    assert new.grammar == GRAMMAR and new.decoder.phase.num_embeddings == 20
+    assert new.decoder.pos.num_embeddings == GRAMMAR.max_sequence_length > old.decoder.pos.num_embeddings
+    e = make_example(make_sample(1).program, make_sample(1).points, TINY, FLAT_GRAMMAR)
+    n_prefix = 5 + 5 + 3 * 3                     # up to the third vertex of the first contour
+    toks = e.tokens[None, :n_prefix]
+    batch = collate([e], FLAT_GRAMMAR)
+    with torch.no_grad():
+        mem = old.encode(batch)
+        assert torch.equal(mem[0], new.encode(batch)[0])
+        a = old.decode_step(torch.from_numpy(toks), torch.from_numpy(teacher_states(toks, GrammarFSM(FLAT_GRAMMAR))), *mem, None)
+        b = new.decode_step(torch.from_numpy(toks), torch.from_numpy(teacher_states(toks, GrammarFSM(GRAMMAR))), *mem, None)
+    V1 = FLAT_GRAMMAR.vocab_size
+    assert b.shape[-1] == GRAMMAR.vocab_size
+    torch.testing.assert_close(b[..., :V1], a, rtol=0, atol=1e-5)
+    # new rows are freshly initialised, not zeros or copies
+    assert new.decoder.head.weight[V1:].std() > 0.01
+    # a roofed run warm-starts from the flat checkpoint, trains and records the change of grammar
+    roofed = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=3, steps=2, synth={"roof_prob": 0.7}))
+    rec = train(roofed, tmp_path / "roofs", progress=False, init_from=tmp_path / "flat" / "last.safetensors")
+    assert math.isfinite(rec["val_loss"])
+    m, meta = load_model(tmp_path / "roofs" / "last.safetensors")
+    assert m.grammar == GRAMMAR and meta["samples_seen"] == 8 + 8
+    step = meta["lineage"][-1]
+    assert step["grammar_version"] == "arcpro-grammar/1" and step["grown_to"] == "arcpro-grammar/2"
+    assert step["vocab_hash"] == FLAT_GRAMMAR.vocab_hash and step["grown_to_vocab_hash"] == GRAMMAR.vocab_hash
+    # the roofed config cannot resume the flat run
+    with pytest.raises(CheckpointError, match="grammar arcpro-grammar/1"):
+        train(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=3)), tmp_path / "flat",
+              resume=True, progress=False)
+
+
+def test_roofed_samples_tokenise_with_their_roofs():
+    from arcpro_geo.dsl import decode
+
+    s = next(s for s in (make_sample(i, dataclasses.replace(_synth_cfg(), roof_prob=1.0)) for i in range(10)))
+    e = make_example(s.program, s.points, TINY)
+    assert decode(e.tokens, GRAMMAR).layers[0].roof.type == s.program.layers[0].roof.type
+    from arcpro_geo.dsl import FLAT_GRAMMAR
+    assert make_example(s.program, s.points, TINY, FLAT_GRAMMAR) is None   # flat grammar: not representable
+
+
+def test_config_names_its_grammar(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_text('[model]\npreset = "tiny"\n[train]\nsteps = 5\n')
+    assert load_run_config(p).grammar == "roofs" and load_run_config(p).grammar_spec == GRAMMAR
+    p.write_text('[model]\npreset = "tiny"\ngrammar = "flat"\n[train]\nsteps = 5\n')
+    rc = load_run_config(p)
+    assert rc.grammar == "flat" and RunConfig.from_json(rc.to_json()) == rc
+    p.write_text('[model]\npreset = "tiny"\ngrammar = "curvy"\n')
+    with pytest.raises(ValueError, match="unknown grammar 'curvy'"):
+        load_run_config(p)

@@ -12,8 +12,10 @@ from dataclasses import dataclass
 from shapely.geometry import LinearRing, Polygon
 
 from .errors import ProgramCheckError
-from .grammar import GROUND_ASCII, GROUND_NAME, MAX_LAYERS, MAX_TOTAL_VERTICES, MAX_VERTICES_PER_CONTOUR
-from .program import Program, polygon_area
+from .grammar import (
+    EDGE_ROOFS, GROUND_ASCII, GROUND_NAME, MAX_LAYERS, MAX_RISE_RATIO, MAX_TOTAL_VERTICES, MAX_VERTICES_PER_CONTOUR,
+)
+from .program import ROOF_TYPES, Layer, Program, polygon_area
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
@@ -91,6 +93,7 @@ def check_program(program: Program, tol: Tolerance = DEFAULT_TOLERANCE, where=No
                 _loc(where, name, "h", f"layers[{i}].h"),
             )
         polys[name] = check_contour(layer.contour, tol, f"contour of {name}", _loc(where, name, "c", f"layers[{i}].contour"))
+        check_roof(layer, _loc(where, name, "roof", f"layers[{i}].roof"))
         if layer.parent is not None:
             parent_poly = polys[layer.parent]
             if not parent_poly.buffer(tol.length, join_style="mitre").covers(polys[name]):
@@ -101,6 +104,51 @@ def check_program(program: Program, tol: Tolerance = DEFAULT_TOLERANCE, where=No
                     _loc(where, name, "c", f"layers[{i}].contour"),
                 )
         defined[name] = i
+
+
+def roof_problem(layer: Layer) -> str | None:
+    """Why ``layer.roof`` is not a valid roof for the layer (None: it is, or the layer is flat).
+
+    Rules: a known type; flat roofs have neither rise nor edge; pitched roofs a finite rise
+    ``0 < rise <= MAX_RISE_RATIO * (larger bounding-box side of the contour)``; shed and gable an
+    integer edge ``0 <= edge < vertices``; hip and pyramid edge 0 (they ignore it)."""
+    roof = layer.roof
+    if roof is None:
+        return None
+    t, rise, edge = roof.type, roof.rise, roof.edge
+    if t not in ROOF_TYPES:
+        return f"unknown roof type {t!r}; known: {', '.join(ROOF_TYPES)}"
+    if isinstance(rise, bool) or not isinstance(rise, (int, float)) or not math.isfinite(rise):
+        return f"rise must be a finite number, got {rise!r}"
+    if isinstance(edge, bool) or not isinstance(edge, int):
+        return f"edge must be an integer vertex index, got {edge!r}"
+    if t == "flat":
+        if rise != 0 or edge != 0:
+            return f"a flat roof has no rise or edge (got rise={rise!r}, edge={edge!r})"
+        return None
+    if rise <= 0:
+        return f"a {t} roof needs a positive rise, got {rise!r}"
+    xs = [p[0] for p in layer.contour]
+    ys = [p[1] for p in layer.contour]
+    extent = max(max(xs) - min(xs), max(ys) - min(ys))
+    if rise > MAX_RISE_RATIO * extent:
+        return (f"rise {rise!r} is more than {MAX_RISE_RATIO:g} times the layer's extent "
+                f"({extent:.6g}); not a roof")
+    n = len(layer.contour)
+    if t in EDGE_ROOFS:
+        if not 0 <= edge < n:
+            return f"edge {edge} is out of range: the contour has {n} edges (0..{n - 1})"
+    elif edge != 0:
+        return f"a {t} roof takes no edge (got edge={edge})"
+    return None
+
+
+def check_roof(layer: Layer, where: str | None = None) -> None:
+    """Raise :class:`ProgramCheckError` if the layer's roof breaks a rule of :func:`roof_problem`."""
+    why = roof_problem(layer)
+    if why is not None:
+        kind = layer.roof.type if isinstance(layer.roof.type, str) else "?"
+        raise ProgramCheckError(f"roof of {layer.name} ({kind}): {why}", where)
 
 
 def check_contour(contour, tol: Tolerance = DEFAULT_TOLERANCE, what: str = "contour", where: str | None = None) -> Polygon:

@@ -4,7 +4,9 @@ For a batch of token prefixes it gives the mask of tokens allowed next; decoding
 can only produce sequences that :func:`arcpro_geo.dsl.tokens.decode` reads. The machine enforces
 the statement syntax of :mod:`arcpro_geo.dsl.grammar`, sequential layer labels, parents defined
 earlier in breadth-first order, 3..``max_vertices`` vertices per contour and at most
-``max_layers`` layers. Geometry (simple polygons, nesting) cannot be a token-level rule; the
+``max_layers`` layers, and in a grammar with roofs the roof clause after each contour (a roof
+type, a rise for pitched types, an edge ``<Ek>`` with k below the contour's vertex count for shed
+and gable). Geometry (simple polygons, nesting) cannot be a token-level rule; the
 decoder repairs it (see :func:`arcpro_geo.dsl.repair.repair_program`).
 
 State is four small integer arrays, so one step for 256 prefixes is a handful of numpy ops.
@@ -15,15 +17,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .grammar import GRAMMAR, Grammar
+from .grammar import EDGE_ROOFS, GRAMMAR, Grammar
 
-# Phases: what the next token must be.
+# Phases: what the next token must be. The roof phases come after those of the flat grammar, so a
+# phase id means the same in both grammars (the model embeds phases).
 PH_BOS, PH_GROUND, PH_SETGROUND, PH_Z, PH_END_Z, PH_LABEL, PH_CREATE, PH_PARENT, PH_H, PH_END_H, \
     PH_X, PH_Y, PH_END_P, PH_AFTER_P, PH_DONE, PH_ERROR = range(16)
-N_PHASES = 16
+N_FLAT_PHASES = 16
+# After a hip/pyramid token (rise, then the layer ends), after a shed/gable token (rise, then an
+# edge), the edge, and the end of a layer's roof clause (next label or EOS).
+PH_RISE, PH_RISE_EDGE, PH_EDGE, PH_LAYER_END = range(16, 20)
+N_PHASES = 20
 
 #: Numeric field read in each phase that admits numbers (after </p> a number starts the next x).
-FIELD_OF_PHASE = {PH_Z: "z", PH_H: "h", PH_X: "x", PH_Y: "y", PH_AFTER_P: "x"}
+FIELD_OF_PHASE = {PH_Z: "z", PH_H: "h", PH_X: "x", PH_Y: "y", PH_AFTER_P: "x", PH_RISE: "rise", PH_RISE_EDGE: "rise"}
+
+
+def n_phases(grammar: Grammar) -> int:
+    """Number of phases the FSM of ``grammar`` can be in (the model's phase-embedding rows)."""
+    return N_PHASES if grammar.has_roofs else N_FLAT_PHASES
 
 
 @dataclass
@@ -63,7 +75,20 @@ class GrammarFSM:
         base[PH_Y, num] = True
         base[PH_END_P, g.end_p] = True
         base[PH_DONE, g.pad] = True
-        # PH_LABEL, PH_PARENT, PH_AFTER_P are filled per state in mask().
+        self.roofs = g.has_roofs
+        self.roof_next = np.full(V, -1, dtype=np.int64)  # roof-type token -> next phase
+        self.edge_index = np.full(V, -1, dtype=np.int64)  # <Ek> -> k
+        if self.roofs:
+            base[PH_RISE, num] = True
+            base[PH_RISE_EDGE, num] = True
+            base[PH_LAYER_END, g.eos] = True
+            for t in g.roof_types:
+                self.roof_next[g.roof_token(t)] = (
+                    PH_LAYER_END if t == "flat" else PH_RISE_EDGE if t in EDGE_ROOFS else PH_RISE)
+            if g.has_edges:
+                self.edge_index[g.edge0:g.edge0 + g.max_vertices] = np.arange(g.max_vertices)
+        self.edge_cols = np.arange(g.max_vertices)
+        # PH_LABEL, PH_PARENT, PH_AFTER_P, PH_EDGE, PH_LAYER_END labels are filled per state in mask().
         self.base = base
         self.label_cols = np.arange(g.max_layers)  # column j <-> <L{j+1}>
         # Token -> class lookups for step().
@@ -87,18 +112,22 @@ class GrammarFSM:
         nv = s.n_vert[:, None]
         ph = s.phase[:, None]
         closed = nv >= 3
-        next_label = (j == nl) & (nl < g.max_layers) & (
-            (ph == PH_LABEL) | ((ph == PH_AFTER_P) & closed)
-        )
+        layer_over = (ph == PH_LAYER_END) if self.roofs else ((ph == PH_AFTER_P) & closed)
+        next_label = (j == nl) & (nl < g.max_layers) & ((ph == PH_LABEL) | layer_over)
         # parent <L{j+1}>: max(lp, 1) <= j+1 <= n_layers - 1
         parent_ok = (ph == PH_PARENT) & (j + 1 >= np.maximum(lp, 1)) & (j + 1 <= nl - 1)
         m[:, g.layer0:g.layer0 + g.max_layers] = next_label | parent_ok
         phase = s.phase
         m[:, g.ground] |= (phase == PH_PARENT) & (s.last_parent == 0)
         after = phase == PH_AFTER_P
-        m[:, g.eos] |= after & (s.n_vert >= 3)
         more = after & (s.n_vert < g.max_vertices)
         m[:, g.num0:g.num0 + g.n_bins] |= more[:, None]
+        if not self.roofs:
+            m[:, g.eos] |= after & (s.n_vert >= 3)
+            return m
+        m[:, g.roof0:g.roof0 + len(g.roof_types)] = (after & (s.n_vert >= 3))[:, None]
+        if g.has_edges:
+            m[:, g.edge0:g.edge0 + g.max_vertices] = (phase == PH_EDGE)[:, None] & (self.edge_cols[None, :] < nv)
         return m
 
     def step(self, s: FSMState, tokens) -> FSMState:
@@ -110,12 +139,13 @@ class GrammarFSM:
         new = np.full_like(ph, PH_ERROR)
         simple = {PH_BOS: PH_GROUND, PH_GROUND: PH_SETGROUND, PH_SETGROUND: PH_Z, PH_Z: PH_END_Z,
                   PH_END_Z: PH_LABEL, PH_CREATE: PH_PARENT, PH_H: PH_END_H, PH_END_H: PH_X,
-                  PH_X: PH_Y, PH_Y: PH_END_P, PH_DONE: PH_DONE}
+                  PH_X: PH_Y, PH_Y: PH_END_P, PH_DONE: PH_DONE,
+                  PH_RISE: PH_LAYER_END, PH_RISE_EDGE: PH_EDGE, PH_EDGE: PH_LAYER_END}
         for a, b in simple.items():
             new[ph == a] = b
         is_label = self.label_index[t] > 0
         # label starts a layer
-        start = (ph == PH_LABEL) | ((ph == PH_AFTER_P) & is_label)
+        start = (ph == PH_LABEL) | (((ph == PH_AFTER_P) | (ph == PH_LAYER_END)) & is_label)
         new[start] = PH_CREATE
         nl[start] += 1
         nv[start] = 0
@@ -129,8 +159,10 @@ class GrammarFSM:
         nv[endp] += 1
         after_num = (ph == PH_AFTER_P) & self.is_num[t]
         new[after_num] = PH_Y
-        after_eos = (ph == PH_AFTER_P) & (t == g.eos)
+        after_eos = ((ph == PH_AFTER_P) | (ph == PH_LAYER_END)) & (t == g.eos)
         new[after_eos] = PH_DONE
+        roof = (ph == PH_AFTER_P) & (self.roof_next[t] >= 0)
+        new[roof] = self.roof_next[t[roof]]
         new[~allowed] = PH_ERROR
         new[ph == PH_ERROR] = PH_ERROR
         return FSMState(new, nl, lp, nv)
@@ -167,6 +199,7 @@ class GrammarFSM:
             w = m.astype(float)
             w[:, g.eos] *= 1 + eos_bias * 10
             w[:, g.layer0:g.layer0 + g.max_layers] *= 1 + eos_bias * 10
+            w[:, g.roof0:g.roof0 + len(g.roof_types)] *= 1 + eos_bias * 10
             w /= w.sum(axis=1, keepdims=True)
             u = rng.random((batch, 1))
             tok = (w.cumsum(axis=1) < u).sum(axis=1)

@@ -4,12 +4,19 @@ Everything else derives from this file: the statement keywords the text parser a
 vocabulary, the numeric fields and their bins, the limits, and the finite-state machine that masks
 decoding. Nobody writes a token index by hand; look tokens up through :data:`GRAMMAR`.
 
-Token sequence of a program (paper Table 1)::
+Token sequence of a program (paper Table 1, plus a roof clause after each contour)::
 
     <BOS> <Φ> <SetGround> [z] </z>
-          <L1> <CreateLayer> <Φ>  [h] </h> [x] [y] </p> [x] [y] </p> [x] [y] </p> ...
-          <L2> <CreateLayer> <L1> [h] </h> [x] [y] </p> ...
+          <L1> <CreateLayer> <Φ>  [h] </h> [x] [y] </p> [x] [y] </p> [x] [y] </p> ... <Gable> [rise] <E0>
+          <L2> <CreateLayer> <L1> [h] </h> [x] [y] </p> ... <Flat>
     <EOS> <PAD> ...
+
+The roof clause is a roof-type token; pitched types add their rise (a numeric token of the
+``rise`` field), and shed and gable the edge token ``<Ek>`` (k < the contour's vertex count) that
+orients them. The flat grammar (:data:`FLAT_GRAMMAR`, ``arcpro-grammar/1``) has no roof clause and
+no roof tokens; the default grammar (:data:`GRAMMAR`, ``arcpro-grammar/2``) has the same tokens
+with the same ids, then the roof and edge tokens after the numeric bins, so a flat model's token
+ids keep their meaning in the roofed grammar.
 
 Layers come in breadth-first order, so the parent indices of consecutive layers never decrease
 (a ground parent ``Φ`` counts as 0): the grammar enforces that, which makes the serialisation of a
@@ -20,7 +27,11 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass, field
 
-GRAMMAR_VERSION = "arcpro-grammar/1"
+from .program import ROOF_TYPES
+
+GRAMMAR_VERSION = "arcpro-grammar/2"
+"""Version of the default grammar (:data:`GRAMMAR`); each :class:`Grammar` carries its own."""
+FLAT_GRAMMAR_VERSION = "arcpro-grammar/1"
 
 # Statement keywords of the text form.
 GROUND_NAME = "Φ"
@@ -33,6 +44,14 @@ MAX_LAYERS = 64
 MAX_VERTICES_PER_CONTOUR = 256
 MAX_TOTAL_VERTICES = 4096
 MAX_TEXT_BYTES = 1 << 20
+
+# Roofs. Text-form constructors and tokens of each roof type; which types an edge orients.
+ROOF_CALLS = {"flat": "Flat", "shed": "Shed", "gable": "Gable", "hip": "Hip", "pyramid": "Pyramid"}
+ROOF_TOKENS = {t: f"<{c}>" for t, c in ROOF_CALLS.items()}
+EDGE_ROOFS = ("shed", "gable")
+#: A rise above this many times the layer's larger bounding-box side (a pitch of 84..87 degrees)
+#: is refused by the checks and clipped by the repair.
+MAX_RISE_RATIO = 10.0
 
 
 @dataclass(frozen=True)
@@ -62,18 +81,34 @@ class Grammar:
         NumericField("h", 0.0, 1.0),
         NumericField("x", -0.5, 0.5),
         NumericField("y", -0.5, 0.5),
+        NumericField("rise", 0.0, 0.5),
     )
     specials: tuple[str, ...] = ("<PAD>", "<BOS>", "<EOS>")
     keywords: tuple[str, ...] = ("<Φ>", "<SetGround>", "</z>", "<CreateLayer>", "</h>", "</p>")
+    version: str = GRAMMAR_VERSION
+    #: Roof types with a token, in token order; empty: no roof clause (the flat grammar).
+    roof_types: tuple[str, ...] = ROOF_TYPES
     _names: tuple[str, ...] = field(init=False, repr=False, compare=False)
+    _index: dict = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.n_bins < 2 or self.max_layers < 1 or self.max_vertices < 3:
             raise ValueError("grammar needs n_bins >= 2, max_layers >= 1, max_vertices >= 3")
+        unknown = [t for t in self.roof_types if t not in ROOF_TYPES]
+        if unknown or len(set(self.roof_types)) != len(self.roof_types):
+            raise ValueError(f"roof_types {self.roof_types!r}: each must be one of {ROOF_TYPES}, once")
+        if self.roof_types and "flat" not in self.roof_types:
+            raise ValueError("a grammar with roofs needs the 'flat' roof type (every layer has a roof clause)")
+        if any(t != "flat" for t in self.roof_types) and "rise" not in {f.name for f in self.fields}:
+            raise ValueError("a grammar with pitched roofs needs a 'rise' numeric field")
         names = list(self.specials) + list(self.keywords)
         names += [f"<L{i}>" for i in range(1, self.max_layers + 1)]
         names += [f"<N{k}>" for k in range(self.n_bins)]
+        names += [ROOF_TOKENS[t] for t in self.roof_types]
+        if self.has_edges:
+            names += [f"<E{k}>" for k in range(self.max_vertices)]
         object.__setattr__(self, "_names", tuple(names))
+        object.__setattr__(self, "_index", {n: i for i, n in enumerate(names)})
 
     # --- vocabulary -------------------------------------------------------------------------
     @property
@@ -85,7 +120,10 @@ class Grammar:
         return len(self._names)
 
     def id(self, name: str) -> int:
-        return self._names.index(name)
+        try:
+            return self._index[name]
+        except KeyError:
+            raise KeyError(f"no token {name} in grammar {self.version}") from None
 
     @property
     def pad(self) -> int:
@@ -146,6 +184,46 @@ class Grammar:
     def is_numeric(self, token: int) -> bool:
         return self.num0 <= token < self.num0 + self.n_bins
 
+    # --- roofs ------------------------------------------------------------------------------
+    @property
+    def has_roofs(self) -> bool:
+        """True when every layer ends with a roof clause (grammar 2); False: all layers flat."""
+        return bool(self.roof_types)
+
+    @property
+    def has_edges(self) -> bool:
+        return any(t in EDGE_ROOFS for t in self.roof_types)
+
+    @property
+    def roof0(self) -> int:
+        """Token id of the first roof-type token (the roof tokens follow the numeric bins)."""
+        return self.num0 + self.n_bins
+
+    def roof_token(self, roof_type: str) -> int:
+        if roof_type not in self.roof_types:
+            raise KeyError(f"grammar {self.version} has no {roof_type!r} roof token")
+        return self.roof0 + self.roof_types.index(roof_type)
+
+    def roof_type_of(self, token: int) -> str | None:
+        """Roof type of a roof-type token, None for any other token."""
+        k = token - self.roof0
+        return self.roof_types[k] if 0 <= k < len(self.roof_types) else None
+
+    @property
+    def edge0(self) -> int:
+        """Token id of ``<E0>``; ``<Ek>`` is ``edge0 + k`` (k < max_vertices)."""
+        return self.roof0 + len(self.roof_types)
+
+    def edge_token(self, k: int) -> int:
+        if not self.has_edges or not 0 <= k < self.max_vertices:
+            raise ValueError(f"edge {k} has no token in grammar {self.version}")
+        return self.edge0 + k
+
+    def edge_index(self, token: int) -> int | None:
+        """``k`` for the token ``<Ek>``, None for any other token."""
+        k = token - self.edge0
+        return k if self.has_edges and 0 <= k < self.max_vertices else None
+
     # --- numeric fields ---------------------------------------------------------------------
     def numeric_field(self, name: str) -> NumericField:
         for f in self.fields:
@@ -171,32 +249,72 @@ class Grammar:
     # --- limits -----------------------------------------------------------------------------
     @property
     def max_sequence_length(self) -> int:
-        """BOS + ground (4) + layers * (5 + 3 * vertices) + EOS."""
-        return 1 + 4 + self.max_layers * (5 + 3 * self.max_vertices) + 1
+        """BOS + ground (4) + layers * (5 + 3 * vertices + roof clause (0 or up to 3)) + EOS."""
+        roof = 3 if self.has_roofs else 0
+        return 1 + 4 + self.max_layers * (5 + 3 * self.max_vertices + roof) + 1
 
     def describe(self) -> dict:
-        return {
-            "version": GRAMMAR_VERSION,
+        d = {
+            "version": self.version,
             "n_bins": self.n_bins,
             "max_layers": self.max_layers,
             "max_vertices": self.max_vertices,
             "fields": {f.name: [f.lo, f.hi] for f in self.fields},
             "vocab_size": self.vocab_size,
         }
+        if self.has_roofs:
+            d["roof_types"] = list(self.roof_types)
+        return d
 
     @property
     def vocab_hash(self) -> str:
         """Hash of everything that gives a token its meaning; stored in checkpoints."""
-        h = hashlib.sha256(GRAMMAR_VERSION.encode())
+        h = hashlib.sha256(self.version.encode())
         h.update("\x00".join(self._names).encode())
         for f in self.fields:
             h.update(f"{f.name}:{f.lo!r}:{f.hi!r}".encode())
         return h.hexdigest()[:16]
 
 
-def paper_grammar() -> Grammar:
-    """The paper's setting: every numeric value on ``[-1, 1]`` at 0.02 (100 bins)."""
-    return Grammar(fields=tuple(NumericField(n, -1.0, 1.0) for n in "zhxy"))
+_FLAT_FIELDS = Grammar.__dataclass_fields__["fields"].default[:4]
+
+
+def paper_grammar(roofs: bool = True) -> Grammar:
+    """The paper's setting: every numeric value on ``[-1, 1]`` at 0.02 (100 bins); the paper has
+    no roofs, ``roofs=True`` adds this project's roof clause (rises on ``[0, 1]``)."""
+    fields = tuple(NumericField(n, -1.0, 1.0) for n in "zhxy")
+    if not roofs:
+        return Grammar(fields=fields, version=FLAT_GRAMMAR_VERSION, roof_types=())
+    return Grammar(fields=fields + (NumericField("rise", 0.0, 1.0),))
 
 
 GRAMMAR = Grammar()
+"""The default grammar, ``arcpro-grammar/2``: layers with roofs."""
+
+FLAT_GRAMMAR = Grammar(fields=_FLAT_FIELDS, version=FLAT_GRAMMAR_VERSION, roof_types=())
+"""``arcpro-grammar/1``: flat layers only, the vocabulary of the shipped model (hash c3809c812bf07380)."""
+
+GRAMMAR_PRESETS: dict[str, Grammar] = {"roofs": GRAMMAR, "flat": FLAT_GRAMMAR}
+"""Grammars a model may be trained for, by the name a training config gives (``[model] grammar``)."""
+
+
+def grammar_preset(name: str) -> Grammar:
+    if name not in GRAMMAR_PRESETS:
+        raise ValueError(f"unknown grammar {name!r}; known: {sorted(GRAMMAR_PRESETS)}")
+    return GRAMMAR_PRESETS[name]
+
+
+def preset_name(grammar: Grammar) -> str | None:
+    """Name of the preset equal to ``grammar`` (same version and vocabulary hash), or None."""
+    for name, g in GRAMMAR_PRESETS.items():
+        if g.version == grammar.version and g.vocab_hash == grammar.vocab_hash:
+            return name
+    return None
+
+
+def find_grammar(version: str | None, vocab_hash: str | None) -> Grammar | None:
+    """The preset (or paper) grammar with this version and vocabulary hash, or None."""
+    for g in (*GRAMMAR_PRESETS.values(), paper_grammar(True), paper_grammar(False)):
+        if g.version == version and g.vocab_hash == vocab_hash:
+            return g
+    return None

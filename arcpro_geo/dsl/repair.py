@@ -9,9 +9,17 @@ accepts yields a program that passes :func:`check_program`:
   ``make_valid``), holes dropped;
 * a child is clipped to its parent (largest piece); a child that vanishes is dropped with its
   subtree;
-* if no root survives, the first root's vertices' bounding box (padded to ``min_size``) stands in.
+* if no root survives, the first root's vertices' bounding box (padded to ``min_size``) stands in;
+* roofs stay valid: an unknown type, a rise that is not positive and finite, or a flat roof with a
+  rise becomes flat; a rise above ``MAX_RISE_RATIO`` times the layer's extent is clipped to it; a
+  shed/gable edge that no longer exists (or whose contour changed) moves to the new contour's edge
+  closest to the old one in direction and position; hip and pyramid edges become 0.
+
+Pass a list as ``notes`` to hear what was changed, one line per change.
 """
 from __future__ import annotations
+
+import math
 
 import shapely
 from shapely.geometry import MultiPolygon, Polygon
@@ -19,7 +27,8 @@ from shapely.geometry.polygon import orient
 
 from .checks import DEFAULT_TOLERANCE, Tolerance, check_contour
 from .errors import ProgramCheckError
-from .program import Layer, Program
+from .grammar import EDGE_ROOFS, MAX_RISE_RATIO
+from .program import ROOF_TYPES, Layer, Program, Roof
 
 
 def _largest_polygon(geom) -> Polygon | None:
@@ -87,8 +96,69 @@ def repair_contour(contour, tol: Tolerance = DEFAULT_TOLERANCE, clip: Polygon | 
     return _contour_of(poly, tol)
 
 
-def repair_program(program: Program, tol: Tolerance = DEFAULT_TOLERANCE, min_size: float = 0.01) -> Program:
-    """A program that passes :func:`check_program`, as close to ``program`` as the rules allow."""
+def _closest_edge(old, k: int, new) -> int:
+    """Index of the edge of contour ``new`` nearest to edge ``k`` of ``old``: most parallel (same
+    sense), then nearest midpoint."""
+    (ax, ay), (bx, by) = old[k], old[(k + 1) % len(old)]
+    d0 = math.hypot(bx - ax, by - ay) or 1.0
+    u0, m0 = ((bx - ax) / d0, (by - ay) / d0), ((ax + bx) / 2, (ay + by) / 2)
+    xs, ys = [p[0] for p in new], [p[1] for p in new]
+    scale = max(max(xs) - min(xs), max(ys) - min(ys), 1e-12)
+    best, best_score = 0, math.inf
+    for i in range(len(new)):
+        (cx, cy), (dx, dy) = new[i], new[(i + 1) % len(new)]
+        d = math.hypot(dx - cx, dy - cy) or 1.0
+        cos = ((dx - cx) * u0[0] + (dy - cy) * u0[1]) / d
+        dist = math.dist(((cx + dx) / 2, (cy + dy) / 2), m0) / scale
+        score = (1.0 - cos) + dist
+        if score < best_score - 1e-12:
+            best, best_score = i, score
+    return best
+
+
+def repair_roof(layer: Layer, contour, notes: list | None = None) -> Roof | None:
+    """A roof valid for ``contour`` (the layer's repaired contour), as close to the layer's as the
+    rules allow (see the module docstring); changes are appended to ``notes``."""
+    roof = layer.roof
+    if roof is None:
+        return None
+    say = (lambda msg: notes.append(f"{layer.name}: {msg}")) if notes is not None else (lambda msg: None)
+    rise = roof.rise
+    if roof.type not in ROOF_TYPES:
+        say(f"unknown roof type {roof.type!r} made flat")
+        return None
+    if roof.type == "flat":
+        if rise != 0 or roof.edge != 0:
+            say("flat roof's rise and edge dropped")
+        return None
+    if isinstance(rise, bool) or not isinstance(rise, (int, float)) or not math.isfinite(rise) or rise <= 0:
+        say(f"{roof.type} roof with rise {rise!r} made flat")
+        return None
+    xs, ys = [p[0] for p in contour], [p[1] for p in contour]
+    limit = MAX_RISE_RATIO * max(max(xs) - min(xs), max(ys) - min(ys))
+    if rise > limit:
+        say(f"{roof.type} roof rise {rise!r} clipped to {limit:.6g} ({MAX_RISE_RATIO:g} times the layer's extent)")
+        rise = limit
+    edge = roof.edge
+    if roof.type not in EDGE_ROOFS:
+        if edge != 0:
+            say(f"{roof.type} roof takes no edge; edge {edge} dropped")
+        edge = 0
+    elif tuple(map(tuple, contour)) != tuple(map(tuple, layer.contour)) or not 0 <= edge < len(contour):
+        if isinstance(edge, int) and not isinstance(edge, bool) and 0 <= edge < len(layer.contour):
+            new = _closest_edge(layer.contour, edge, contour)
+        else:
+            new = 0
+        if new != edge:
+            say(f"{roof.type} roof edge {edge} moved to {new} (contour repaired to {len(contour)} vertices)")
+        edge = new
+    return Roof(roof.type, float(rise), int(edge))
+
+
+def repair_program(program: Program, tol: Tolerance = DEFAULT_TOLERANCE, min_size: float = 0.01,
+                   notes: list | None = None) -> Program:
+    """A program that passes :func:`check_program`, as close to ``program`` as the rules allow.
+    ``notes`` (a list), when given, receives one line per change to a roof."""
     kept: dict[str, Polygon] = {}
     layers: list[Layer] = []
     for l in program.layers:
@@ -99,7 +169,7 @@ def repair_program(program: Program, tol: Tolerance = DEFAULT_TOLERANCE, min_siz
         if c is None:
             continue
         kept[l.name] = Polygon(c)
-        layers.append(Layer(l.name, l.parent, float(h), c))
+        layers.append(Layer(l.name, l.parent, float(h), c, repair_roof(l, c, notes)))
     if not any(l.parent is None for l in layers):
         first = next((l for l in program.layers if l.parent is None), None)
         pts = list(first.contour) if first else [(0.0, 0.0)]
@@ -112,5 +182,6 @@ def repair_program(program: Program, tol: Tolerance = DEFAULT_TOLERANCE, min_siz
         if y1 - y0 < min_size:
             y0, y1 = (y0 + y1) / 2 - min_size / 2, (y0 + y1) / 2 + min_size / 2
         h = first.h if first and first.h > 0 else min_size
-        layers = [Layer("L1", None, float(h), ((x0, y0), (x1, y0), (x1, y1), (x0, y1)))]
+        box = ((x0, y0), (x1, y0), (x1, y1), (x0, y1))
+        layers = [Layer("L1", None, float(h), box, None if first is None else repair_roof(first, box, notes))]
     return Program(program.ground_z, tuple(layers)).canonical_names()

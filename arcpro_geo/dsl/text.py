@@ -4,8 +4,10 @@
 
     Φ = SetGround(z=0.0)
     L1 = CreateLayer(parent=Φ, h=10.0, c=[(0.0, 0.0), (20.0, 0.0), (20.0, 10.0), (0.0, 10.0)])
-    L2 = CreateLayer(parent=L1, h=4.5, c=[(2.0, 2.0), (18.0, 2.0), (18.0, 8.0), (2.0, 8.0)])
+    L2 = CreateLayer(parent=L1, h=4.5, c=[(2.0, 2.0), (18.0, 2.0), (18.0, 8.0), (2.0, 8.0)], roof=Gable(rise=3.0, edge=0))
 
+A pitched roof is a fourth argument ``roof=Shed(rise=r, edge=k)``, ``Gable(rise=r, edge=k)``,
+``Hip(rise=r)`` or ``Pyramid(rise=r)``; a flat layer has none (``roof=Flat()`` reads as flat).
 Numbers are written as Python's shortest round-trip ``repr``, so ``parse(format(p)) == p`` exactly
 and ``format(parse(t)) == t`` for canonical text. The parser also accepts ``G`` for ``Φ``,
 positional arguments, keyword arguments in any order, integers, blank lines and ``#`` comments.
@@ -16,8 +18,10 @@ import re
 
 from .checks import check_program
 from .errors import ProgramSyntaxError, at
-from .grammar import CREATE_LAYER, GROUND_ASCII, GROUND_NAME, MAX_TEXT_BYTES, SET_GROUND
-from .program import Layer, Program
+from .grammar import CREATE_LAYER, EDGE_ROOFS, GROUND_ASCII, GROUND_NAME, MAX_TEXT_BYTES, ROOF_CALLS, SET_GROUND
+from .program import Layer, Program, Roof
+
+_ROOF_OF_CALL = {c: t for t, c in ROOF_CALLS.items()}
 
 _TOKEN = re.compile(
     r"""
@@ -35,14 +39,28 @@ def fmt_num(v: float) -> str:
     return repr(float(v))
 
 
+def format_roof(roof: Roof | None) -> str:
+    """Text of a roof argument value (``Gable(rise=3.0, edge=0)``); empty for a flat layer."""
+    if roof is None or (roof.type == "flat" and roof.rise == 0 and roof.edge == 0):
+        return ""
+    call = ROOF_CALLS.get(roof.type, roof.type)
+    if roof.type == "flat":
+        return f"{call}(rise={fmt_num(roof.rise)}, edge={roof.edge})"
+    if roof.type in EDGE_ROOFS or roof.edge != 0:
+        return f"{call}(rise={fmt_num(roof.rise)}, edge={roof.edge})"
+    return f"{call}(rise={fmt_num(roof.rise)})"
+
+
 def format_program(program: Program) -> str:
     """Canonical text of ``program`` (statement order kept as is)."""
     lines = [f"{GROUND_NAME} = {SET_GROUND}(z={fmt_num(program.ground_z)})"]
     for layer in program.layers:
         parent = GROUND_NAME if layer.parent is None else layer.parent
         pts = ", ".join(f"({fmt_num(x)}, {fmt_num(y)})" for x, y in layer.contour)
+        roof = format_roof(layer.roof)
         lines.append(
-            f"{layer.name} = {CREATE_LAYER}(parent={parent}, h={fmt_num(layer.h)}, c=[{pts}])"
+            f"{layer.name} = {CREATE_LAYER}(parent={parent}, h={fmt_num(layer.h)}, c=[{pts}]"
+            + (f", roof={roof})" if roof else ")")
         )
     return "\n".join(lines) + "\n"
 
@@ -118,6 +136,54 @@ def _parse_contour(lx: _Lexer) -> tuple[tuple[float, float], ...]:
     return tuple(pts)
 
 
+def _parse_roof(lx: _Lexer) -> Roof | None:
+    """``Gable(rise=3.0, edge=0)`` (keywords in any order, or positional rise, edge); ``Flat()``
+    is None."""
+    tok = lx.peek()
+    if tok is None or tok[0] != "name" or tok[1] not in _ROOF_OF_CALL:
+        found = "end of line" if tok is None else repr(tok[1])
+        raise ProgramSyntaxError(f"expected a roof ({', '.join(ROOF_CALLS.values())}), found {found}", lx.where())
+    lx.take()
+    kind = _ROOF_OF_CALL[tok[1]]
+    lx.take(text="(", what=f"'(' after {tok[1]}")
+    vals: dict[str, float | int] = {}
+    order = ["rise", "edge"]
+    k = 0
+    while lx.peek() is not None and lx.peek()[1] != ")":
+        if k:
+            lx.take(text=",", what="',' between roof arguments")
+            if lx.peek() is not None and lx.peek()[1] == ")":
+                break
+        if k >= 2:
+            raise ProgramSyntaxError(f"{tok[1]} takes at most rise and edge", lx.where())
+        key = order[k]
+        nxt = lx.peek()
+        if nxt is not None and nxt[0] == "name":
+            if nxt[1] not in order:
+                raise ProgramSyntaxError(f"unknown roof argument {nxt[1]!r}; expected rise or edge", lx.where())
+            key = nxt[1]
+            lx.take(); lx.take(text="=", what=f"'=' after {key}")
+        if key in vals:
+            raise ProgramSyntaxError(f"roof argument {key} given twice", lx.where())
+        if key == "rise":
+            vals[key] = lx.number("the roof rise")
+        else:
+            num = lx.take("num", what="the roof edge (a vertex index)")
+            if not num[1].lstrip("+").isdigit():
+                raise ProgramSyntaxError(f"roof edge must be a non-negative integer, found {num[1]!r}",
+                                         at(lx.line_no, num[2]))
+            vals[key] = int(num[1])
+        k += 1
+    lx.take(text=")", what=f"')' closing {tok[1]}")
+    if kind == "flat" and not vals:
+        return None
+    if kind != "flat" and "rise" not in vals:
+        raise ProgramSyntaxError(f"{tok[1]} needs a rise", at(lx.line_no, tok[2]))
+    if kind in EDGE_ROOFS and "edge" not in vals:
+        raise ProgramSyntaxError(f"{tok[1]} needs an edge (the contour edge that orients it)", at(lx.line_no, tok[2]))
+    return Roof(kind, float(vals.get("rise", 0.0)), int(vals.get("edge", 0)))
+
+
 def parse_program(text: str, check: bool = True) -> Program:
     """Parse the text form. Errors name line and column; ``check`` also validates the program."""
     if len(text.encode("utf-8", "surrogatepass")) > MAX_TEXT_BYTES:
@@ -155,10 +221,14 @@ def parse_program(text: str, check: bool = True) -> Program:
             raise ProgramSyntaxError(f"a layer cannot be named {target}", at(line_no, tcol))
         args: dict[str, object] = {}
         cols: dict[str, str] = {"name": at(line_no, tcol)}
-        order = ["parent", "h", "c"]
-        for k in range(3):
+        order = ["parent", "h", "c", "roof"]
+        for k in range(4):
             if k:
+                if k == 3 and (lx.peek() is None or lx.peek()[1] != ","):
+                    break
                 lx.take(text=",", what="',' between arguments")
+                if k == 3 and lx.peek() is not None and lx.peek()[1] == ")":
+                    break
             tok = lx.peek()
             key = order[k]
             if tok and tok[0] == "name" and tok[1] in order and lx.i + 1 < len(lx.items) and lx.items[lx.i + 1][1] == "=":
@@ -171,13 +241,18 @@ def parse_program(text: str, check: bool = True) -> Program:
                 args[key] = lx.take("name", what="a parent (Φ or a layer name)")[1]
             elif key == "h":
                 args[key] = lx.number("the layer height h")
-            else:
+            elif key == "c":
                 args[key] = _parse_contour(lx)
+            else:
+                args[key] = _parse_roof(lx)
         lx.accept(",")
         lx.take(text=")", what="')' closing CreateLayer")
         lx.done()
+        missing = [key for key in order[:3] if key not in args]
+        if missing:
+            raise ProgramSyntaxError(f"{CREATE_LAYER} of {target} lacks {', '.join(missing)}", at(line_no, fcol))
         parent = args["parent"]
-        layers.append(Layer(target, None if _is_ground(parent) else parent, args["h"], args["c"]))
+        layers.append(Layer(target, None if _is_ground(parent) else parent, args["h"], args["c"], args.get("roof")))
         where[target] = cols
     if ground_z is None:
         raise ProgramSyntaxError(f"no {SET_GROUND} statement", at(1, 1))

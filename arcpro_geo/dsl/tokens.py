@@ -14,8 +14,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ProgramSyntaxError
-from .grammar import GRAMMAR, Grammar
-from .program import Layer, Program
+from .grammar import EDGE_ROOFS, GRAMMAR, Grammar
+from .program import Layer, Program, Roof
+
+
+def _scaled_roof(roof: Roof | None, factor: float) -> Roof | None:
+    return None if roof is None else Roof(roof.type, float(roof.rise * factor), roof.edge)
 
 
 @dataclass(frozen=True)
@@ -73,7 +77,7 @@ class Normalization:
         p = program.map_xy(f)
         return Program(
             float((program.ground_z - cz) * inv),
-            tuple(Layer(l.name, l.parent, float(l.h * inv), l.contour) for l in p.layers),
+            tuple(Layer(l.name, l.parent, float(l.h * inv), l.contour, _scaled_roof(l.roof, inv)) for l in p.layers),
         )
 
     def program_from_unit(self, program: Program) -> Program:
@@ -88,7 +92,7 @@ class Normalization:
         p = program.map_xy(f)
         return Program(
             float(program.ground_z * s + cz),
-            tuple(Layer(l.name, l.parent, float(l.h * s), l.contour) for l in p.layers),
+            tuple(Layer(l.name, l.parent, float(l.h * s), l.contour, _scaled_roof(l.roof, s)) for l in p.layers),
         )
 
     def to_json(self) -> dict:
@@ -126,8 +130,8 @@ def canonical_angle(xy: np.ndarray) -> float:
 
 def canonicalize(program: Program) -> Program:
     """The unique serialisation used as a training target: breadth-first, siblings ordered by
-    their contour's lowest (y, x) vertex, each contour starting at its lowest (y, x) vertex,
-    layers renamed ``L1..Ln``."""
+    their contour's lowest (y, x) vertex, each contour starting at its lowest (y, x) vertex (a
+    roof's edge index follows its edge), flat roofs as None, layers renamed ``L1..Ln``."""
     children = program.children_map()
     by_name = {l.name: l for l in program.layers}
 
@@ -148,7 +152,12 @@ def canonicalize(program: Program) -> Program:
         l = by_name[n]
         c = list(l.contour)
         k = min(range(len(c)), key=lambda i: (c[i][1], c[i][0]))
-        layers.append(Layer(rename[n], None if l.parent is None else rename[l.parent], l.h, tuple(c[k:] + c[:k])))
+        roof = l.roof
+        if roof is not None and roof.type == "flat" and roof.rise == 0:
+            roof = None
+        elif roof is not None and roof.type in EDGE_ROOFS:
+            roof = Roof(roof.type, roof.rise, (roof.edge - k) % len(c))
+        layers.append(Layer(rename[n], None if l.parent is None else rename[l.parent], l.h, tuple(c[k:] + c[:k]), roof))
     return Program(program.ground_z, tuple(layers))
 
 
@@ -174,8 +183,30 @@ def encode(program: Program, grammar: Grammar = GRAMMAR) -> list[int]:
         toks += [g.layer_token(i), g.create_layer, g.ground if pi == 0 else g.layer_token(pi), n("h", l.h), g.end_h]
         for x, y in l.contour:
             toks += [n("x", x), n("y", y), g.end_p]
+        toks += _encode_roof(l, g)
     toks.append(g.eos)
     return toks
+
+
+def _encode_roof(l: Layer, g: Grammar) -> list[int]:
+    """The roof clause of a layer (none in a grammar without roofs, where the layer must be flat)."""
+    roof = l.roof
+    kind = "flat" if roof is None else roof.type
+    if not g.has_roofs:
+        if kind != "flat":
+            raise ProgramSyntaxError(f"layer {l.name} has a {kind} roof; grammar {g.version} has no roof tokens")
+        return []
+    if kind not in g.roof_types:
+        raise ProgramSyntaxError(f"layer {l.name}: roof type {kind!r} has no token in grammar {g.version}")
+    out = [g.roof_token(kind)]
+    if kind == "flat":
+        return out
+    out.append(g.num0 + g.quantize("rise", roof.rise))
+    if kind in EDGE_ROOFS:
+        if not 0 <= roof.edge < len(l.contour):
+            raise ProgramSyntaxError(f"layer {l.name}: roof edge {roof.edge} outside 0..{len(l.contour) - 1}")
+        out.append(g.edge_token(roof.edge))
+    return out
 
 
 def decode(tokens, grammar: Grammar = GRAMMAR) -> Program:
@@ -248,7 +279,23 @@ def decode(tokens, grammar: Grammar = GRAMMAR) -> Program:
                 break
         if len(pts) < 3:
             fail("another vertex (a contour needs 3)")
-        layers.append(Layer(f"L{i}", parent, h, tuple(pts)))
+        roof = None
+        if g.has_roofs:
+            kind = g.roof_type_of(toks[pos]) if pos < len(toks) else None
+            if kind is None:
+                fail("a roof type" + ("" if len(pts) >= g.max_vertices else " or another vertex"))
+            pos += 1
+            if kind != "flat":
+                rise = number("rise")
+                edge = 0
+                if kind in EDGE_ROOFS:
+                    e = g.edge_index(toks[pos]) if pos < len(toks) else None
+                    if e is None or e >= len(pts):
+                        fail(f"a roof edge <E0>..<E{len(pts) - 1}>")
+                    edge = e
+                    pos += 1
+                roof = Roof(kind, rise, edge)
+        layers.append(Layer(f"L{i}", parent, h, tuple(pts), roof))
     if pos != len(toks):
         fail("nothing after <EOS>")
     return Program(ground, tuple(layers))

@@ -2,8 +2,10 @@
 
 The safetensors header carries (under the key ``arcpro``) the ModelConfig, ``grammar.describe()``,
 the grammar version and vocabulary hash, the training step, samples seen, the resolved training
-config, seed and library versions. Loading refuses a checkpoint made for another grammar: its
-token ids would mean different things. Files are written atomically (temporary file, then
+config, seed and library versions. A checkpoint carries its grammar: loading picks the known
+grammar (:data:`arcpro_geo.dsl.grammar.GRAMMAR_PRESETS`) with the same version and vocabulary hash
+(the flat ``arcpro-grammar/1`` for the shipped model) and refuses any other: its token ids would
+mean different things. Files are written atomically (temporary file, then
 ``os.replace``) so a run killed mid-write never leaves a truncated checkpoint. Safetensors cannot
 execute code, unlike pickles; the optimizer state of a resumable run is a separate
 ``*.train.pt`` read with ``torch.load(weights_only=True)``.
@@ -20,7 +22,8 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 
-from arcpro_geo.dsl import GRAMMAR, GRAMMAR_VERSION, Grammar
+from arcpro_geo.dsl import Grammar
+from arcpro_geo.dsl.grammar import GRAMMAR_PRESETS, find_grammar
 
 from .config import ModelConfig
 from .net import ArcProModel
@@ -57,7 +60,7 @@ def versions() -> dict:
 def build_metadata(model: ArcProModel, **extra) -> dict:
     g = model.grammar
     meta = {"format": FORMAT, "model_config": model.cfg.to_json(), "grammar": g.describe(),
-            "grammar_version": GRAMMAR_VERSION, "vocab_hash": g.vocab_hash, "versions": versions()}
+            "grammar_version": g.version, "vocab_hash": g.vocab_hash, "versions": versions()}
     meta.update(extra)
     return meta
 
@@ -89,19 +92,37 @@ def read_metadata(path: str | Path) -> dict:
 
 
 def check_grammar(meta: dict, grammar: Grammar, path) -> None:
-    if meta.get("vocab_hash") != grammar.vocab_hash or meta.get("grammar_version") != GRAMMAR_VERSION:
+    """Refuse a checkpoint that was not trained for ``grammar``."""
+    if meta.get("vocab_hash") != grammar.vocab_hash or meta.get("grammar_version") != grammar.version:
         raise CheckpointError(
             f"{path}: checkpoint was trained for grammar {meta.get('grammar_version')} "
-            f"(vocab hash {meta.get('vocab_hash')}, {meta.get('grammar')}), but this installation uses "
-            f"{GRAMMAR_VERSION} (vocab hash {grammar.vocab_hash}, {grammar.describe()}): its tokens mean "
-            "different things; retrain or use a matching arcpro-geo version"
+            f"(vocab hash {meta.get('vocab_hash')}, {meta.get('grammar')}), but grammar "
+            f"{grammar.version} (vocab hash {grammar.vocab_hash}, {grammar.describe()}) is wanted: its tokens "
+            "mean different things; retrain or use a matching checkpoint"
         )
 
 
-def load_model(path: str | Path, device: str | torch.device = "cpu", grammar: Grammar = GRAMMAR) -> tuple[ArcProModel, dict]:
-    """Model in eval mode (float32) and its metadata; raises :class:`CheckpointError` on mismatch."""
+def grammar_of(meta: dict, path) -> Grammar:
+    """The known grammar a checkpoint was trained for (same version and vocabulary hash)."""
+    g = find_grammar(meta.get("grammar_version"), meta.get("vocab_hash"))
+    if g is None:
+        known = ", ".join(f"{k} = {v.version} (vocab hash {v.vocab_hash})" for k, v in GRAMMAR_PRESETS.items())
+        raise CheckpointError(
+            f"{path}: checkpoint was trained for grammar {meta.get('grammar_version')} (vocab hash "
+            f"{meta.get('vocab_hash')}), which this installation does not know (known: {known}); its tokens "
+            "cannot be read; use a matching arcpro-geo version or retrain"
+        )
+    return g
+
+
+def load_model(path: str | Path, device: str | torch.device = "cpu", grammar: Grammar | None = None) -> tuple[ArcProModel, dict]:
+    """Model in eval mode (float32) with the checkpoint's own grammar, and its metadata. With
+    ``grammar``, a checkpoint for another grammar is refused. Raises :class:`CheckpointError`."""
     meta = read_metadata(path)
-    check_grammar(meta, grammar, path)
+    if grammar is None:
+        grammar = grammar_of(meta, path)
+    else:
+        check_grammar(meta, grammar, path)
     model = ArcProModel(ModelConfig.from_json(meta["model_config"]), grammar)
     sd = {}
     with safe_open(str(path), framework="pt") as f:

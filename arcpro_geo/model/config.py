@@ -136,13 +136,29 @@ class RunConfig:
     model: ModelConfig
     train: TrainConfig
     model_name: str = "custom"
+    grammar: str = "roofs"     # a name of arcpro_geo.dsl.grammar.GRAMMAR_PRESETS: "roofs" | "flat"
+
+    def __post_init__(self) -> None:
+        from arcpro_geo.dsl.grammar import grammar_preset
+
+        grammar_preset(self.grammar)  # refuses an unknown name
+
+    @property
+    def grammar_spec(self):
+        """The :class:`arcpro_geo.dsl.Grammar` this run trains for."""
+        from arcpro_geo.dsl.grammar import grammar_preset
+
+        return grammar_preset(self.grammar)
 
     def to_json(self) -> dict:
-        return {"model_name": self.model_name, "model": self.model.to_json(), "train": self.train.to_json()}
+        return {"model_name": self.model_name, "grammar": self.grammar, "model": self.model.to_json(),
+                "train": self.train.to_json()}
 
     @classmethod
     def from_json(cls, d: dict) -> "RunConfig":
-        return cls(ModelConfig.from_json(d["model"]), TrainConfig.from_json(d["train"]), d.get("model_name", "custom"))
+        # configs written before roofs existed name no grammar: they trained the flat one
+        return cls(ModelConfig.from_json(d["model"]), TrainConfig.from_json(d["train"]), d.get("model_name", "custom"),
+                   d.get("grammar", "flat"))
 
 
 def load_run_config(path: str | Path) -> RunConfig:
@@ -150,6 +166,7 @@ def load_run_config(path: str | Path) -> RunConfig:
 
         [model]            # preset = "small" plus any ModelConfig field as an override
         preset = "small"
+        grammar = "roofs"  # the token grammar: "roofs" (arcpro-grammar/2, default) or "flat" (/1)
         [train]            # any TrainConfig field
         steps = 20000
         [train.synth]      # SynthConfig keyword arguments
@@ -164,6 +181,7 @@ def load_run_config(path: str | Path) -> RunConfig:
         raise ValueError(f"{path}: unknown sections {sorted(unknown)} (expected [model] and [train])")
     m = dict(data.get("model", {}))
     preset = m.pop("preset", "small")
+    grammar = m.pop("grammar", "roofs")
     try:
         model = model_config(preset, **m)
     except TypeError as e:
@@ -174,4 +192,7 @@ def load_run_config(path: str | Path) -> RunConfig:
         train = TrainConfig.from_json(dict(data.get("train", {})))
     except (TypeError, ValueError) as e:
         raise ValueError(f"{path}: [train]: {e}") from e
-    return RunConfig(model, train, preset)
+    try:
+        return RunConfig(model, train, preset, grammar)
+    except ValueError as e:
+        raise ValueError(f"{path}: [model] grammar: {e}") from e

@@ -11,7 +11,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from arcpro_geo.dsl import GRAMMAR, Grammar, GrammarFSM
-from arcpro_geo.dsl.fsm import N_PHASES, FSMState
+from arcpro_geo.dsl.fsm import FSMState, n_phases
 
 from .config import ModelConfig
 from .decoder import Decoder, KVCache
@@ -77,7 +77,7 @@ class ArcProModel(nn.Module):
         super().__init__()
         self.cfg, self.grammar = cfg, grammar
         self.encoder = Encoder(cfg)
-        self.decoder = Decoder(cfg, grammar.vocab_size, grammar.max_sequence_length, N_PHASES,
+        self.decoder = Decoder(cfg, grammar.vocab_size, grammar.max_sequence_length, n_phases(grammar),
                                grammar.max_vertices, grammar.max_layers)
         self.footprint = FootprintEncoder(cfg.d_model, grammar.max_vertices) if cfg.footprint_tokens else None
         self.apply(self._init)

@@ -61,7 +61,7 @@ def _with_ground(p: Program, ground_z: float) -> Program:
         if l.parent is None:
             top = p.ground_z + l.h
             h = top - ground_z if top - ground_z > 1e-3 * max(l.h, 1e-9) else l.h
-            layers.append(Layer(l.name, l.parent, float(h), l.contour))
+            layers.append(Layer(l.name, l.parent, float(h), l.contour, l.roof))
         else:
             layers.append(l)
     return Program(float(ground_z), tuple(layers))

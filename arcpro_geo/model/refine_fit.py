@@ -22,6 +22,7 @@ import torch
 from shapely.geometry import Polygon
 
 from arcpro_geo.dsl import Layer, Program, ProgramError, check_program, repair_program
+from arcpro_geo.dsl.repair import repair_roof
 
 from .surface import _hidden
 
@@ -126,8 +127,11 @@ class _Fit:
         return loss
 
     def program(self) -> Program:
-        layers = tuple(Layer(l.name, l.parent, float(self.h[i].detach()), tuple(map(tuple, self.v[i].detach().numpy().tolist())))
-                       for i, l in enumerate(self.layers))
+        layers = []
+        for i, l in enumerate(self.layers):
+            c = tuple(map(tuple, self.v[i].detach().numpy().tolist()))
+            layers.append(Layer(l.name, l.parent, float(self.h[i].detach()), c, repair_roof(l, c)))
+        layers = tuple(layers)
         return Program(float(self.ground.detach()), layers)
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from arcpro_geo.dsl import GRAMMAR, GrammarFSM, check_program, decode, ProgramError
+from arcpro_geo.dsl import GrammarFSM, check_program, decode, ProgramError
 
 from .checkpoint import build_metadata, load_train_state, save_checkpoint, save_train_state
 from .config import RunConfig, TrainConfig
@@ -141,8 +141,10 @@ def train(run: RunConfig, out_dir: str | Path, resume: bool = False, threads: in
           init_from: str | Path | None = None) -> dict:
     """Train (or continue) a run in ``out_dir``; returns the last log record.
 
-    ``init_from`` warm-starts a new run from the weights of another checkpoint (same model config
-    and grammar; fresh optimizer and schedule). Its samples count carries over, so ``samples_seen``
+    ``init_from`` warm-starts a new run from the weights of another checkpoint (same model config;
+    fresh optimizer and schedule). A checkpoint of the flat grammar may seed a run of the roofed
+    one (:func:`arcpro_geo.model.grow.transfer_weights`; the lineage records the change of
+    grammar). Its samples count carries over, so ``samples_seen``
     in this run's checkpoints is the total the weights have seen; its lineage is recorded in the
     metadata. Use another ``seed`` than the checkpoint's runs, or the data stream repeats theirs.
     """
@@ -152,7 +154,8 @@ def train(run: RunConfig, out_dir: str | Path, resume: bool = False, threads: in
     torch.set_num_threads(threads or t.threads)
     device = pick_device(t.device)
     torch.manual_seed(t.seed)
-    model = ArcProModel(run.model, GRAMMAR).to(device)
+    grammar = run.grammar_spec
+    model = ArcProModel(run.model, grammar).to(device)
     opt = make_optimizer(model, t)
     step, samples, best, elapsed0 = 0, 0, math.inf, 0.0
     log_path = out / "log.jsonl"
@@ -169,7 +172,8 @@ def train(run: RunConfig, out_dir: str | Path, resume: bool = False, threads: in
         samples = lineage[-1]["samples_seen_total"]
         (out / "lineage.json").write_text(json.dumps(lineage, indent=2))
     (out / "config.json").write_text(json.dumps(run.to_json(), indent=2))
-    ds = SynthBatches(t.generator, t.synth, run.model, t.batch_size, t.seed, footprint_dropout=t.footprint_dropout)
+    ds = SynthBatches(t.generator, t.synth, run.model, t.batch_size, t.seed, grammar,
+                      footprint_dropout=t.footprint_dropout)
     val = ds.validation_examples(t.val_size)
 
     def log(rec: dict) -> dict:
@@ -251,6 +255,9 @@ def _restore(out: Path, run: RunConfig, model, opt, device) -> tuple[int, int, f
     saved, meta = load_model(out / "last.safetensors", device)
     if saved.cfg != run.model:
         raise CheckpointError(f"--resume: the model config differs from the checkpoint's ({meta['model_config']})")
+    if saved.grammar != model.grammar:
+        raise CheckpointError(f"--resume: the checkpoint is for grammar {saved.grammar.version}, the config asks for "
+                              f"{model.grammar.version} ([model] grammar = {run.grammar!r})")
     state = load_train_state(out / "last.train.pt")
     if state["step"] != meta["step"]:
         raise CheckpointError(f"--resume: weights (step {meta['step']}) and optimizer state (step {state['step']}) differ")
@@ -266,17 +273,30 @@ def _warm_start(path: Path, run: RunConfig, model, device) -> list:
     """Load ``path``'s weights into ``model``; returns the lineage (earlier runs, then this start)."""
     from .checkpoint import CheckpointError, load_model
 
+    from .grow import compatibility_problem, transfer_weights
+
     saved, meta = load_model(path, device)
     if saved.cfg != run.model:
         raise CheckpointError(f"--init-from: {path} has another model config ({meta['model_config']})")
     if meta.get("seed") == run.train.seed or any(r.get("seed") == run.train.seed for r in meta.get("lineage", [])):
         raise CheckpointError(f"--init-from: {path} was trained with seed {run.train.seed}; pass another --seed "
                               "so this run does not replay its samples")
-    model.load_state_dict(saved.state_dict())
+    grown = saved.grammar != model.grammar
+    if grown:
+        why = compatibility_problem(saved.grammar, model.grammar)
+        if why is not None:
+            raise CheckpointError(f"--init-from: {path} is a {saved.grammar.version} model, which cannot seed a "
+                                  f"{model.grammar.version} run: {why}")
+        transfer_weights(saved, model)
+    else:
+        model.load_state_dict(saved.state_dict())
     earlier = list(meta.get("lineage", []))
-    earlier.append({"checkpoint": path.name, "step": meta.get("step"), "seed": meta.get("seed"),
-                    "samples_seen_total": int(meta.get("samples_seen") or 0),
-                    "vocab_hash": meta.get("vocab_hash")})
+    entry = {"checkpoint": path.name, "step": meta.get("step"), "seed": meta.get("seed"),
+             "samples_seen_total": int(meta.get("samples_seen") or 0), "vocab_hash": meta.get("vocab_hash")}
+    if grown:
+        entry.update(grammar_version=saved.grammar.version, grown_to=model.grammar.version,
+                     grown_to_vocab_hash=model.grammar.vocab_hash)
+    earlier.append(entry)
     return earlier
 
 
