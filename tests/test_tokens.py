@@ -327,18 +327,23 @@ def test_repair_keeps_roofs_valid_and_says_so():
         Layer("L2", "L1", 0.1, ((0.1, 0.1), (0.2, 0.1), (0.2, 0.2)), Roof("hip", 50.0, 2)),
         Layer("L3", "L1", 0.1, ((0.1, 0.25), (0.3, 0.25), (0.3, 0.35)), Roof("shed", -1.0, 0)),
         Layer("L4", "L1", 0.1, ((0.25, 0.1), (0.35, 0.1), (0.35, 0.2)), Roof("flat", 0.3, 0)),
+        Layer("L5", None, 0.2, ((1.0, 0.0), (1.4, 0.0), (1.4, 0.1), (1.1, 0.1), (1.1, 0.3), (1.0, 0.3)),
+              Roof("pyramid", 0.1)),                                        # an L: not convex
     ))
     notes: list[str] = []
     q = repair_program(p, UNIT_TOL, notes=notes)
     check_program(q, UNIT_TOL)
-    l1 = q.layers[0]
+    by_start = {l.contour[0]: l for l in q.layers}
+    l1 = by_start[(0.0, 0.0)]
     assert len(l1.contour) == 4 and l1.roof.type == "gable"
     k = l1.roof.edge
     assert {l1.contour[k], l1.contour[(k + 1) % 4]} == {(0.0, 0.4), (0.0, 0.0)}  # the same wall
-    assert q.layers[1].roof == Roof("hip", pytest.approx(1.0), 0)                 # 10 x extent 0.1
-    assert q.layers[2].roof is None and q.layers[3].roof is None
+    assert by_start[(0.1, 0.1)].roof == Roof("hip", pytest.approx(1.0), 0)        # 10 x extent 0.1
+    assert by_start[(0.1, 0.25)].roof is None and by_start[(0.25, 0.1)].roof is None
+    assert by_start[(1.0, 0.0)].roof == Roof("gable", 0.1, 0)                     # longest edge
     text = "\n".join(notes)
     assert "L1: gable roof edge 4 moved to" in text and "L2: hip roof rise 50.0 clipped" in text
     assert "edge 2 dropped" in text and "L3: shed roof with rise -1.0 made flat" in text
     assert "L4: flat roof's rise and edge dropped" in text
+    assert "L5: pyramid roof on a non-convex contour made a gable along edge 0" in text
     assert repair_program(q, UNIT_TOL, notes=(again := [])) == q and again == []

@@ -12,10 +12,9 @@ from dataclasses import dataclass
 from shapely.geometry import LinearRing, Polygon
 
 from .errors import ProgramCheckError
-from .grammar import (
-    EDGE_ROOFS, GROUND_ASCII, GROUND_NAME, MAX_LAYERS, MAX_RISE_RATIO, MAX_TOTAL_VERTICES, MAX_VERTICES_PER_CONTOUR,
-)
-from .program import ROOF_TYPES, Layer, Program, polygon_area
+from .grammar import GROUND_ASCII, GROUND_NAME, MAX_LAYERS, MAX_TOTAL_VERTICES, MAX_VERTICES_PER_CONTOUR
+from .program import Layer, Program, polygon_area
+from .roofcheck import roof_problem
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
@@ -106,46 +105,10 @@ def check_program(program: Program, tol: Tolerance = DEFAULT_TOLERANCE, where=No
         defined[name] = i
 
 
-def roof_problem(layer: Layer) -> str | None:
-    """Why ``layer.roof`` is not a valid roof for the layer (None: it is, or the layer is flat).
-
-    Rules: a known type; flat roofs have neither rise nor edge; pitched roofs a finite rise
-    ``0 < rise <= MAX_RISE_RATIO * (larger bounding-box side of the contour)``; shed and gable an
-    integer edge ``0 <= edge < vertices``; hip and pyramid edge 0 (they ignore it)."""
-    roof = layer.roof
-    if roof is None:
-        return None
-    t, rise, edge = roof.type, roof.rise, roof.edge
-    if t not in ROOF_TYPES:
-        return f"unknown roof type {t!r}; known: {', '.join(ROOF_TYPES)}"
-    if isinstance(rise, bool) or not isinstance(rise, (int, float)) or not math.isfinite(rise):
-        return f"rise must be a finite number, got {rise!r}"
-    if isinstance(edge, bool) or not isinstance(edge, int):
-        return f"edge must be an integer vertex index, got {edge!r}"
-    if t == "flat":
-        if rise != 0 or edge != 0:
-            return f"a flat roof has no rise or edge (got rise={rise!r}, edge={edge!r})"
-        return None
-    if rise <= 0:
-        return f"a {t} roof needs a positive rise, got {rise!r}"
-    xs = [p[0] for p in layer.contour]
-    ys = [p[1] for p in layer.contour]
-    extent = max(max(xs) - min(xs), max(ys) - min(ys))
-    if rise > MAX_RISE_RATIO * extent:
-        return (f"rise {rise!r} is more than {MAX_RISE_RATIO:g} times the layer's extent "
-                f"({extent:.6g}); not a roof")
-    n = len(layer.contour)
-    if t in EDGE_ROOFS:
-        if not 0 <= edge < n:
-            return f"edge {edge} is out of range: the contour has {n} edges (0..{n - 1})"
-    elif edge != 0:
-        return f"a {t} roof takes no edge (got edge={edge})"
-    return None
-
-
 def check_roof(layer: Layer, where: str | None = None) -> None:
-    """Raise :class:`ProgramCheckError` if the layer's roof breaks a rule of :func:`roof_problem`."""
-    why = roof_problem(layer)
+    """Raise :class:`ProgramCheckError` if the layer's roof breaks a rule of
+    :func:`~arcpro_geo.dsl.roofcheck.roof_problem`."""
+    why = roof_problem(layer.contour, layer.roof)
     if why is not None:
         kind = layer.roof.type if isinstance(layer.roof.type, str) else "?"
         raise ProgramCheckError(f"roof of {layer.name} ({kind}): {why}", where)

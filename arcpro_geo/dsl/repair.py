@@ -13,7 +13,8 @@ accepts yields a program that passes :func:`check_program`:
 * roofs stay valid: an unknown type, a rise that is not positive and finite, or a flat roof with a
   rise becomes flat; a rise above ``MAX_RISE_RATIO`` times the layer's extent is clipped to it; a
   shed/gable edge that no longer exists (or whose contour changed) moves to the new contour's edge
-  closest to the old one in direction and position; hip and pyramid edges become 0.
+  closest to the old one in direction and position; hip and pyramid edges become 0, and a hip or
+  pyramid on a contour that is not convex becomes a gable of the same rise along its longest edge.
 
 Pass a list as ``notes`` to hear what was changed, one line per change.
 """
@@ -29,6 +30,7 @@ from .checks import DEFAULT_TOLERANCE, Tolerance, check_contour
 from .errors import ProgramCheckError
 from .grammar import EDGE_ROOFS, MAX_RISE_RATIO
 from .program import ROOF_TYPES, Layer, Program, Roof
+from .roofcheck import CONVEX_ONLY, extent, is_convex
 
 
 def _largest_polygon(geom) -> Polygon | None:
@@ -134,12 +136,16 @@ def repair_roof(layer: Layer, contour, notes: list | None = None) -> Roof | None
     if isinstance(rise, bool) or not isinstance(rise, (int, float)) or not math.isfinite(rise) or rise <= 0:
         say(f"{roof.type} roof with rise {rise!r} made flat")
         return None
-    xs, ys = [p[0] for p in contour], [p[1] for p in contour]
-    limit = MAX_RISE_RATIO * max(max(xs) - min(xs), max(ys) - min(ys))
+    limit = MAX_RISE_RATIO * extent(contour)
     if rise > limit:
         say(f"{roof.type} roof rise {rise!r} clipped to {limit:.6g} ({MAX_RISE_RATIO:g} times the layer's extent)")
         rise = limit
     edge = roof.edge
+    if roof.type in CONVEX_ONLY and not is_convex(contour):
+        n = len(contour)
+        longest = max(range(n), key=lambda i: (math.dist(contour[i], contour[(i + 1) % n]), -i))
+        say(f"{roof.type} roof on a non-convex contour made a gable along edge {longest}")
+        return Roof("gable", float(rise), longest)
     if roof.type not in EDGE_ROOFS:
         if edge != 0:
             say(f"{roof.type} roof takes no edge; edge {edge} dropped")

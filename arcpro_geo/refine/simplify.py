@@ -10,7 +10,6 @@ from __future__ import annotations
 from shapely.geometry import Polygon
 
 from arcpro_geo.dsl import Layer, Program
-from arcpro_geo.dsl.repair import repair_roof
 
 
 def _same_outline(a, b, rel: float) -> bool:
@@ -39,12 +38,12 @@ def merge_redundant_layers(program: Program, rel_area: float = 1e-6) -> Program:
                 continue
             c = layers[kids[0]]
             parent = layers[n]
-            if parent.pitched or not _same_outline(parent.contour, c.contour, rel_area):
-                continue  # a pitched parent's roof is part of the shape: not redundant
-            layers[n] = Layer(parent.name, parent.parent, parent.h + c.h, parent.contour, repair_roof(c, parent.contour))
+            if not _same_outline(parent.contour, c.contour, rel_area):
+                continue
+            layers[n] = Layer(parent.name, parent.parent, parent.h + c.h, parent.contour)
             for g in children.get(c.name, []):
                 gl = layers[g]
-                layers[g] = Layer(gl.name, n, gl.h, gl.contour, gl.roof)
+                layers[g] = Layer(gl.name, n, gl.h, gl.contour)
             del layers[c.name]
             order.remove(c.name)
             changed = merged = True

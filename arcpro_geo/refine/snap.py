@@ -15,7 +15,6 @@ import math
 import numpy as np
 
 from arcpro_geo.dsl import Layer, Program, ProgramError, Tolerance, check_contour
-from arcpro_geo.dsl.repair import repair_roof
 from shapely.geometry import Polygon
 
 Point2 = tuple[float, float]
@@ -93,7 +92,7 @@ def snap_program(program: Program, threshold: float, tol: Tolerance | None = Non
         candidate = _dedupe(contour)
         snapped[layer.name] = candidate if _valid(candidate, parent, tol) else tuple(layer.contour)
         siblings_done.setdefault(layer.parent, []).append(snapped[layer.name])
-    layers = tuple(Layer(l.name, l.parent, l.h, snapped[l.name], repair_roof(l, snapped[l.name])) for l in program.layers)
+    layers = tuple(Layer(l.name, l.parent, l.h, snapped[l.name]) for l in program.layers)
     return Program(program.ground_z, layers)
 
 
