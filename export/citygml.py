@@ -20,7 +20,7 @@ from arcpro_geo.compiler.types import CITY_SURFACE
 
 from .cityjson import _components
 from .read_cityjson import SEMANTIC_KIND, CityJSONSurface, program_from_attributes
-from .records import BuildingRecord, CityMeta, record_attributes
+from .records import LIST_ATTRIBUTES, ROOF_TYPE_CODESPACE, BuildingRecord, CityMeta, record_attributes
 
 NS = {
     "core": "http://www.opengis.net/citygml/3.0",
@@ -85,9 +85,12 @@ def _building(parent, record: BuildingRecord, taken: set[str]) -> None:
     member = _sub(parent, "core:cityObjectMember")
     b = _sub(member, "bldg:Building", gml__id=bid)
     _sub(b, "gml:name", record.id)
-    for k, v in record_attributes(record).items():
-        _generic(b, k, v)
+    attrs = record_attributes(record)
+    for k, v in attrs.items():
+        if k != "roof_type":  # written as the standard bldg:roofType below
+            _generic(b, k, v)
     if not record.has_geometry:
+        _roof_type(b, attrs)
         return
     m = record.model
     names = [l.name for l in m.program.layers]
@@ -115,6 +118,13 @@ def _building(parent, record: BuildingRecord, taken: set[str]) -> None:
         shell = _sub(_sub(solid, "gml:exterior"), "gml:Shell")
         for si in comp:
             _sub(shell, "gml:surfaceMember", xlink__href=f"#{poly_ids[si]}")
+    _roof_type(b, attrs)
+
+
+def _roof_type(b, attrs: dict) -> None:
+    """``bldg:roofType`` (SIG3D code) after the space's geometry, where the schema's sequence wants it."""
+    if attrs.get("roof_type") is not None:
+        _sub(b, "bldg:roofType", str(int(attrs["roof_type"])), codeSpace=ROOF_TYPE_CODESPACE)
 
 
 def build_citygml(records: list[BuildingRecord], meta: CityMeta) -> ET.ElementTree:
@@ -172,8 +182,12 @@ def read_citygml(path) -> list[dict]:
         for ga in b.findall(_q("core:genericAttribute")):
             for attr in ga:
                 attrs[attr.find(_q("gen:name")).text] = _value(attr)
-        if isinstance(attrs.get("heights"), str):
-            attrs["heights"] = json.loads(attrs["heights"])
+        for key in LIST_ATTRIBUTES:
+            if isinstance(attrs.get(key), str):
+                attrs[key] = json.loads(attrs[key])
+        rt = b.find(_q("bldg:roofType"))
+        if rt is not None:
+            attrs["roof_type"] = int(rt.text)
         surfaces = []
         for bound in b.findall(_q("core:boundary")):
             for surf in bound:

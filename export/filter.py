@@ -46,6 +46,7 @@ class _Tree:
         self.depth = program.depth_of()
         self.base = program.base_z()
         self.attrs = attributes(program)
+        self.statement_index = {l.name: i for i, l in enumerate(program.layers)}
 
 
 @dataclass(frozen=True, eq=False)
@@ -127,7 +128,7 @@ class _Evaluator:
         if name == "root":
             return LayerValue(self.tree, self.tree.order[0]) if self.tree.order else None
         v = self.tree.attrs[name]
-        return float(v)
+        return v if v is None or isinstance(v, str) else float(v)
 
     def field(self, obj, node: Field):
         if obj is None:
@@ -157,6 +158,9 @@ class _Evaluator:
             return layer.name
         if f == "parent":
             return None if layer.parent is None else LayerValue(tree, tree.by_name[layer.parent])
+        if f in ("roof", "pitch", "rise"):
+            i = tree.statement_index[layer.name]
+            return tree.attrs["roofs"][i] if f == "roof" else float(tree.attrs[f + ("es" if f == "pitch" else "s")][i])
         raise AssertionError(f)
 
     def truth(self, v, col: int) -> bool:

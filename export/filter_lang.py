@@ -45,6 +45,18 @@ ATTRIBUTES = {
     "min_layer_height": "smallest layer height h, m",
     "max_layer_height": "largest layer height h, m",
     "max_children": "largest number of children of one layer",
+    "roof": "the building's roof type (text: flat, shed, gable, hip, pyramid): that of the layer whose roof "
+            "covers the largest part of the roof seen from above",
+    "pitch": "pitch of that layer's roof, degrees (0 for flat)",
+    "roof_type": "CityGML roof type code: 1000 flat, 1010 shed, 1030 gable, 1040 hip, 1070 pyramid, "
+                 "1130 a combination",
+    "h_roof_min": "lowest point of the roof surface above the ground, m",
+    "h_roof_max": "highest point of the roof surface above the ground, m",
+    "h_roof_50p": "median height of the roof surface above the ground (area-weighted), m",
+    "h_roof_70p": "70th percentile of the roof surface's height above the ground, m",
+    "roof_n_planes": "number of roof planes seen from above",
+    "slope": "slope of the dominant (largest visible) roof plane, degrees",
+    "azimuth": "direction the dominant roof plane faces, degrees clockwise from north (null when flat)",
     "verdict": "ok / degraded / skipped / failed",
     "reason": "why a building is degraded, skipped or failed (text), null when ok",
     "fit_rmse": "RMSE of the input points to the model's surface, m",
@@ -68,6 +80,9 @@ LAYER_FIELDS = {
     "index": "breadth-first index, 1-based (layer(index) is this layer)",
     "name": "layer name in the program (text)",
     "parent": "the parent layer (null for a root)",
+    "roof": "roof type (text: flat, shed, gable, hip, pyramid)",
+    "pitch": "roof pitch, degrees (0 for flat)",
+    "rise": "height of the ridge or apex above the eaves, m (0 for flat)",
 }
 
 QUANTIFIERS = ("any", "all", "count", "sum", "min", "max")

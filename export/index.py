@@ -2,7 +2,8 @@
 and the flat program attributes) as a GeoPackage or GeoParquet in the run's CRS, so QGIS users can
 style and query the city by program attributes without reading any 3D file.
 
-Lists cannot be columns in a GeoPackage, so ``heights`` is stored as JSON text; counts are
+Lists cannot be columns in a GeoPackage, so ``heights`` and the per-layer roof lists (``roofs``,
+``pitches``, ``rises``) are stored as JSON text; counts are
 nullable integers (missing for buildings without a program), measures are floats (NaN = missing).
 """
 from __future__ import annotations
@@ -12,12 +13,15 @@ from pathlib import Path
 
 from arcpro_geo.dsl import program_to_json
 
-from .records import BuildingRecord, CityMeta, program_attributes
+from .records import LIST_ATTRIBUTES, ROOF_ATTRIBUTES, BuildingRecord, CityMeta, program_attributes
 
-INT_COLUMNS = ("layers", "roots", "depth", "vertices", "max_children")
+INT_COLUMNS = ("layers", "roots", "depth", "vertices", "max_children",
+               *(k for k, t in ROOF_ATTRIBUTES.items() if t is int))
 FLOAT_COLUMNS = ("ground_z", "max_height", "footprint_area", "total_area", "min_layer_height",
-                 "max_layer_height", "fit_rmse", "fit_p90")
-TEXT_COLUMNS = ("id", "verdict", "reason", "model_id", "tile", "program", "program_json", "heights")
+                 "max_layer_height", "fit_rmse", "fit_p90", *(k for k, t in ROOF_ATTRIBUTES.items() if t is float))
+TEXT_COLUMNS = ("id", "verdict", "reason", "model_id", "tile", *(k for k, t in ROOF_ATTRIBUTES.items() if t is str),
+                "program", "program_json", *LIST_ATTRIBUTES)
+_N_LEAD_TEXT = 5 + sum(t is str for t in ROOF_ATTRIBUTES.values())  # text columns before the numbers
 LAYER = "buildings"
 
 
@@ -36,11 +40,12 @@ def _row(record: BuildingRecord) -> dict:
     a = program_attributes(record.program)
     row = {k: None for k in (*TEXT_COLUMNS, *INT_COLUMNS, *FLOAT_COLUMNS)}
     row.update({k: a[k] for k in (*INT_COLUMNS, *FLOAT_COLUMNS) if k in a})
+    row.update({k: a[k] for k, t in ROOF_ATTRIBUTES.items() if t is str and k in a})
     row.update(id=record.id, verdict=record.verdict, reason=record.reason, model_id=record.model_id, tile=record.tile,
                fit_rmse=record.fit_rmse, fit_p90=record.fit_p90)
     if record.program is not None:
         row.update(program=a["program"], program_json=json.dumps(program_to_json(record.program)),
-                   heights=json.dumps(a["heights"]))
+                   **{k: json.dumps(a[k]) for k in LIST_ATTRIBUTES})
     return row
 
 
@@ -50,7 +55,8 @@ def index_frame(records: list[BuildingRecord], meta: CityMeta):
     import pandas as pd
 
     rows = [_row(r) for r in records]
-    df = pd.DataFrame(rows, columns=[*TEXT_COLUMNS[:5], *INT_COLUMNS, *FLOAT_COLUMNS, *TEXT_COLUMNS[5:]])
+    df = pd.DataFrame(rows, columns=[*TEXT_COLUMNS[:_N_LEAD_TEXT], *INT_COLUMNS, *FLOAT_COLUMNS,
+                                     *TEXT_COLUMNS[_N_LEAD_TEXT:]])
     for c in INT_COLUMNS:
         df[c] = df[c].astype("Int64")
     for c in FLOAT_COLUMNS:

@@ -89,6 +89,19 @@ def crs_from_url(url: str | None) -> str | None:
 #: Attribute names written for every building, in this order (see docs/formats.md).
 RECORD_KEYS = ("verdict", "reason", "fit_rmse", "fit_p90", "model_id", "tile")
 
+#: The roof attributes of a program (``arcpro_geo.dsl.roofattrs``) by value type, declared once for
+#: every writer: formats without lists store the per-layer lists as JSON text.
+ROOF_ATTRIBUTES: dict[str, type] = {
+    "roof": str, "pitch": float, "roof_type": int, "h_roof_min": float, "h_roof_max": float,
+    "h_roof_50p": float, "h_roof_70p": float, "roof_n_planes": int, "slope": float, "azimuth": float,
+    "roofs": list, "pitches": list, "rises": list,
+}
+#: Program attributes that are per-layer lists (in statement order).
+LIST_ATTRIBUTES = ("heights", "roofs", "pitches", "rises")
+
+#: CityGML 3.0 ``bldg:roofType`` code space (the SIG3D code list the codes come from).
+ROOF_TYPE_CODESPACE = "https://www.sig3d.org/codelists/citygml/2.0/building/2.0/_AbstractBuilding_roofType.xml"
+
 
 def program_attributes(program: Program | None) -> dict:
     """The flat program attributes (``arcpro_geo.dsl.attributes``) plus the program itself in its

@@ -24,7 +24,7 @@ import numpy as np
 from arcpro_geo.compiler.types import GROUND, KIND_NAMES, ROOF, WALL
 from arcpro_geo.dsl import attributes, format_program, program_to_json
 
-from .records import BuildingRecord, CityMeta
+from .records import ROOF_ATTRIBUTES, BuildingRecord, CityMeta
 
 SCHEMA_DIR = Path(__file__).with_name("usd_schema")
 SCHEMA_NAME = "ArcProProgramAPI"
@@ -82,6 +82,7 @@ def program_values(record: BuildingRecord) -> dict:
             "arcpro:maxHeight": (Sdf.ValueTypeNames.Double, float(a["max_height"])),
             "arcpro:footprintArea": (Sdf.ValueTypeNames.Double, float(a["footprint_area"])),
         })
+        out.update(_roof_values(a))
     for key, attr, typ in (("reason", "arcpro:reason", Sdf.ValueTypeNames.String),
                            ("fit_rmse", "arcpro:fitRmse", Sdf.ValueTypeNames.Double),
                            ("fit_p90", "arcpro:fitP90", Sdf.ValueTypeNames.Double),
@@ -93,12 +94,39 @@ def program_values(record: BuildingRecord) -> dict:
     return out
 
 
+def usd_name(key: str) -> str:
+    """``h_roof_50p`` -> ``arcpro:hRoof50p``."""
+    head, *rest = key.split("_")
+    return "arcpro:" + head + "".join(w[:1].upper() + w[1:] for w in rest)
+
+
+def _roof_values(a: dict) -> dict:
+    """The roof attributes (``records.ROOF_ATTRIBUTES``) as typed ``arcpro:*`` values; unknown
+    (None) values are left out."""
+    out = {}
+    for key, kind in ROOF_ATTRIBUTES.items():
+        v = a.get(key)
+        if v is None:
+            continue
+        if kind is str:
+            out[usd_name(key)] = (Sdf.ValueTypeNames.Token, str(v))
+        elif kind is int:
+            out[usd_name(key)] = (Sdf.ValueTypeNames.Int, int(v))
+        elif kind is float:
+            out[usd_name(key)] = (Sdf.ValueTypeNames.Double, float(v))
+        elif key == "roofs":
+            out[usd_name(key)] = (Sdf.ValueTypeNames.TokenArray, Vt.TokenArray([str(x) for x in v]))
+        else:
+            out[usd_name(key)] = (Sdf.ValueTypeNames.DoubleArray, Vt.DoubleArray([float(x) for x in v]))
+    return out
+
+
 def _author_program(prim: Usd.Prim, record: BuildingRecord) -> None:
     prim.AddAppliedSchema(SCHEMA_NAME)
     mirror = {}
     for name, (typ, value) in program_values(record).items():
         prim.CreateAttribute(name, typ, custom=False).Set(value)
-        mirror[name.split(":", 1)[1]] = list(value) if isinstance(value, Vt.DoubleArray) else value
+        mirror[name.split(":", 1)[1]] = list(value) if isinstance(value, (Vt.DoubleArray, Vt.TokenArray)) else value
     prim.SetCustomDataByKey("arcpro", mirror)  # convenience copy; the attributes are the truth
 
 

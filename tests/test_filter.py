@@ -111,7 +111,7 @@ def test_callable_predicate():
 
 
 @pytest.mark.parametrize("expr,col,fragment", [
-    ("layers >= 2 and heigth > 3", 17, "known attributes: depth"),
+    ("layers >= 2 and heigth > 3", 17, "known attributes: azimuth, depth"),
     ("layers = 2", 8, "use =="),
     ("any(l in layers: l.foo > 1)", 20, "layer fields: h, area"),
     ("(layers > 2", 12, "expected ')'"),

@@ -188,7 +188,10 @@ def polygon_area(contour) -> float:
 
 
 def attributes(program: Program) -> dict:
-    """Flat program attributes (the vocabulary the filter queries; see docs/filter.md)."""
+    """Flat program attributes (the vocabulary the filter queries; see docs/filter.md), with the
+    roof attributes of :func:`arcpro_geo.dsl.roofattrs.roof_attributes`."""
+    from .roofattrs import roof_attributes
+
     layers = program.layers
     heights = [l.h for l in layers]
     children = program.children_map()
@@ -206,4 +209,5 @@ def attributes(program: Program) -> dict:
         "max_layer_height": max(heights, default=0.0),
         "total_area": sum(abs(l.area) for l in layers),
         "max_children": max((len(children.get(l.name, [])) for l in layers), default=0),
+        **roof_attributes(program),
     }

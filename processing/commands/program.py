@@ -137,8 +137,12 @@ def tree_lines(program) -> list[str]:
 
     def walk(name: str, depth: int) -> None:
         l = by_name[name]
+        roof = ""
+        if l.pitched:
+            edge = f" on edge {l.roof.edge}" if l.roof.type in ("shed", "gable") else ""
+            roof = f"  {l.roof.type} roof rising {l.roof.rise:g}{edge} to {top[name] + l.roof.rise:g}"
         lines.append(f"{'  ' * depth}{l.name}: h={l.h:g}  z {base[name]:g} -> {top[name]:g}  "
-                     f"{len(l.contour)} vertices  area {abs(l.area):.6g}")
+                     f"{len(l.contour)} vertices  area {abs(l.area):.6g}{roof}")
         for child in children.get(name, []):
             walk(child, depth + 1)
 
@@ -156,8 +160,8 @@ def _show(args) -> int:
     print("\n".join(tree_lines(program)))
     print("attributes:")
     for key, value in attributes(program).items():
-        shown = ", ".join(f"{x:g}" for x in value) if isinstance(value, (list, tuple)) else (
-            f"{value:g}" if isinstance(value, float) else value)
+        fmt = lambda v: f"{v:g}" if isinstance(v, float) else "null" if v is None else str(v)
+        shown = ", ".join(fmt(x) for x in value) if isinstance(value, (list, tuple)) else fmt(value)
         print(f"  {key}: {shown}")
     return 0
 
