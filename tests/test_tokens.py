@@ -347,3 +347,16 @@ def test_repair_keeps_roofs_valid_and_says_so():
     assert "L4: flat roof's rise and edge dropped" in text
     assert "L5: pyramid roof on a non-convex contour made a gable along edge 0" in text
     assert repair_program(q, UNIT_TOL, notes=(again := [])) == q and again == []
+
+
+def test_docs_token_tables_are_generated_from_the_grammar():
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "scripts" / "dsl_tables.py"
+    spec = importlib.util.spec_from_file_location("dsl_tables", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    text = mod.DOC.read_text(encoding="utf-8")
+    assert mod.updated(text) == text, "docs/dsl.md token tables are stale: run scripts/dsl_tables.py"
+    assert "| 127 | `<Gable>` |" in text and "vocab hash `c3809c812bf07380`" in text

@@ -318,3 +318,36 @@ def find_grammar(version: str | None, vocab_hash: str | None) -> Grammar | None:
         if g.version == version and g.vocab_hash == vocab_hash:
             return g
     return None
+
+
+def token_table(grammar: Grammar) -> list[tuple[str, str, str]]:
+    """``(ids, tokens, meaning)`` rows describing the vocabulary of ``grammar`` (docs/dsl.md's
+    token table is generated from it by ``scripts/dsl_tables.py``)."""
+    g = grammar
+    meaning = {"<PAD>": "padding after `<EOS>`", "<BOS>": "start of sequence", "<EOS>": "end of sequence",
+               "<Φ>": "the ground (target of SetGround, parent of roots)", "<SetGround>": "statement keyword",
+               "</z>": "ends the ground height", "<CreateLayer>": "statement keyword",
+               "</h>": "ends a layer height", "</p>": "ends a contour vertex"}
+    rows = [(str(g.id(n)), f"`{n}`", meaning[n]) for n in (*g.specials, *g.keywords)]
+
+    def span(first: int, count: int, a: str, b: str, what: str) -> None:
+        rows.append((f"{first}-{first + count - 1}", f"`{a}`..`{b}`", what))
+
+    span(g.layer0, g.max_layers, "<L1>", f"<L{g.max_layers}>", f"layer labels (the model form allows {g.max_layers} layers)")
+    fields = ", ".join(f"`{f.name}` on [{f.lo:g}, {f.hi:g}]" for f in g.fields)
+    span(g.num0, g.n_bins, "<N0>", f"<N{g.n_bins - 1}>", f"numeric bins ({fields})")
+    for t in g.roof_types:
+        what = "a flat roof (the roof clause ends)" if t == "flat" else (
+            f"a {t} roof: its rise follows" + (", then its edge" if t in EDGE_ROOFS else ""))
+        rows.append((str(g.roof_token(t)), f"`{ROOF_TOKENS[t]}`", what))
+    if g.has_edges:
+        span(g.edge0, g.max_vertices, "<E0>", f"<E{g.max_vertices - 1}>",
+             "the edge that orients a shed or gable (masked to the contour's vertex count)")
+    return rows
+
+
+def token_table_markdown(grammar: Grammar) -> str:
+    lines = [f"Vocabulary of `{grammar.version}` ({grammar.vocab_size} tokens, vocab hash `{grammar.vocab_hash}`):", "",
+             "| id | token | meaning |", "|---|---|---|"]
+    lines += [f"| {a} | {b} | {c} |" for a, b, c in token_table(grammar)]
+    return "\n".join(lines) + "\n"
