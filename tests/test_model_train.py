@@ -296,7 +296,7 @@ def test_grown_model_matches_the_flat_one_on_flat_tokens_then_trains_roofs(tmp_p
     # a roofed run warm-starts from the flat checkpoint, trains and records the change of grammar
     roofed = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=3, steps=2, synth={"roof_prob": 0.7}))
     rec = train(roofed, tmp_path / "roofs", progress=False, init_from=tmp_path / "flat" / "last.safetensors")
-    assert math.isfinite(rec["val_loss"])
+    assert math.isfinite(rec["val_loss"]) and 0.0 <= rec["roof_token_acc"] <= 1.0
     m, meta = load_model(tmp_path / "roofs" / "last.safetensors")
     assert m.grammar == GRAMMAR and meta["samples_seen"] == 8 + 8
     step = meta["lineage"][-1]

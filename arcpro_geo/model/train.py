@@ -64,7 +64,7 @@ def evaluate(model: ArcProModel, examples, batch_size: int, n_decode: int, devic
     was_training = model.training
     model.eval()
     g, fsm = model.grammar, GrammarFSM(model.grammar)
-    tot = {"loss": 0.0, "floor": 0.0, "n": 0, "acc": 0, "num": 0, "num_acc": 0, "num_near": 0}
+    tot = {"loss": 0.0, "floor": 0.0, "n": 0, "acc": 0, "num": 0, "num_acc": 0, "num_near": 0, "roof": 0, "roof_acc": 0}
     for i in range(0, len(examples), batch_size):
         b = batch_to(collate(examples[i:i + batch_size], g, fsm), device)
         with _autocast(device):
@@ -74,7 +74,7 @@ def evaluate(model: ArcProModel, examples, batch_size: int, n_decode: int, devic
         valid = tgt != g.pad
         n = int(valid.sum())
         pred = logits.argmax(-1)
-        numeric = valid & (tgt >= g.num0)
+        numeric = valid & (tgt >= g.num0) & (tgt < g.num0 + g.n_bins)   # roof and edge tokens follow the bins
         tot["loss"] += float(loss) * n
         tot["floor"] += float(floor) * n
         tot["n"] += n
@@ -82,9 +82,15 @@ def evaluate(model: ArcProModel, examples, batch_size: int, n_decode: int, devic
         tot["num"] += int(numeric.sum())
         tot["num_acc"] += int(((pred == tgt) & numeric).sum())
         tot["num_near"] += int((((pred - tgt).abs() <= 1) & numeric).sum())
+        if g.has_roofs:  # roof-type tokens: which roof the model picks for each layer
+            roof = valid & (tgt >= g.roof0) & (tgt < g.roof0 + len(g.roof_types))
+            tot["roof"] += int(roof.sum())
+            tot["roof_acc"] += int(((pred == tgt) & roof).sum())
     out = {"val_loss": tot["loss"] / tot["n"], "val_loss_floor": tot["floor"] / tot["n"],
            "token_acc": tot["acc"] / tot["n"], "numeric_acc": tot["num_acc"] / max(tot["num"], 1),
            "numeric_within_1": tot["num_near"] / max(tot["num"], 1)}
+    if g.has_roofs:
+        out["roof_token_acc"] = tot["roof_acc"] / max(tot["roof"], 1)
     if n_decode > 0:
         ex = examples[:n_decode]
         valid_n, hds, layers_ok = 0, [], 0
