@@ -69,8 +69,8 @@ class Grammar:
 
     ``fields`` give each numeric slot its own value range in the normalised frame, so that no bin
     is spent where values cannot be: contour coordinates and the ground lie in ``[-0.5, 0.5]``
-    (the unit cube), heights in ``(0, 1]``. The paper quantises every value on ``[-1, 1]``; that
-    grammar is :func:`paper_grammar`.
+    (the unit cube), heights and roof rises in ``(0, 1]`` (a ridge stays inside the cube). The
+    paper quantises every value on ``[-1, 1]``; that grammar is :func:`paper_grammar`.
     """
 
     n_bins: int = 100
@@ -81,7 +81,7 @@ class Grammar:
         NumericField("h", 0.0, 1.0),
         NumericField("x", -0.5, 0.5),
         NumericField("y", -0.5, 0.5),
-        NumericField("rise", 0.0, 0.5),
+        NumericField("rise", 0.0, 1.0),
     )
     specials: tuple[str, ...] = ("<PAD>", "<BOS>", "<EOS>")
     keywords: tuple[str, ...] = ("<Φ>", "<SetGround>", "</z>", "<CreateLayer>", "</h>", "</p>")
