@@ -1,7 +1,7 @@
 """Grammar FSM speed: mask + step for a batch of prefixes, per decoding step, and the ratio of the
 vectorised batch against stepping the same prefixes one at a time (measured side by side).
 
-    python benchmarks/bench_fsm.py [--batch 256]
+    python benchmarks/bench_fsm.py [--batch 256] [--grammar roofs|flat]
 """
 from __future__ import annotations
 
@@ -15,9 +15,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--grammar", default="roofs", help="grammar preset: roofs (arcpro-grammar/2) or flat (/1)")
     args = ap.parse_args()
-    from arcpro_geo.dsl import GRAMMAR, GrammarFSM
+    from arcpro_geo.dsl import GrammarFSM
+    from arcpro_geo.dsl.grammar import grammar_preset
 
+    GRAMMAR = grammar_preset(args.grammar)
     fsm = GrammarFSM(GRAMMAR)
     walks = fsm.random_walk(np.random.default_rng(0), args.batch)
     T = max(len(w) for w in walks)
@@ -42,7 +45,7 @@ def main() -> None:
 
     b = min(batched() for _ in range(args.repeats))
     o = min(one_by_one() for _ in range(1))
-    print(f"grammar FSM, {args.batch} prefixes, {T} steps (vocabulary {GRAMMAR.vocab_size})")
+    print(f"grammar FSM {GRAMMAR.version}, {args.batch} prefixes, {T} steps (vocabulary {GRAMMAR.vocab_size})")
     print(f"  batched mask + step : {b * 1e3:8.3f} ms per step")
     print(f"  one prefix at a time: {o * 1e3:8.3f} ms per step")
     print(f"  ratio               : {o / b:8.1f}x")
