@@ -22,9 +22,10 @@ def register(subparsers, summary: str) -> None:
     p.add_argument("--out", type=Path, default=None, help="run directory (default: runs/<config name>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from last.safetensors")
     p.add_argument("--init-from", type=Path, default=None, metavar="CHECKPOINT",
-                   help="start a new run from this checkpoint's weights (same model config and grammar; fresh "
-                   "optimizer and schedule; its samples count carries over), e.g. the shipped "
-                   "arcpro_geo/model/weights/default.safetensors")
+                   help="start a new run from this checkpoint's weights (same model config; fresh optimizer and "
+                   "schedule; its samples count carries over), e.g. the shipped "
+                   "arcpro_geo/model/weights/default.safetensors; a flat-grammar checkpoint seeds a roofed "
+                   "run (its token rows are copied by name, roof tokens start fresh)")
     p.add_argument("--seed", type=int, default=None, help="data and init seed (overrides [train] seed); a warm start "
                    "needs one its checkpoint was not trained with")
     p.add_argument("--steps", type=int, default=None, help="total training steps (overrides [train] steps; sets the schedule length)")
