@@ -302,6 +302,10 @@ def test_grown_model_matches_the_flat_one_on_flat_tokens_then_trains_roofs(tmp_p
     step = meta["lineage"][-1]
     assert step["grammar_version"] == "arcpro-grammar/1" and step["grown_to"] == "arcpro-grammar/2"
     assert step["vocab_hash"] == FLAT_GRAMMAR.vocab_hash and step["grown_to_vocab_hash"] == GRAMMAR.vocab_hash
+    # a roofed checkpoint cannot seed a flat run (its roof tokens would have nowhere to go)
+    with pytest.raises(CheckpointError, match="cannot seed a arcpro-grammar/1 run"):
+        train(dataclasses.replace(flat_run, train=dataclasses.replace(cfg.train, seed=9)), tmp_path / "back",
+              progress=False, init_from=tmp_path / "roofs" / "last.safetensors")
     # the roofed config cannot resume the flat run
     with pytest.raises(CheckpointError, match="grammar arcpro-grammar/1"):
         train(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=3)), tmp_path / "flat",
