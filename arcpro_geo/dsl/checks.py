@@ -13,7 +13,8 @@ from shapely.geometry import LinearRing, Polygon
 
 from .errors import ProgramCheckError
 from .grammar import GROUND_ASCII, GROUND_NAME, MAX_LAYERS, MAX_TOTAL_VERTICES, MAX_VERTICES_PER_CONTOUR
-from .program import Program, polygon_area
+from .program import Layer, Program, polygon_area
+from .roofcheck import roof_problem
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
@@ -102,6 +103,7 @@ def check_program(program: Program, tol: Tolerance = DEFAULT_TOLERANCE, where=No
             raise ProgramCheckError(f"height of {name} {layer.h:g} is out of range (h <= {MAX_ABS_VALUE:g})",
                                     _loc(where, name, "h", f"layers[{i}].h"))
         polys[name] = check_contour(layer.contour, tol, f"contour of {name}", _loc(where, name, "c", f"layers[{i}].contour"))
+        check_roof(layer, _loc(where, name, "roof", f"layers[{i}].roof"))
         if layer.parent is not None:
             parent_poly = polys[layer.parent]
             if not parent_poly.buffer(tol.length, join_style="mitre").covers(polys[name]):
@@ -112,6 +114,15 @@ def check_program(program: Program, tol: Tolerance = DEFAULT_TOLERANCE, where=No
                     _loc(where, name, "c", f"layers[{i}].contour"),
                 )
         defined[name] = i
+
+
+def check_roof(layer: Layer, where: str | None = None) -> None:
+    """Raise :class:`ProgramCheckError` if the layer's roof breaks a rule of
+    :func:`~arcpro_geo.dsl.roofcheck.roof_problem`."""
+    why = roof_problem(layer.contour, layer.roof)
+    if why is not None:
+        kind = layer.roof.type if isinstance(layer.roof.type, str) else "?"
+        raise ProgramCheckError(f"roof of {layer.name} ({kind}): {why}", where)
 
 
 def check_contour(contour, tol: Tolerance = DEFAULT_TOLERANCE, what: str = "contour", where: str | None = None) -> Polygon:

@@ -9,7 +9,12 @@ accepts yields a program that passes :func:`check_program`:
   ``make_valid``), holes dropped;
 * a child is clipped to its parent (largest piece); a child that vanishes is dropped with its
   subtree;
-* if no root survives, the first root's vertices' bounding box (padded to ``min_size``) stands in.
+* if no root survives, the first root's vertices' bounding box (padded to ``min_size``) stands in;
+* roofs stay valid: an unknown type, a rise that is not positive and finite, or a flat roof with a
+  rise becomes flat; a rise above ``MAX_RISE_RATIO`` times the layer's extent is clipped to it; a
+  shed/gable edge that no longer exists (or whose contour changed) moves to the new contour's edge
+  closest to the old one in direction and position; hip and pyramid edges become 0, and a hip or
+  pyramid on a contour that is not convex becomes a gable of the same rise along its longest edge.
 
 :func:`repair_program_report` also says what it did: one :class:`Repair` per change, with a kind
 from :data:`REPAIR_KINDS`, so that a pipeline can record that a program was changed (and how) instead
@@ -17,6 +22,7 @@ of passing a clipped or substituted program off as the model's own.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import shapely
@@ -25,7 +31,9 @@ from shapely.geometry.polygon import orient
 
 from .checks import DEFAULT_TOLERANCE, Tolerance, check_contour
 from .errors import ProgramCheckError
-from .program import Layer, Program
+from .grammar import EDGE_ROOFS, MAX_RISE_RATIO
+from .program import ROOF_TYPES, Layer, Program, Roof
+from .roofcheck import CONVEX_ONLY, extent, is_convex
 
 
 #: What a repair can do to a program, kind -> meaning (docs/run.md lists them).
@@ -36,6 +44,8 @@ REPAIR_KINDS = {
     "child_clipped": "a child sticking out of its parent was clipped to it",
     "subtree_dropped": "a layer (and its children) vanished in the repair and was dropped",
     "box_substituted": "no root layer survived: a box around the first root's vertices stands in for the program",
+    "roof_fixed": "a roof was made valid for its (repaired) contour: made flat, rise clipped, edge moved, or a "
+                  "hip/pyramid on a non-convex contour made a gable",
 }
 
 
@@ -126,9 +136,77 @@ def _repair_contour(contour, tol: Tolerance, clip: Polygon | None):
     return _contour_of(poly, tol), fixed, clipped
 
 
-def repair_program(program: Program, tol: Tolerance = DEFAULT_TOLERANCE, min_size: float = 0.01) -> Program:
-    """A program that passes :func:`check_program`, as close to ``program`` as the rules allow."""
-    return repair_program_report(program, tol, min_size)[0]
+def _closest_edge(old, k: int, new) -> int:
+    """Index of the edge of contour ``new`` nearest to edge ``k`` of ``old``: most parallel (same
+    sense), then nearest midpoint."""
+    (ax, ay), (bx, by) = old[k], old[(k + 1) % len(old)]
+    d0 = math.hypot(bx - ax, by - ay) or 1.0
+    u0, m0 = ((bx - ax) / d0, (by - ay) / d0), ((ax + bx) / 2, (ay + by) / 2)
+    xs, ys = [p[0] for p in new], [p[1] for p in new]
+    scale = max(max(xs) - min(xs), max(ys) - min(ys), 1e-12)
+    best, best_score = 0, math.inf
+    for i in range(len(new)):
+        (cx, cy), (dx, dy) = new[i], new[(i + 1) % len(new)]
+        d = math.hypot(dx - cx, dy - cy) or 1.0
+        cos = ((dx - cx) * u0[0] + (dy - cy) * u0[1]) / d
+        dist = math.dist(((cx + dx) / 2, (cy + dy) / 2), m0) / scale
+        score = (1.0 - cos) + dist
+        if score < best_score - 1e-12:
+            best, best_score = i, score
+    return best
+
+
+def repair_roof(layer: Layer, contour, notes: list | None = None) -> Roof | None:
+    """A roof valid for ``contour`` (the layer's repaired contour), as close to the layer's as the
+    rules allow (see the module docstring); changes are appended to ``notes``."""
+    roof = layer.roof
+    if roof is None:
+        return None
+    say = (lambda msg: notes.append(f"{layer.name}: {msg}")) if notes is not None else (lambda msg: None)
+    rise = roof.rise
+    if roof.type not in ROOF_TYPES:
+        say(f"unknown roof type {roof.type!r} made flat")
+        return None
+    if roof.type == "flat":
+        if rise != 0 or roof.edge != 0:
+            say("flat roof's rise and edge dropped")
+        return None
+    if isinstance(rise, bool) or not isinstance(rise, (int, float)) or not math.isfinite(rise) or rise <= 0:
+        say(f"{roof.type} roof with rise {rise!r} made flat")
+        return None
+    limit = MAX_RISE_RATIO * extent(contour)
+    if rise > limit:
+        say(f"{roof.type} roof rise {rise!r} clipped to {limit:.6g} ({MAX_RISE_RATIO:g} times the layer's extent)")
+        rise = limit
+    edge = roof.edge
+    if roof.type in CONVEX_ONLY and not is_convex(contour):
+        n = len(contour)
+        longest = max(range(n), key=lambda i: (math.dist(contour[i], contour[(i + 1) % n]), -i))
+        say(f"{roof.type} roof on a non-convex contour made a gable along edge {longest}")
+        return Roof("gable", float(rise), longest)
+    if roof.type not in EDGE_ROOFS:
+        if edge != 0:
+            say(f"{roof.type} roof takes no edge; edge {edge} dropped")
+        edge = 0
+    elif tuple(map(tuple, contour)) != tuple(map(tuple, layer.contour)) or not 0 <= edge < len(contour):
+        if isinstance(edge, int) and not isinstance(edge, bool) and 0 <= edge < len(layer.contour):
+            new = _closest_edge(layer.contour, edge, contour)
+        else:
+            new = 0
+        if new != edge:
+            say(f"{roof.type} roof edge {edge} moved to {new} (contour repaired to {len(contour)} vertices)")
+        edge = new
+    return Roof(roof.type, float(rise), int(edge))
+
+
+def repair_program(program: Program, tol: Tolerance = DEFAULT_TOLERANCE, min_size: float = 0.01,
+                   notes: list | None = None) -> Program:
+    """A program that passes :func:`check_program`, as close to ``program`` as the rules allow.
+    ``notes`` (a list), when given, receives one line per change to a roof."""
+    out, log = repair_program_report(program, tol, min_size)
+    if notes is not None:
+        notes.extend(r.detail for r in log if r.kind == "roof_fixed")
+    return out
 
 
 def repair_program_report(program: Program, tol: Tolerance = DEFAULT_TOLERANCE,
@@ -158,7 +236,10 @@ def repair_program_report(program: Program, tol: Tolerance = DEFAULT_TOLERANCE,
             dropped.add(l.name)
             continue
         kept[l.name] = Polygon(c)
-        layers.append(Layer(l.name, l.parent, float(h), c))
+        roof_notes: list[str] = []
+        roof = repair_roof(l, c, roof_notes)
+        log.extend(Repair("roof_fixed", l.name, n) for n in roof_notes)
+        layers.append(Layer(l.name, l.parent, float(h), c, roof))
     for name in sorted(dropped, key=[x.name for x in program.layers].index):
         l = program.layer(name)
         if l.parent is None or l.parent not in dropped:  # report the top of each dropped subtree once
@@ -177,7 +258,11 @@ def repair_program_report(program: Program, tol: Tolerance = DEFAULT_TOLERANCE,
         if y1 - y0 < min_size:
             y0, y1 = (y0 + y1) / 2 - min_size / 2, (y0 + y1) / 2 + min_size / 2
         h = first.h if first and first.h > 0 else min_size
-        layers = [Layer("L1", None, float(h), ((x0, y0), (x1, y0), (x1, y1), (x0, y1)))]
+        box = ((x0, y0), (x1, y0), (x1, y1), (x0, y1))
+        roof_notes = []
+        roof = None if first is None else repair_roof(first, box, roof_notes)
+        log.extend(Repair("roof_fixed", first.name, n) for n in roof_notes)
+        layers = [Layer("L1", None, float(h), box, roof)]
         log.append(Repair("box_substituted", first.name if first else None,
                           f"no root layer survived; a {x1 - x0:.3g} x {y1 - y0:.3g} box stands in"))
     return Program(program.ground_z, tuple(layers)).canonical_names(), tuple(log)
