@@ -97,3 +97,35 @@ def test_airborne_samples_carry_a_footprint_that_outlines_the_roots():
         fp = Polygon(s.footprint)
         assert fp.is_valid and fp.intersection(roots).area / fp.union(roots).area > 0.8
         assert len(s.points) >= 10
+
+
+def test_a_points_only_flat_model_grows_into_a_footprint_reading_roofed_one(tmp_path):
+    """Warm start across both: every old weight copied, the footprint encoder fresh; before any
+    step the grown model gives the old logits on old tokens when no footprint is shown."""
+    from arcpro_geo.dsl import FLAT_GRAMMAR, GRAMMAR
+    from arcpro_geo.model.grow import config_growth, transfer_weights
+
+    torch.manual_seed(3)
+    flat_cfg = model_config("tiny")
+    old = ArcProModel(flat_cfg, FLAT_GRAMMAR).eval()
+    new = ArcProModel(TINY_FP, GRAMMAR).eval()
+    assert config_growth(flat_cfg, TINY_FP) == ("footprint_tokens",)
+    assert config_growth(flat_cfg, dataclasses.replace(TINY_FP, d_model=128)) is None
+    fresh = {k: v.clone() for k, v in new.state_dict().items() if k.startswith("footprint.")}
+    transfer_weights(old, new)
+    assert all(torch.equal(new.state_dict()[k], v) for k, v in fresh.items())
+    s = make_sample(5)
+    e_old = make_example(s.program, s.points, flat_cfg, FLAT_GRAMMAR)
+    b = collate([e_old], FLAT_GRAMMAR)
+    lo, _ = old(b)
+    ln, _ = new(b)
+    ids = torch.tensor([GRAMMAR.id(n) for n in FLAT_GRAMMAR.names])
+    assert torch.allclose(ln[..., ids], lo, atol=1e-5)
+    # and through arcpro train --init-from, recorded in the lineage
+    src = tmp_path / "flat.safetensors"
+    save_checkpoint(src, old, build_metadata(old, step=7, samples_seen=70, seed=0))
+    t = TrainConfig(steps=1, batch_size=2, warmup_steps=1, log_every_steps=1, val_every_steps=1, val_size=2,
+                    val_hd_size=0, num_workers=0, generator="model_synth:make_sample", checkpoint_minutes=60, seed=9)
+    train(RunConfig(TINY_FP, t, "tiny"), tmp_path / "grown", progress=False, init_from=src)
+    _, meta = load_model(tmp_path / "grown" / "last.safetensors")
+    assert meta["lineage"][-1]["added"] == ["footprint_tokens"] and meta["samples_seen"] == 70 + 2

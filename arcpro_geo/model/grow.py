@@ -37,19 +37,41 @@ def compatibility_problem(old: Grammar, new: Grammar) -> str | None:
     return None
 
 
+#: Config fields a warm start may switch on, and the weights that then start from the new model's
+#: own initialisation (a footprint-reading model grown from a points-only one).
+ADDABLE = {"footprint_tokens": "footprint."}
+
+
+def config_growth(old_cfg, new_cfg) -> tuple[str, ...] | None:
+    """The ADDABLE features ``new_cfg`` switches on over ``old_cfg`` (None: the configs differ
+    otherwise, so no warm start)."""
+    import dataclasses
+
+    added = tuple(k for k in ADDABLE if getattr(new_cfg, k) and not getattr(old_cfg, k))
+    if dataclasses.replace(old_cfg, **{k: getattr(new_cfg, k) for k in added}) != new_cfg:
+        return None
+    return added
+
+
 @torch.no_grad()
 def transfer_weights(old: ArcProModel, new: ArcProModel) -> None:
-    """Copy ``old``'s weights into ``new`` (same ModelConfig, a grammar that extends the old one)."""
-    if old.cfg != new.cfg:
-        raise ValueError("warm start across grammars needs the same model config")
+    """Copy ``old``'s weights into ``new`` (the same ModelConfig up to :data:`ADDABLE` features, a
+    grammar that is the old one or extends it)."""
+    added = config_growth(old.cfg, new.cfg)
+    if added is None:
+        raise ValueError("a warm start needs the same model config (up to switching on footprint_tokens)")
+    fresh = tuple(ADDABLE[k] for k in added)
     why = compatibility_problem(old.grammar, new.grammar)
     if why is not None:
         raise ValueError(f"cannot grow a {old.grammar.version} model into {new.grammar.version}: {why}")
     src, dst = old.state_dict(), new.state_dict()
-    if set(src) != set(dst):
-        raise ValueError(f"the models' weights differ: {sorted(set(src) ^ set(dst))[:5]}")
+    odd = {k for k in set(src) ^ set(dst) if not (k in dst and k.startswith(fresh))}
+    if odd:
+        raise ValueError(f"the models' weights differ: {sorted(odd)[:5]}")
     rows = torch.tensor([new.grammar.id(n) for n in old.grammar.names])
     for k, v in dst.items():
+        if k not in src:
+            continue  # an added feature's weights keep their initialisation
         o = src[k]
         if k in BY_NAME:
             v[rows] = o.to(v.dtype)

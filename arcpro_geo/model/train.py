@@ -279,10 +279,11 @@ def _warm_start(path: Path, run: RunConfig, model, device) -> list:
     """Load ``path``'s weights into ``model``; returns the lineage (earlier runs, then this start)."""
     from .checkpoint import CheckpointError, load_model
 
-    from .grow import compatibility_problem, transfer_weights
+    from .grow import compatibility_problem, config_growth, transfer_weights
 
     saved, meta = load_model(path, device)
-    if saved.cfg != run.model:
+    added = config_growth(saved.cfg, run.model)
+    if added is None:
         raise CheckpointError(f"--init-from: {path} has another model config ({meta['model_config']})")
     if meta.get("seed") == run.train.seed or any(r.get("seed") == run.train.seed for r in meta.get("lineage", [])):
         raise CheckpointError(f"--init-from: {path} was trained with seed {run.train.seed}; pass another --seed "
@@ -293,6 +294,7 @@ def _warm_start(path: Path, run: RunConfig, model, device) -> list:
         if why is not None:
             raise CheckpointError(f"--init-from: {path} is a {saved.grammar.version} model, which cannot seed a "
                                   f"{model.grammar.version} run: {why}")
+    if grown or added:
         transfer_weights(saved, model)
     else:
         model.load_state_dict(saved.state_dict())
@@ -302,6 +304,8 @@ def _warm_start(path: Path, run: RunConfig, model, device) -> list:
     if grown:
         entry.update(grammar_version=saved.grammar.version, grown_to=model.grammar.version,
                      grown_to_vocab_hash=model.grammar.vocab_hash)
+    if added:
+        entry.update(added=list(added))
     earlier.append(entry)
     return earlier
 
