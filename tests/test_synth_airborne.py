@@ -81,3 +81,13 @@ def test_bad_config_is_refused():
         AirborneConfig(density_ppm2=(0.0, 1.0))
     with pytest.raises(ValueError, match="scan_angle"):
         AirborneConfig(scan_angle_deg=(0.0, 60.0))
+
+
+def test_paper_share_mixes_in_the_papers_augmentation():
+    from arcpro_geo.synth.airborne import AirborneSampleConfig, make_airborne_sample
+
+    cfg = AirborneSampleConfig(paper_share=1.0)
+    s = make_airborne_sample(3, cfg)
+    assert s.footprint is not None and len(s.points) >= 200  # the paper's 200-2000 points, walls included
+    with pytest.raises(ValueError, match="paper_share"):
+        AirborneSampleConfig(paper_share=1.5)

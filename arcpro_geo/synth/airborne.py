@@ -265,6 +265,7 @@ class AirborneSampleConfig:
     scan: AirborneConfig = field(default_factory=AirborneConfig)
     min_points: int = 10
     max_scans: int = 8
+    paper_share: float = 0.0  # share of samples whose points come from the paper's augmentation instead
 
     def __post_init__(self) -> None:
         if isinstance(self.program, dict):
@@ -273,6 +274,8 @@ class AirborneSampleConfig:
             object.__setattr__(self, "scan", AirborneConfig(**self.scan))
         if self.min_points < 1 or self.max_scans < 1:
             raise ValueError("min_points and max_scans must be >= 1")
+        if not 0.0 <= self.paper_share <= 1.0:
+            raise ValueError(f"paper_share must be in [0, 1], got {self.paper_share}")
 
 
 GENERATOR_CONFIG = AirborneSampleConfig  # what arcpro_geo.model.data builds from [train.synth]
@@ -280,9 +283,16 @@ GENERATOR_CONFIG = AirborneSampleConfig  # what arcpro_geo.model.data builds fro
 
 def make_airborne_sample(seed: int, cfg: AirborneSampleConfig = AirborneSampleConfig()) -> Sample:
     """The GIS-setting sample of ``seed``: a synthetic program, its simulated airborne scan (the
-    building points inside its cadastral footprint) and that footprint."""
+    building points inside its cadastral footprint) and that footprint; with probability
+    ``paper_share`` the points are the paper's augmentation instead (so one model also serves
+    the points-only protocol)."""
     rng = np.random.default_rng(seed)
     program, mode = synth_program(rng, cfg.program)
+    footprint = cadastral_footprint(program, rng)
+    if cfg.paper_share > 0 and rng.random() < cfg.paper_share:
+        from .sampling import sample_points
+
+        return Sample(program, sample_points(program, rng, cfg.program), mode, int(seed), footprint)
     scan = None
     for _ in range(cfg.max_scans):
         scan = scan_building(program, rng, cfg.scan)
@@ -292,5 +302,4 @@ def make_airborne_sample(seed: int, cfg: AirborneSampleConfig = AirborneSampleCo
     if len(pts) < cfg.min_points:  # a tiny building under a sparse flight: fall back to a denser one
         dense = dataclasses.replace(cfg.scan, density_ppm2=(cfg.scan.density_ppm2[1],) * 2)
         pts = scan_building(program, rng, dense).points
-    footprint = cadastral_footprint(program, rng)
     return Sample(program, pts.astype(np.float32), mode, int(seed), footprint)
