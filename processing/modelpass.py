@@ -82,8 +82,12 @@ def run_batch(tiles: Sequence, spec: PredictorSpec, opts: PassOptions) -> list[B
     """Process one batch in this process (the model is loaded once per process)."""
     predictor = get_predictor(spec)
     points = [t.xyz_local.astype(np.float64) for t in tiles]
+    rings = None
+    if getattr(predictor, "uses_footprints", False):  # the footprint in each tile's local frame
+        rings = [simplify_outline(shapely.affinity.translate(t.footprint.polygon, -float(t.origin[0]),
+                                                             -float(t.origin[1]))) for t in tiles]
     t0 = time.perf_counter()
-    predicted, errors = _predict(predictor, points)
+    predicted, errors = _predict(predictor, points, rings)
     if len(tiles) > 1 and all(errors) and len(set(errors)) == 1:
         raise BatchFailedError(f"the predictor failed on every one of the {len(tiles)} buildings of a batch with "
                                f"the same error ({errors[0]}; first building {tiles[0].id}): the model or its "
@@ -95,10 +99,10 @@ def run_batch(tiles: Sequence, spec: PredictorSpec, opts: PassOptions) -> list[B
     return out
 
 
-def _predict(predictor, points) -> tuple[list[Predicted | None], list[str | None]]:
+def _predict(predictor, points, rings=None) -> tuple[list[Predicted | None], list[str | None]]:
     n = len(points)
     try:
-        preds = predict_with_repairs(predictor, points, [0.0] * n)
+        preds = predict_with_repairs(predictor, points, [0.0] * n, rings)
         if len(preds) != n:
             raise RuntimeError(f"predictor returned {len(preds)} programs for {n} buildings")
         return list(preds), [None] * n
@@ -106,7 +110,7 @@ def _predict(predictor, points) -> tuple[list[Predicted | None], list[str | None
         if n == 1:
             return [None], [f"{type(e).__name__}: {e}"]
         log.warning("batch prediction failed (%s); retrying building by building", e)
-        out = [_predict(predictor, [p]) for p in points]
+        out = [_predict(predictor, [p], None if rings is None else [r]) for p, r in zip(points, rings or [None] * n)]
         return [o[0][0] for o in out], [o[1][0] for o in out]
 
 

@@ -47,11 +47,15 @@ class Predicted:
     repairs: tuple[dict, ...] = ()
 
 
-def predict_with_repairs(predictor, points, ground_z) -> list[Predicted]:
+def predict_with_repairs(predictor, points, ground_z, footprints=None) -> list[Predicted]:
     """Call ``predictor``: its optional ``predict_with_repairs`` when it has one (the shipped model
-    says what its repair step changed), else plain ``predict`` (nothing known about repairs)."""
+    says what its repair step changed), else plain ``predict`` (nothing known about repairs).
+    ``footprints`` (rings in the points' frame) reach predictors that read them
+    (``uses_footprints``); others never see them."""
     fn = getattr(predictor, "predict_with_repairs", None)
     if fn is not None:
+        if footprints is not None and getattr(predictor, "uses_footprints", False):
+            return list(fn(points, ground_z, footprints=footprints))
         return list(fn(points, ground_z))
     return [Predicted(p) for p in predictor.predict(points, ground_z=ground_z)]
 
@@ -134,8 +138,13 @@ class _Wrapped:
     def predict(self, points, ground_z=None):
         return [p.program for p in self.predict_with_repairs(points, ground_z)]
 
-    def predict_with_repairs(self, points, ground_z=None) -> list[Predicted]:
-        preds = self.inner.predict_detailed(list(points), ground_z=ground_z, strategy=self.strategy, refine=self.refine)
+    @property
+    def uses_footprints(self) -> bool:
+        return bool(getattr(self.inner, "uses_footprints", False))
+
+    def predict_with_repairs(self, points, ground_z=None, footprints=None) -> list[Predicted]:
+        preds = self.inner.predict_detailed(list(points), ground_z=ground_z, strategy=self.strategy, refine=self.refine,
+                                            footprints=footprints)
         return [Predicted(p.program, tuple(r.to_dict() for r in p.repairs)) for p in preds]
 
 

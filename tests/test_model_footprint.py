@@ -129,3 +129,32 @@ def test_a_points_only_flat_model_grows_into_a_footprint_reading_roofed_one(tmp_
     train(RunConfig(TINY_FP, t, "tiny"), tmp_path / "grown", progress=False, init_from=src)
     _, meta = load_model(tmp_path / "grown" / "last.safetensors")
     assert meta["lineage"][-1]["added"] == ["footprint_tokens"] and meta["samples_seen"] == 70 + 2
+
+
+def test_arcpro_predict_footprint(tmp_path, capsys):
+    from arcpro_geo.processing.cli import main
+
+    torch.manual_seed(4)
+    fp_model = ArcProModel(TINY_FP)
+    ck = tmp_path / "fp.safetensors"
+    save_checkpoint(ck, fp_model, build_metadata(fp_model, step=0))
+    plain = ArcProModel(model_config("tiny"))
+    ck_plain = tmp_path / "plain.safetensors"
+    save_checkpoint(ck_plain, plain, build_metadata(plain, step=0))
+    s = make_sample(6)
+    pts = tmp_path / "b.npy"
+    np.save(pts, s.points.astype(np.float64))
+    ring = cadastral_footprint(s.program, np.random.default_rng(0))
+    wkt = tmp_path / "fp.wkt"
+    wkt.write_text("POLYGON ((" + ", ".join(f"{x} {y}" for x, y in list(ring) + [ring[0]]) + "))")
+    out = tmp_path / "b.json"
+    assert main(["predict", str(pts), "--model", str(ck), "--footprint", str(wkt), "-o", str(out)]) == 0
+    assert out.is_file()
+    capsys.readouterr()
+    assert main(["predict", str(pts), "--model", str(ck_plain), "--footprint", str(wkt), "-o", str(out)]) == 0
+    assert "does not read footprints" in capsys.readouterr().err
+    assert main(["predict", str(pts), str(pts), "--model", str(ck), "--footprint", str(wkt)]) == 2
+    bad = tmp_path / "bad.wkt"
+    bad.write_text("LINESTRING (0 0, 1 1)")
+    assert main(["predict", str(pts), "--model", str(ck), "--footprint", str(bad)]) == 2
+    assert "exactly one polygon" in capsys.readouterr().err

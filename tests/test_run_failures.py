@@ -170,3 +170,31 @@ def test_program_made_invalid_by_the_move_to_crs_coordinates_is_repaired_and_rec
         assert [r["kind"] for r in line["repairs"]] == ["contour_fixed"]
         assert line["repairs"][0]["detail"].startswith("in CRS coordinates: contour of L1")
     assert report(out)["repairs"] == {"contour_fixed": len(built)}
+
+
+def test_a_footprint_reading_predictor_gets_each_buildings_footprint_in_its_frame(inputs, tmp_path, monkeypatch):
+    import arcpro_geo.processing.modelpass as modelpass
+    from shapely.geometry import Point, Polygon
+
+    seen = []
+
+    class Reader:
+        model_id, model_hash, uses_footprints = "fp", "0" * 64, True
+
+        def predict(self, points, ground_z=None):
+            raise AssertionError("a footprint-reading predictor is called with its footprints")
+
+        def predict_with_repairs(self, points, ground_z=None, footprints=None):
+            from arcpro_geo.processing.predictor import Predicted
+
+            seen.extend(zip(points, footprints))
+            return [Predicted(Program(0.0, (Layer("L1", None, 5.0, tuple(r)),))) for r in footprints]
+
+    monkeypatch.setattr(modelpass, "get_predictor", lambda spec: Reader())
+    assert main(base_args(inputs, tmp_path / "r")) in (0, 1)
+    assert seen
+    for pts, ring in seen:  # the ring is in the points' local frame: it covers their xy
+        poly = Polygon(ring)
+        assert poly.is_valid
+        inside = [poly.buffer(1.0).contains(Point(x, y)) for x, y, _ in pts[:50]]
+        assert sum(inside) >= 0.9 * len(inside)

@@ -39,6 +39,9 @@ def register(subparsers, summary: str) -> None:
     p.add_argument("--top-p", type=float, default=1.0, help="nucleus sampling mass (1: off)")
     p.add_argument("--seed", type=int, default=0, help="sampling seed")
     p.add_argument("--refine", action="store_true", help="fit heights and vertices to the points after decoding")
+    p.add_argument("--footprint", type=Path, default=None, metavar="FILE",
+                   help="the building's footprint (a GeoPackage/GeoJSON/shapefile with one polygon, or a .wkt file), "
+                   "in the points' coordinates; read by footprint-conditioned models (a single input only)"),
     p.add_argument("--min-points", type=int, default=defaults["min_points"].default,
                    help="clouds with fewer points are rejected (default: %(default)s, as arcpro run)")
     p.add_argument("--batch-size", type=int, default=32, help="buildings decoded together")
@@ -75,6 +78,36 @@ def read_points(path: Path):
     return a[:, :3]
 
 
+def read_footprint_ring(path: Path):
+    """The one polygon of a footprint file as a CCW ring of at most the grammar's vertex count."""
+    from arcpro_geo.processing.cli import UsageError
+    from arcpro_geo.refine.outline import simplify_outline
+
+    if not path.is_file():
+        raise UsageError(f"--footprint {path}: no such file")
+    if path.suffix.lower() == ".wkt":
+        import shapely
+
+        try:
+            polys = [shapely.from_wkt(path.read_text(encoding="utf-8").strip())]
+        except (shapely.errors.GEOSException, UnicodeDecodeError) as e:
+            raise UsageError(f"--footprint {path}: not a WKT polygon: {e}") from e
+    else:
+        from arcpro_geo.tiling.footprints import FootprintFileError, read_footprints
+
+        try:
+            polys = [f.polygon for f in read_footprints(path).footprints]
+        except FootprintFileError as e:
+            raise UsageError(f"--footprint: {e}") from e
+    if len(polys) != 1 or polys[0].geom_type not in ("Polygon", "MultiPolygon") or polys[0].is_empty:
+        raise UsageError(f"--footprint {path}: expected exactly one polygon, found "
+                         f"{len(polys)} feature(s){'' if len(polys) != 1 else ' of type ' + polys[0].geom_type}")
+    ring = simplify_outline(polys[0])
+    if ring is None:
+        raise UsageError(f"--footprint {path}: the polygon has no usable outline")
+    return ring
+
+
 def run(args) -> int:
     from arcpro_geo.processing.cli import EXIT_FATAL, EXIT_OK, EXIT_PARTIAL, UsageError
 
@@ -92,6 +125,9 @@ def run(args) -> int:
         raise UsageError(f"--{getattr(e, 'option', 'decoding').replace('_', '-')}: {e}") from e
     if args.min_points < 1:
         raise UsageError(f"--min-points must be >= 1, got {args.min_points}")
+    if args.footprint is not None and len(args.points) != 1:
+        raise UsageError("--footprint takes a single input cloud (the building it outlines)")
+    ring = read_footprint_ring(args.footprint) if args.footprint is not None else None
     kind = args.decoding
     try:
         import torch
@@ -129,7 +165,11 @@ def run(args) -> int:
         names.append(path)
     if not clouds:
         return EXIT_FATAL
-    programs = predictor.predict(clouds, strategy=strategy, refine=args.refine, batch_size=args.batch_size)
+    if ring is not None and not predictor.uses_footprints:
+        print(f"note: the model {args.model or 'shipped default'} does not read footprints; --footprint is ignored",
+              file=sys.stderr)
+    programs = predictor.predict(clouds, strategy=strategy, refine=args.refine, batch_size=args.batch_size,
+                                 footprints=None if ring is None else [ring])
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
     for path, program in zip(names, programs):
