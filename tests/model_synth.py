@@ -66,3 +66,10 @@ def make_sample(seed: int, cfg: SynthConfig = SynthConfig()) -> Sample:
     pts = sample_surface(program, n, rng)
     pts = pts + rng.normal(0, cfg.noise_m, pts.shape)
     return Sample(program, pts, mode, seed)
+
+
+def flaky_sample(seed: int, cfg: SynthConfig = SynthConfig()) -> Sample:
+    """make_sample, except that every third seed raises (a generator bug on some seeds)."""
+    if seed % 3 == 0:
+        raise ValueError(f"synthetic failure on seed {seed}")
+    return make_sample(seed, cfg)

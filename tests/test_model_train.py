@@ -332,3 +332,13 @@ def test_config_names_its_grammar(tmp_path):
     p.write_text('[model]\npreset = "tiny"\ngrammar = "curvy"\n')
     with pytest.raises(ValueError, match="unknown grammar 'curvy'"):
         load_run_config(p)
+
+
+def test_a_generator_error_on_some_seeds_is_logged_not_fatal(tmp_path):
+    t = TrainConfig(steps=3, batch_size=4, warmup_steps=1, log_every_steps=1, val_every_steps=3, val_size=2,
+                    val_hd_size=0, num_workers=1, generator="model_synth:flaky_sample", checkpoint_minutes=60)
+    rec = train(RunConfig(TINY, t, "tiny", grammar="flat"), tmp_path / "run", progress=False)
+    assert rec["step"] == 3
+    events = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    errs = [e for e in events if e["event"] == "generator_errors"]
+    assert errs and all(e["count"] >= 1 and "synthetic failure" in e["first"] for e in errs)

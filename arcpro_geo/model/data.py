@@ -161,26 +161,43 @@ class SynthBatches(torch.utils.data.Dataset):
         return make_example(s.program, s.points, self.cfg, self.grammar, seed, footprint)
 
     def __getitem__(self, step: int) -> dict:
-        examples = []
+        """The batch of ``step``. A seed whose sample exceeds the grammar limits, or whose generator
+        raises, is replaced by the next attempt's seed (still a function of the step); the errors
+        are counted in ``batch["generator_errors"]`` (with the first message) so the training log
+        shows them instead of a crash hours into a run."""
+        examples, errors, first = [], 0, None
         for j in range(self.batch_size):
             for attempt in range(MAX_ATTEMPTS):
-                e = self.example(sample_seed(self.run_seed, step, j, attempt))
+                seed = sample_seed(self.run_seed, step, j, attempt)
+                try:
+                    e = self.example(seed)
+                except Exception as exc:  # a generator bug on one seed must not end the run
+                    errors += 1
+                    first = first or f"seed {seed}: {type(exc).__name__}: {exc}"
+                    continue
                 if e is not None:
                     examples.append(e)
                     break
             else:
-                raise RuntimeError(f"{MAX_ATTEMPTS} samples in a row exceed the grammar limits (step {step}, item {j})")
+                raise RuntimeError(f"{MAX_ATTEMPTS} samples in a row exceed the grammar limits or fail (step {step}, "
+                                   f"item {j}; {first or 'no error'})")
         batch = collate(examples, self.grammar, self._fsm)
         batch["step"] = step
+        batch["generator_errors"] = (errors, first)
         return batch
 
     def validation_examples(self, n: int) -> list[Example]:
-        """The fixed validation set: the first ``n`` usable samples of seeds ``2**31 + k``."""
-        out, k = [], 0
+        """The fixed validation set: the first ``n`` usable samples of seeds ``2**31 + k`` (a seed
+        whose generator raises is not usable either)."""
+        out, k, first = [], 0, None
         while len(out) < n:
             if k > 4 * n + 100:
-                raise RuntimeError("validation seeds keep exceeding the grammar limits")
-            e = self.example(VAL_SEED_BASE + k)
+                raise RuntimeError(f"validation seeds keep exceeding the grammar limits or failing ({first})")
+            try:
+                e = self.example(VAL_SEED_BASE + k)
+            except Exception as exc:  # same rule as the training stream
+                first = first or f"seed {VAL_SEED_BASE + k}: {type(exc).__name__}: {exc}"
+                e = None
             k += 1
             if e is not None:
                 out.append(e)

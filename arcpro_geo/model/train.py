@@ -214,6 +214,9 @@ def train(run: RunConfig, out_dir: str | Path, resume: bool = False, threads: in
             lr = lr_at(step, t)
             for grp in opt.param_groups:
                 grp["lr"] = lr
+            gen_errors, gen_first = batch.pop("generator_errors", (0, None))
+            if gen_errors:
+                log({"event": "generator_errors", "step": step, "count": gen_errors, "first": gen_first})
             b = batch_to(batch, device)
             with _autocast(device):
                 _, loss = model(b, b["targets"])
