@@ -172,7 +172,15 @@ def test_cell_children_are_disjoint_unions_inside_the_parent():
 
 
 def _surface_distance(program, pts: np.ndarray) -> np.ndarray:
-    """Distance from each point to the nearest wall or roof of any layer prism."""
+    """Distance from each point to the nearest wall or roof of any layer prism (to the compiled
+    mesh's surface when a layer has a pitched roof)."""
+    if any(l.pitched for l in program.layers):
+        import trimesh
+
+        from arcpro_geo.compiler import compile_program
+
+        m = compile_program(program)
+        return trimesh.proximity.closest_point(m.to_trimesh(), pts)[1]
     base = program.base_z()
     best = np.full(len(pts), np.inf)
     for layer in program.layers:

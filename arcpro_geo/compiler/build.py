@@ -17,6 +17,7 @@ from arcpro_geo.dsl import Program
 
 from .clean import remove_degenerate
 from .errors import CompileError
+from .roofs import layer_solid
 
 MANIFOLD_TOL = 0.0  # exact booleans: sliver handling is ours (clean.py, merge.py)
 
@@ -35,7 +36,9 @@ def program_scale(program: Program) -> float:
     """The largest extent of the program's bounding box (world units), at least 1e-9."""
     pts = np.array([p for layer in program.layers for p in layer.contour], dtype=np.float64)
     span = float(np.ptp(pts, axis=0).max()) if len(pts) else 0.0
-    return max(span, program.max_height, 1e-9)
+    base = program.base_z()
+    top = max((base[l.name] + l.h + (l.roof.rise if l.pitched else 0.0) - program.ground_z for l in program.layers), default=0.0)
+    return max(span, program.max_height, top, 1e-9)
 
 
 def _frame(program: Program) -> np.ndarray:
@@ -78,6 +81,15 @@ def _prism(m3d, ring: np.ndarray, z0: float, z1: float):
     return m3d.Manifold(m3d.Mesh64(vert_properties=np.ascontiguousarray(verts), tri_verts=np.ascontiguousarray(tris), tolerance=MANIFOLD_TOL))
 
 
+def _roofed(m3d, ring: np.ndarray, z0: float, h: float, roof):
+    """The layer's prism with its pitched roof, built exactly (:mod:`.roofs`), as a Manifold."""
+    verts, tris, _ = layer_solid(ring, z0, h, roof)
+    if not _closed(tris):
+        raise CompileError("roof_failed", f"the {roof.type} roof solid is not closed")
+    return m3d.Manifold(m3d.Mesh64(vert_properties=np.ascontiguousarray(verts),
+                                   tri_verts=np.ascontiguousarray(tris.astype(np.uint64)), tolerance=MANIFOLD_TOL))
+
+
 def union_prisms(program: Program) -> RawMesh:
     """Extrude every layer, union them with manifold3d and label triangles by source prism."""
     import manifold3d as m3d
@@ -87,7 +99,10 @@ def union_prisms(program: Program) -> RawMesh:
     solids, id_to_layer = [], {}
     for i, layer in enumerate(program.layers):
         local = np.asarray(layer.contour, dtype=np.float64) - origin[:2]
-        solid = _prism(m3d, local, base[layer.name], base[layer.name] + float(layer.h))
+        if layer.pitched:
+            solid = _roofed(m3d, local, base[layer.name], float(layer.h), layer.roof)
+        else:
+            solid = _prism(m3d, local, base[layer.name], base[layer.name] + float(layer.h))
         if solid.status() != m3d.Error.NoError or solid.is_empty():
             raise CompileError("boolean_failed", f"the prism of {layer.name} is not a valid solid ({solid.status()})")
         solid = solid.as_original()
@@ -145,6 +160,9 @@ def _snap_to_candidates(program: Program, local_v: np.ndarray, origin: np.ndarra
     for layer in program.layers:  # local level -> exact world level, bottoms and tops
         pairs.setdefault(local_base[layer.name], world_base[layer.name])
         pairs.setdefault(local_base[layer.name] + float(layer.h), world_base[layer.name] + layer.h)
+        if layer.pitched:
+            pairs.setdefault(local_base[layer.name] + float(layer.h) + float(layer.roof.rise),
+                             world_base[layer.name] + layer.h + layer.roof.rise)
     local_levels = np.array(list(pairs.keys()), dtype=np.float64)
     world_levels = np.array(list(pairs.values()), dtype=np.float64)
     dz = np.abs(local_v[:, 2:3] - local_levels[None, :])

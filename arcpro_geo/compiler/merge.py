@@ -178,12 +178,27 @@ def _corner_vertices(pairs: np.ndarray, normals: np.ndarray, n_vertices: int) ->
     return keep
 
 
+_UP_TOL = 1e-6  # |n_z| below which a face is vertical (a wall, a gable end, a shed's high wall)
+
+
 def _kind(normal: np.ndarray) -> int:
-    if normal[2] > 0.5:
+    """Ground faces look down, walls are vertical, every face looking up is roof (flat or sloped:
+    the solids have no other faces)."""
+    if normal[2] > _UP_TOL:
         return ROOF
     if normal[2] < -0.5:
         return GROUND
     return WALL
+
+
+def slope_azimuth(normal: np.ndarray) -> tuple[float | None, float | None]:
+    """A roof face's slope (degrees from horizontal) and the azimuth of its downhill direction
+    (degrees clockwise from north, +y); the azimuth is None on a flat face."""
+    nz = float(np.clip(normal[2], -1.0, 1.0))
+    slope = float(np.degrees(np.arccos(nz)))
+    if slope < 1e-7:
+        return 0.0, None
+    return slope, float(np.degrees(np.arctan2(normal[0], normal[1])) % 360.0)
 
 
 def merge_coplanar(raw: RawMesh, minimal: bool = True) -> MergedMesh:
@@ -224,8 +239,10 @@ def merge_coplanar(raw: RawMesh, minimal: bool = True) -> MergedMesh:
 
     new_index = np.cumsum(keep) - 1
     surfaces, faces, kinds, layers, owner = [], [], [], [], []
-    for s, (layer, kind, _, exterior, holes, tris) in enumerate(found):
-        surfaces.append(Surface(kind, layer, _rotate(new_index[exterior]), tuple(_rotate(new_index[h]) for h in holes)))
+    for s, (layer, kind, cid, exterior, holes, tris) in enumerate(found):
+        slope, azimuth = slope_azimuth(normals[cid]) if kind == ROOF else (None, None)
+        surfaces.append(Surface(kind, layer, _rotate(new_index[exterior]), tuple(_rotate(new_index[h]) for h in holes),
+                                slope, azimuth))
         faces.append(new_index[tris])
         kinds.append(np.full(len(tris), kind, np.uint8))
         layers.append(np.full(len(tris), layer, np.int32))

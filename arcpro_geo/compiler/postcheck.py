@@ -27,7 +27,12 @@ def _local_polygons(program: Program, layers) -> list[Polygon]:
 
 
 def expected_volume(program: Program) -> float:
-    """Exact volume of the union of the layer prisms (slab decomposition)."""
+    """Exact volume of the union of the layer solids: slab decomposition for flat programs, the
+    cross-section integral of :mod:`.volume` when a layer has a pitched roof."""
+    if any(l.pitched for l in program.layers):
+        from .volume import roofed_volume
+
+        return roofed_volume(program)
     base, top = program.base_z(), program.top_z()
     levels = sorted(set(base.values()) | set(top.values()))
     polys = dict(zip((l.name for l in program.layers), _local_polygons(program, program.layers)))
@@ -68,6 +73,10 @@ def check_solid(program: Program, vertices, faces, face_kind, scale_m: float) ->
     want = expected_volume(program)
     if abs(volume - want) > _REL_TOL * want + 1e-12 * scale_m**3:
         raise CompileError("volume_mismatch", f"mesh volume {volume:.9g} differs from the program's {want:.9g}")
+    base = program.base_z()
+    top = max(base[l.name] + l.h + (l.roof.rise if l.pitched else 0.0) for l in program.layers)
+    if abs(float(vertices[:, 2].max()) - top) > 1e-8 * scale_m:
+        raise CompileError("height_mismatch", f"the mesh's top {float(vertices[:, 2].max()):.9g} is not the program's {top:.9g}")
     at_ground = np.all(np.abs(v[:, :, 2] - program.ground_z) <= 1e-8 * scale_m, axis=1)
     ground = float(_tri_areas(vertices, faces)[(face_kind == GROUND) & at_ground].sum())
     want_fp = footprint_area(program)

@@ -26,6 +26,8 @@ class Surface:
     layer: int  # index into program.layers of the layer the face belongs to
     exterior: tuple[int, ...]
     holes: tuple[tuple[int, ...], ...] = ()
+    slope: float | None = None  # roof faces: degrees from horizontal (0 for a flat roof)
+    azimuth: float | None = None  # sloped roof faces: downhill direction, degrees clockwise from north (+y)
 
 
 @dataclass(frozen=True, eq=False)

@@ -38,12 +38,15 @@ def merge_redundant_layers(program: Program, rel_area: float = 1e-6) -> Program:
                 continue
             c = layers[kids[0]]
             parent = layers[n]
-            if not _same_outline(parent.contour, c.contour, rel_area):
-                continue
-            layers[n] = Layer(parent.name, parent.parent, parent.h + c.h, parent.contour)
+            if parent.pitched or not _same_outline(parent.contour, c.contour, rel_area):
+                continue  # a child on a pitched roof is a dormer or a tower, never redundant
+            # the merged layer keeps the child's roof (and then its contour, which the roof's edge
+            # index refers to)
+            contour = c.contour if c.pitched else parent.contour
+            layers[n] = Layer(parent.name, parent.parent, parent.h + c.h, contour, c.roof)
             for g in children.get(c.name, []):
                 gl = layers[g]
-                layers[g] = Layer(gl.name, n, gl.h, gl.contour)
+                layers[g] = Layer(gl.name, n, gl.h, gl.contour, gl.roof)
             del layers[c.name]
             order.remove(c.name)
             changed = merged = True

@@ -17,6 +17,8 @@ import numpy as np
 from arcpro_geo.dsl import Layer, Program, ProgramError, Tolerance, check_contour
 from shapely.geometry import Polygon
 
+from arcpro_geo.dsl.roofcheck import roof_problem
+
 Point2 = tuple[float, float]
 
 
@@ -52,13 +54,32 @@ def snap_point(p: Point2, target: tuple[Point2, ...], threshold: float) -> Point
 
 def _dedupe(contour: list[Point2]) -> tuple[Point2, ...]:
     """Drop vertices equal to their predecessor (two vertices snapped onto the same corner)."""
+    return _dedupe_map(contour)[0]
+
+
+def _dedupe_map(contour: list[Point2]) -> tuple[tuple[Point2, ...], list[int]]:
+    """:func:`_dedupe` and, per input vertex, the index of the output vertex it became."""
     out: list[Point2] = []
+    where: list[int] = []
     for p in contour:
         if not out or p != out[-1]:
             out.append(p)
+        where.append(len(out) - 1)
     while len(out) > 1 and out[0] == out[-1]:
         out.pop()
-    return tuple(out)
+        where = [0 if w == len(out) else w for w in where]
+    return tuple(out), where
+
+
+def _moved_roof(roof, where: list[int], n_out: int):
+    """The roof of a layer whose vertices were merged: its edge k becomes the edge starting at the
+    vertex that k's start vertex became (the same wall, if it survived)."""
+    if roof is None or not roof.pitched or roof.type in ("hip", "pyramid"):
+        return roof
+    from arcpro_geo.dsl.program import Roof
+
+    k = roof.edge if 0 <= roof.edge < len(where) else 0
+    return Roof(roof.type, roof.rise, where[k] % max(n_out, 1))
 
 
 def _valid(contour, parent: tuple[Point2, ...] | None, tol: Tolerance) -> bool:
@@ -80,6 +101,7 @@ def snap_program(program: Program, threshold: float, tol: Tolerance | None = Non
         span = max(max(p[0] for p in pts) - min(p[0] for p in pts), max(p[1] for p in pts) - min(p[1] for p in pts))
         tol = Tolerance.for_scale(span)
     snapped: dict[str, tuple[Point2, ...]] = {}
+    roofs = {}
     siblings_done: dict[str | None, list[tuple[Point2, ...]]] = {}
     for layer in program.bfs():
         parent = None if layer.parent is None else snapped[layer.parent]
@@ -89,10 +111,15 @@ def snap_program(program: Program, threshold: float, tol: Tolerance | None = Non
         earlier = [p for ring in siblings_done.get(layer.parent, []) for p in ring]
         if earlier:
             contour = [_snap_vertex_only(p, earlier, threshold, parent) for p in contour]
-        candidate = _dedupe(contour)
-        snapped[layer.name] = candidate if _valid(candidate, parent, tol) else tuple(layer.contour)
+        candidate, where = _dedupe_map(contour)
+        ok = _valid(candidate, parent, tol)
+        roof = _moved_roof(layer.roof, where, len(candidate)) if ok else layer.roof
+        if ok and layer.pitched and roof_problem(candidate, roof):
+            ok, roof = False, layer.roof  # e.g. snapping made a hip's contour non-convex
+        snapped[layer.name] = candidate if ok else tuple(layer.contour)
+        roofs[layer.name] = roof
         siblings_done.setdefault(layer.parent, []).append(snapped[layer.name])
-    layers = tuple(Layer(l.name, l.parent, l.h, snapped[l.name]) for l in program.layers)
+    layers = tuple(Layer(l.name, l.parent, l.h, snapped[l.name], roofs[l.name]) for l in program.layers)
     return Program(program.ground_z, layers)
 
 

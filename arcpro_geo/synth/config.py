@@ -15,10 +15,11 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 
 from ..dsl.grammar import GRAMMAR
+from ..dsl.program import ROOF_TYPES
 
 #: Version of the generator's behaviour: bump it when the same seed and configuration start to
 #: give different samples, so that a training run can record which data it saw.
-SYNTH_VERSION = "arcpro-synth/1"
+SYNTH_VERSION = "arcpro-synth/2"  # 2: pitched roofs (``pitched_roofs=False`` gives /1's samples)
 
 #: The six architectural tree modes and their default sampling ratios (see docs/synthesis.md).
 MODE_NAMES = ("single", "stacked", "podium_tower", "podium_towers", "multi_branch", "multi_root")
@@ -30,6 +31,12 @@ DEFAULT_MODE_WEIGHTS = (
     ("multi_branch", 0.15),
     ("multi_root", 0.15),
 )
+#: Roof type ratios (see arcpro_geo/synth/roofs.py): small residential volumes, large or tall
+#: blocks, and the annexes of multi_root buildings.
+ROOF_SMALL_WEIGHTS = (("flat", 0.15), ("gable", 0.45), ("hip", 0.25), ("shed", 0.05), ("pyramid", 0.10))
+ROOF_LARGE_WEIGHTS = (("flat", 0.80), ("gable", 0.08), ("hip", 0.07), ("shed", 0.05))
+ROOF_ANNEX_WEIGHTS = (("flat", 0.40), ("shed", 0.45), ("gable", 0.15))
+
 #: Procedural root footprint kinds and their default ratios.
 FOOTPRINT_KINDS = ("rect", "L", "T", "U", "Z", "rectilinear", "convex", "concave")
 DEFAULT_FOOTPRINT_WEIGHTS = (
@@ -67,6 +74,17 @@ class SynthConfig:
     storey_height_m: tuple[float, float] = (2.8, 3.6)
     total_height_m: tuple[float, float] = (3.0, 60.0)  # ground to the highest roof
     ground_z_m: tuple[float, float] = (-5.0, 50.0)
+
+    # --- roofs (arcpro_geo/synth/roofs.py) ----------------------------------------------------
+    pitched_roofs: bool = True  # False: every roof flat, the samples of arcpro-synth/1
+    roof_small_weights: tuple[tuple[str, float], ...] = ROOF_SMALL_WEIGHTS
+    roof_large_weights: tuple[tuple[str, float], ...] = ROOF_LARGE_WEIGHTS
+    roof_annex_weights: tuple[tuple[str, float], ...] = ROOF_ANNEX_WEIGHTS
+    roof_small_area_m2: float = 250.0  # a leaf at most this large ...
+    roof_small_height_m: float = 15.0  # ... with its eaves at most this high is "small residential"
+    roof_pitch_deg: tuple[float, float] = (15.0, 60.0)
+    roof_ridge_long_prob: float = 0.7  # P(ridge along the longest edge) vs across it
+    dormer_prob: float = 0.3  # P(dormers) on a small gable or hip on a rectangle
 
     # --- contour validator (paper §5.1) ------------------------------------------------------
     min_angle_deg: float = 20.0  # corner angle between adjacent edges, convex or reflex
@@ -109,6 +127,11 @@ class SynthConfig:
             raise ValueError(f"max_vertices must be in 4..{GRAMMAR.max_vertices} (grammar limit), got {self.max_vertices}")
         _check_weights("mode_weights", self.mode_weights, MODE_NAMES)
         _check_weights("footprint_weights", self.footprint_weights, FOOTPRINT_KINDS)
+        for name in ("roof_small_weights", "roof_large_weights", "roof_annex_weights"):
+            _check_weights(name, getattr(self, name), ROOF_TYPES)
+        _check_range("roof_pitch_deg", self.roof_pitch_deg, 1.0, 80.0)
+        if self.roof_small_area_m2 < 0 or self.roof_small_height_m < 0:
+            raise ValueError("roof_small_area_m2 and roof_small_height_m must be >= 0")
         for name in ("footprint_size_m", "storey_height_m", "total_height_m"):
             _check_range(name, getattr(self, name), 1e-6)
         _check_range("ground_z_m", self.ground_z_m, None)
@@ -125,7 +148,7 @@ class SynthConfig:
             raise ValueError("need 0 < min_angle_deg < max_angle_deg < 180")
         if self.max_edge_ratio <= 1.0 or self.max_attempts < 1 or self.oversample < 1:
             raise ValueError("need max_edge_ratio > 1, max_attempts >= 1, oversample >= 1")
-        for name in ("footprint_bank_prob", "perlin_prob", "ground_prob", "outlier_prob"):
+        for name in ("footprint_bank_prob", "perlin_prob", "ground_prob", "outlier_prob", "roof_ridge_long_prob", "dormer_prob"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"{name} must be a probability in [0, 1], got {v}")
@@ -170,11 +193,13 @@ DEFAULT_CONFIG = SynthConfig()
 
 #: Named configurations: ``paper`` (the defaults), ``airborne`` (airborne LiDAR look: roofs dense,
 #: walls sparse, segmented so no ground) and ``sfm`` (photogrammetric clouds that were not
-#: segmented: ground around the footprint, trees/cars/scattered outliers).
+#: segmented: ground around the footprint, trees/cars/scattered outliers) and ``flat`` (every roof
+#: flat: the samples of ``arcpro-synth/1``).
 PRESETS: dict[str, SynthConfig] = {
     "paper": DEFAULT_CONFIG,
     "airborne": SynthConfig(wall_weight=(0.01, 0.12), noise_scale=0.01),
     "sfm": SynthConfig(ground_prob=0.9, outlier_prob=0.8),
+    "flat": SynthConfig(pitched_roofs=False),
 }
 
 

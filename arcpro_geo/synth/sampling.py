@@ -1,11 +1,14 @@
 """Point sampling and augmentation (paper §5.1 and the supplement's "multi-view aerial images").
 
-A program's exterior surface is sampled analytically, without compiling a mesh: every layer
+A program's exterior surface is sampled analytically, without the boolean union: every flat layer
 contributes its walls (one quad per contour edge) and its roof (its contour, triangulated by
-earcut); ground faces are never sampled. A sample on a face is kept only if it is visible from
-outside, i.e. nudged a hair along the face's outward normal it does not land inside another prism
-(this removes the parts of a roof under its children, walls shared by touching siblings or roots,
-and faces inside overlapping roots). Then, in order:
+earcut); a layer with a pitched roof contributes the triangles of its exact solid
+(:func:`arcpro_geo.compiler.roofs.layer_solid`: sloped roof faces, gable ends, walls); ground faces
+are never sampled. A sample on a face is kept only if it is visible from outside, i.e. nudged a
+hair along the face's outward normal it does not land inside another layer's solid, under its
+roof where it has one (this removes the parts of a roof under its children, walls shared by
+touching siblings or roots, faces inside overlapping roots, and a dormer's walls below its
+parent's roof). Then, in order:
 
 1. non-uniform density: ``oversample * N`` visible points spread over faces in proportion to
    area times a random per-face weight (``face_weight``; all walls also scaled by ``wall_weight``,
@@ -36,30 +39,57 @@ from .config import DEFAULT_CONFIG, SynthConfig
 
 @dataclass(frozen=True)
 class Surfaces:
-    """Flat face tables of a program's prisms (world metres), layer by layer."""
+    """Flat face tables of a program's layer solids (world metres), layer by layer."""
 
     extent: float  # largest side of the building's 3D bounding box
-    walls: np.ndarray  # (W, 8) per contour edge: x0, y0, dx, dy, z0, h, nx, ny (outward normal)
+    walls: np.ndarray  # (W, 8) per contour edge of a flat layer: x0, y0, dx, dy, z0, h, nx, ny (outward normal)
     wall_area: np.ndarray  # (W,)
     wall_start: np.ndarray  # (L + 1,) first wall row of each layer
-    tris: np.ndarray  # (T, 7) per roof triangle (earcut): ax, ay, e1x, e1y, e2x, e2y, z
+    tris: np.ndarray  # (T, 12) triangles: a (3), e1 (3), e2 (3), outward unit normal (3)
     tri_area: np.ndarray  # (T,)
     tri_layer: np.ndarray  # (T,)
+    tri_wall: np.ndarray  # (T,) bool: a wall triangle of a pitched layer (its walls are not quads)
     tri_start: np.ndarray  # (L + 1,) first triangle row of each layer
     roof_area: np.ndarray  # (L,)
     covered_area: np.ndarray  # (L,) roof area under the layer's children (hidden)
     polys: tuple  # (L,) prepared shapely polygons, for the visibility test
     bbox: np.ndarray  # (L, 6) xmin, ymin, zmin, xmax, ymax, zmax
-    hiders: tuple  # (L,) indices of the other prisms whose box touches layer l's box
+    hiders: tuple  # (L,) indices of the other solids whose box touches layer l's box
+    roof_planes: tuple  # (L,) None for a flat layer, else (eave z, (K, 3) planes a, b, c in world xy)
+
+
+def _tri_rows(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    e1, e2 = b - a, c - a
+    cross = np.cross(e1, e2)
+    norm = np.linalg.norm(cross, axis=1)
+    rows = np.concatenate([a, e1, e2, cross / np.where(norm > 0, norm, 1.0)[:, None]], axis=1)
+    return rows, 0.5 * norm
+
+
+def _pitched_faces(layer, z0: float):
+    """Roof and wall triangles of a pitched layer (its exact solid, ground faces left out) and
+    its roof planes in world xy."""
+    from arcpro_geo.compiler.roofs import layer_solid
+
+    xy = np.asarray(layer.contour, dtype=np.float64)
+    o = xy[0]
+    verts, faces, shape = layer_solid(xy - o, 0.0, float(layer.h), layer.roof)
+    verts = verts + (o[0], o[1], z0)
+    rows, area = _tri_rows(verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]])
+    up = rows[:, 11]
+    keep = (up > -0.5) & (area > 0)
+    planes = shape.planes.copy()
+    planes[:, 2] -= planes[:, 0] * o[0] + planes[:, 1] * o[1]
+    return rows[keep], area[keep], np.abs(up[keep]) < 1e-6, (z0 + float(layer.h), planes)
 
 
 def surfaces(program: Program) -> Surfaces:
     layers = program.layers
     n_layers = len(layers)
     base = program.base_z()
-    walls, tris = [], []
+    walls, tris, tri_areas, tri_walls = [], [], [], []
     wall_start, tri_start = [0], [0]
-    polys, bbox = [], np.zeros((n_layers, 6))
+    polys, bbox, planes = [], np.zeros((n_layers, 6)), []
     index = {l.name: k for k, l in enumerate(layers)}
     covered = np.zeros(n_layers)
     for k, layer in enumerate(layers):
@@ -67,19 +97,33 @@ def surfaces(program: Program) -> Surfaces:
         n = len(xy)
         z0 = base[layer.name]
         z1 = z0 + layer.h
-        d = np.concatenate([xy[1:], xy[:1]]) - xy
-        length = np.sqrt((d * d).sum(axis=1))
-        w = np.empty((n, 8))
-        w[:, 0:2], w[:, 2:4], w[:, 4], w[:, 5] = xy, d, z0, layer.h
-        w[:, 6], w[:, 7] = d[:, 1] / length, -d[:, 0] / length
-        walls.append(w)
-        wall_start.append(wall_start[-1] + n)
-        idx = np.asarray(mapbox_earcut.triangulate_float64(xy, np.array([n], dtype=np.uint32)), dtype=np.int64)
-        t = xy[idx.reshape(-1, 3)]
-        tt = np.empty((len(t), 7))
-        tt[:, 0:2], tt[:, 2:4], tt[:, 4:6], tt[:, 6] = t[:, 0], t[:, 1] - t[:, 0], t[:, 2] - t[:, 0], z1
-        tris.append(tt)
-        tri_start.append(tri_start[-1] + len(t))
+        if layer.pitched:
+            rows, area, is_wall, pl = _pitched_faces(layer, z0)
+            walls.append(np.zeros((0, 8)))
+            wall_start.append(wall_start[-1])
+            tris.append(rows)
+            tri_areas.append(area)
+            tri_walls.append(is_wall)
+            tri_start.append(tri_start[-1] + len(rows))
+            planes.append(pl)
+            z1 += float(layer.roof.rise)
+        else:
+            d = np.concatenate([xy[1:], xy[:1]]) - xy
+            length = np.sqrt((d * d).sum(axis=1))
+            w = np.empty((n, 8))
+            w[:, 0:2], w[:, 2:4], w[:, 4], w[:, 5] = xy, d, z0, layer.h
+            w[:, 6], w[:, 7] = d[:, 1] / length, -d[:, 0] / length
+            walls.append(w)
+            wall_start.append(wall_start[-1] + n)
+            idx = np.asarray(mapbox_earcut.triangulate_float64(xy, np.array([n], dtype=np.uint32)), dtype=np.int64)
+            t = xy[idx.reshape(-1, 3)]
+            tt = np.zeros((len(t), 12))
+            tt[:, 0:2], tt[:, 3:5], tt[:, 6:8], tt[:, 2], tt[:, 11] = t[:, 0], t[:, 1] - t[:, 0], t[:, 2] - t[:, 0], z1, 1.0
+            tris.append(tt)
+            tri_areas.append(0.5 * np.abs(tt[:, 3] * tt[:, 7] - tt[:, 4] * tt[:, 6]))
+            tri_walls.append(np.zeros(len(t), dtype=bool))
+            tri_start.append(tri_start[-1] + len(t))
+            planes.append(None)
         poly = Polygon(xy)
         shapely.prepare(poly)
         polys.append(poly)
@@ -88,10 +132,11 @@ def surfaces(program: Program) -> Surfaces:
             covered[index[layer.parent]] += poly.area
     walls_a, tris_a = np.concatenate(walls), np.concatenate(tris)
     wall_area = np.sqrt(walls_a[:, 2] ** 2 + walls_a[:, 3] ** 2) * walls_a[:, 5]
-    tri_area = 0.5 * np.abs(tris_a[:, 2] * tris_a[:, 5] - tris_a[:, 3] * tris_a[:, 4])
+    tri_area = np.concatenate(tri_areas)
+    tri_wall = np.concatenate(tri_walls)
     tri_start_a = np.asarray(tri_start)
     tri_layer = np.repeat(np.arange(n_layers), np.diff(tri_start_a))
-    roof_area = np.bincount(tri_layer, weights=tri_area, minlength=n_layers)
+    roof_area = np.bincount(tri_layer, weights=np.where(tri_wall, 0.0, tri_area), minlength=n_layers)
     lo, hi = bbox[:, :3].min(axis=0), bbox[:, 3:].max(axis=0)
     extent = float((hi - lo).max())
     eps = 1e-6 * extent
@@ -99,16 +144,16 @@ def surfaces(program: Program) -> Surfaces:
              & np.all(bbox[None, :, 3:] >= bbox[:, None, :3] - eps, axis=2))
     np.fill_diagonal(touch, False)
     hiders = tuple(tuple(np.flatnonzero(row).tolist()) for row in touch)
-    return Surfaces(extent, walls_a, wall_area, np.asarray(wall_start), tris_a, tri_area, tri_layer, tri_start_a,
-                    roof_area, np.minimum(covered, roof_area), tuple(polys), bbox, hiders)
+    return Surfaces(extent, walls_a, wall_area, np.asarray(wall_start), tris_a, tri_area, tri_layer, tri_wall,
+                    tri_start_a, roof_area, np.minimum(covered, roof_area), tuple(polys), bbox, hiders, tuple(planes))
 
 
 def _draw(s: Surfaces, count: int, face_w: tuple[np.ndarray, np.ndarray], rng):
     """``count`` points on the faces (density ∝ area x weight).
 
     Returns the points, the wall points' outward normals (x, y) and, per layer, the index ranges
-    of its wall and roof points (faces are stored layer by layer, so each layer's points form
-    two contiguous runs: walls first, all roofs after all walls)."""
+    of its wall and triangle points (faces are stored layer by layer, so each layer's points form
+    two contiguous runs: walls first, all triangles after all walls)."""
     p = np.concatenate([s.wall_area * face_w[0], s.tri_area * face_w[1]])
     total = p.sum()
     if total <= 0:
@@ -127,33 +172,25 @@ def _draw(s: Surfaces, count: int, face_w: tuple[np.ndarray, np.ndarray], rng):
     r = rng.random((len(T), 2))
     flip = r[:, 0] + r[:, 1] > 1  # uniform barycentric coordinates on the triangle
     r[flip] = 1 - r[flip]
-    pts[n_w:, 0] = T[:, 0] + r[:, 0] * T[:, 2] + r[:, 1] * T[:, 4]
-    pts[n_w:, 1] = T[:, 1] + r[:, 0] * T[:, 3] + r[:, 1] * T[:, 5]
-    pts[n_w:, 2] = T[:, 6]
+    pts[n_w:] = T[:, 0:3] + r[:, 0:1] * T[:, 3:6] + r[:, 1:2] * T[:, 6:9]
+    normals = np.concatenate([np.column_stack([W[:, 6:8], np.zeros(n_w)]), T[:, 9:12]])
     cw = np.concatenate([[0], np.cumsum(counts[:nw])])[s.wall_start]
     ct = n_w + np.concatenate([[0], np.cumsum(counts[nw:])])[s.tri_start]
     runs = [(int(cw[k]), int(cw[k + 1]), int(ct[k]), int(ct[k + 1])) for k in range(len(s.polys))]
-    return pts, W[:, 6:8], runs
+    return pts, normals, runs
 
 
-def visible(s: Surfaces, pts: np.ndarray, wall_n: np.ndarray, runs) -> np.ndarray:
-    """Mask of points not hidden inside another prism, tested a hair (10^-5 of the extent)
-    outside their face: along the outward normal for walls, upward for roofs."""
+def visible(s: Surfaces, pts: np.ndarray, normals: np.ndarray, runs) -> np.ndarray:
+    """Mask of points not hidden inside another layer's solid, tested a hair (10^-5 of the
+    extent) outside their face along its outward normal (upward for flat roofs, horizontal for
+    walls, both for sloped roofs, which are seen from above and from their downhill side)."""
     eps = 1e-5 * s.extent
     keep = np.ones(len(pts), dtype=bool)
     for k, hiders in enumerate(s.hiders):
         if not hiders:
             continue
         w0, w1, t0, t1 = runs[k]
-        nudged = []
-        if w1 > w0:
-            q = pts[w0:w1].copy()
-            q[:, :2] += eps * wall_n[w0:w1]
-            nudged.append((w0, q))
-        if t1 > t0:
-            q = pts[t0:t1].copy()
-            q[:, 2] += eps
-            nudged.append((t0, q))
+        nudged = [(a, pts[a:b] + eps * normals[a:b]) for a, b in ((w0, w1), (t0, t1)) if b > a]
         for j in hiders:
             b = s.bbox[j]
             for start, q in nudged:
@@ -162,6 +199,12 @@ def visible(s: Surfaces, pts: np.ndarray, wall_n: np.ndarray, runs) -> np.ndarra
                 cand = np.flatnonzero(m)
                 if len(cand) == 0:
                     continue
+                if s.roof_planes[j] is not None:  # under j's roof, not just inside its box
+                    eave, pl = s.roof_planes[j]
+                    r = (q[cand, :2] @ pl[:, :2].T + pl[:, 2]).min(axis=1)
+                    cand = cand[q[cand, 2] < eave + r]
+                    if len(cand) == 0:
+                        continue
                 hidden = shapely.contains_xy(s.polys[j], q[cand, 0], q[cand, 1])
                 keep[start + cand[hidden]] = False
     return keep
@@ -178,15 +221,20 @@ def surface_points(s: Surfaces, count: int, rng, cfg, minimum: int | None = None
     wall_factor = rng.uniform(*cfg.wall_weight)
     w_wall = rng.uniform(*cfg.face_weight, size=nw) * wall_factor
     roof_w = rng.uniform(*cfg.face_weight, size=len(s.roof_area))
-    face_w = (w_wall, roof_w[s.tri_layer])
-    total = float(s.wall_area @ w_wall + s.roof_area @ roof_w)
+    tri_w = roof_w[s.tri_layer]
+    n_pw = int(s.tri_wall.sum())
+    if n_pw:  # walls of pitched layers (triangles): wall weights too (no draw for flat programs)
+        tri_w = tri_w.copy()
+        tri_w[s.tri_wall] = rng.uniform(*cfg.face_weight, size=n_pw) * wall_factor
+    face_w = (w_wall, tri_w)
+    total = float(s.wall_area @ w_wall + s.roof_area @ roof_w + s.tri_area[s.tri_wall] @ tri_w[s.tri_wall])
     share = 1.0 - float(s.covered_area @ roof_w) / total if total > 0 else 1.0
     got: list[np.ndarray] = []
     have = 0
     draw = int(math.ceil(count / max(share, 0.05)))
     for _ in range(4):
-        pts, wall_n, runs = _draw(s, draw, face_w, rng)
-        pts = pts[visible(s, pts, wall_n, runs)]
+        pts, normals, runs = _draw(s, draw, face_w, rng)
+        pts = pts[visible(s, pts, normals, runs)]
         got.append(pts)
         have += len(pts)
         if have >= minimum:

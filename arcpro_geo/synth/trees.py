@@ -30,11 +30,12 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from ..dsl.program import Layer, Program
+from ..dsl.program import Layer, Program, Roof
 from ..dsl.tokens import canonicalize
 from .config import DEFAULT_CONFIG, SynthConfig
 from .contours import cell_children, clean_ring, clearance, contract_child, edge_lengths, pick, valid_contour
 from .footprints import root_footprint
+from .roofs import dormers, draw_roof
 
 _HEIGHT_SKEW = 1.5  # exponent on a uniform draw: storeys and height limits favour low buildings
 _MIN_INSET_FRAC = 0.03  # smallest setback, of the root's size: keeps children off the parent's bins
@@ -48,6 +49,8 @@ class _Node:
     depth: int
     feature_m: float = 0.0  # the min_feature its contour was validated against
     children: list[int] = field(default_factory=list)
+    roof: Roof | None = None
+    annex: bool = False  # a multi_root annex (shed roofs are common there)
 
 
 class _Tree:
@@ -141,7 +144,7 @@ class _Tree:
         for i, n in enumerate(self.nodes):
             contour = tuple((round(float(x), 4), round(float(y), 4)) for x, y in n.contour)
             parent = None if n.parent is None else f"L{n.parent + 1}"
-            layers.append(Layer(f"L{i + 1}", parent, round(float(n.h), 4), contour))
+            layers.append(Layer(f"L{i + 1}", parent, round(float(n.h), 4), contour, n.roof))
         return canonicalize(Program(round(float(self.ground_z), 4), tuple(layers)))
 
 
@@ -227,7 +230,7 @@ def _multi_root(t: _Tree, root: np.ndarray) -> bool:
         pc = Polygon(c)
         if pc.intersection(polys[0]).area > shared + 1e-6 * pc.area or any(pc.intersection(p).area > 1e-9 * pc.area for p in polys[1:]):
             continue  # the annex runs into the main block elsewhere, or into another annex
-        t.add(c, t.root_h(1, 6), None)
+        t.nodes[t.add(c, t.root_h(1, 6), None)].annex = True
         polys.append(pc)
     roots = [i for i, n in enumerate(t.nodes) if n.parent is None]
     for r in roots:
@@ -269,6 +272,39 @@ def representable(tree: _Tree, frac: float) -> bool:
     return True
 
 
+def add_roofs(tree: _Tree) -> None:
+    """Roofs on the leaves and dormers on some of them (see :mod:`.roofs`); parents stay flat."""
+    cfg, rng = tree.cfg, tree.rng
+    for i in range(len(tree.nodes)):
+        n = tree.nodes[i]
+        if n.children:
+            continue
+        area = float(Polygon(n.contour).area)
+        eave = tree.top_of(i)
+        if n.annex:
+            weights = cfg.roof_annex_weights
+        elif area <= cfg.roof_small_area_m2 and eave <= cfg.roof_small_height_m:
+            weights = cfg.roof_small_weights
+        else:
+            weights = cfg.roof_large_weights
+        n.roof = draw_roof(rng, cfg, n.contour, weights, tree.top_limit - eave)
+        if n.roof is None or n.parent is not None or weights is not cfg.roof_small_weights:
+            continue
+        if rng.random() >= cfg.dormer_prob:
+            continue
+        for ring, h, roof in dormers(rng, cfg, n.contour, n.roof, tree.min_feature):
+            if tree.room() <= 0:
+                break
+            k = tree.add(ring, h, i, tree.min_feature)
+            tree.nodes[k].roof = roof
+
+
+def _finish(tree: _Tree) -> Program:
+    if tree.cfg.pitched_roofs:
+        add_roofs(tree)
+    return tree.program()
+
+
 def synth_program(rng: np.random.Generator, cfg: SynthConfig = DEFAULT_CONFIG) -> tuple[Program, str]:
     """A random valid program (world metres, canonical BFS order) and the mode that built it.
 
@@ -286,11 +322,11 @@ def synth_program(rng: np.random.Generator, cfg: SynthConfig = DEFAULT_CONFIG) -
         tree = _Tree(cfg, rng, ground_z, size, _LEVELS[mode])
         if _MODES[mode](tree, root):
             if representable(tree, cfg.min_feature_frac):
-                return tree.program(), mode
+                return _finish(tree), mode
             complete = tree
     if complete is not None:
-        return complete.program(), mode
-    built = tree.program()
+        return _finish(complete), mode
+    built = _finish(tree)
     return built, ("single" if len(built.layers) == 1 else mode)
 
 
