@@ -94,6 +94,8 @@ def test_children_pass_the_paper_validator():
             if layer.parent is None:
                 assert valid_contour(xy, CFG, margin=0.0), f"seed {seed}: root {layer.name}"
                 continue
+            if by_name[layer.parent].pitched:
+                continue  # a dormer: a roof feature, sized by the roof (tests/test_synth_roofs.py)
             parent_area = signed_area(_xy(by_name[layer.parent]))
             assert valid_contour(xy, CFG, parent_area=parent_area, margin=0.0), f"seed {seed}: {layer.name}"
             lengths = np.linalg.norm(np.roll(xy, -1, axis=0) - xy, axis=1)
@@ -236,17 +238,31 @@ def test_sample_points_uses_only_the_given_generator():
     assert np.array_equal(a, b)
 
 
+def _on_roof(program, pts: np.ndarray) -> np.ndarray:
+    """Points on a flat layer's top or on a pitched layer's roof surface."""
+    from arcpro_geo.compiler.roofs import roof_shape
+
+    top = program.top_z()
+    on = np.zeros(len(pts), dtype=bool)
+    for layer in program.layers:
+        z1 = top[layer.name]
+        inside = shapely.contains_xy(Polygon(layer.contour).buffer(1e-6), pts[:, 0], pts[:, 1])
+        if layer.pitched:
+            o = np.asarray(layer.contour[0])
+            r = roof_shape(np.asarray(layer.contour) - o, layer.roof).value(pts[:, :2] - o)
+            on |= inside & (np.abs(pts[:, 2] - z1 - r) < 1e-4) & (r > 1e-6)
+        else:
+            on |= inside & (np.abs(pts[:, 2] - z1) < 1e-4)
+    return on
+
+
 def test_airborne_preset_makes_walls_sparse():
     def wall_share(name):
         shares = []
         for seed in range(25):
             cfg = preset(name, noise_scale=0.0)
             s = make_sample(seed, cfg)
-            top = s.program.top_z()
-            tops = np.array(sorted(set(top.values())))
-            z = s.points[:, 2].astype(np.float64)
-            on_roof = np.min(np.abs(z[:, None] - tops[None]), axis=1) < 1e-4
-            shares.append(1 - on_roof.mean())
+            shares.append(1 - _on_roof(s.program, s.points.astype(np.float64)).mean())
         return float(np.mean(shares))
 
     assert wall_share("airborne") < 0.5 * wall_share("paper")

@@ -84,7 +84,7 @@ class SynthConfig:
     roof_small_height_m: float = 15.0  # ... with its eaves at most this high is "small residential"
     roof_pitch_deg: tuple[float, float] = (15.0, 60.0)
     roof_ridge_long_prob: float = 0.7  # P(ridge along the longest edge) vs across it
-    dormer_prob: float = 0.3  # P(dormers) on a small gable or hip on a rectangle
+    dormer_prob: float = 0.4  # P(dormers) on a small gable or hip on a rectangle
 
     # --- contour validator (paper §5.1) ------------------------------------------------------
     min_angle_deg: float = 20.0  # corner angle between adjacent edges, convex or reflex

@@ -12,11 +12,12 @@ Layers with children stay flat (podiums, setbacks), except the dormers' parents.
 need a convex contour; on a non-convex one they become gable. The pitch is uniform in
 ``roof_pitch_deg``: the rise is ``tan(pitch)`` times the run (half the width across the ridge for a
 gable, the depth for a shed, the inscribed radius for a hip, the apex's distance to the nearest
-edge for a pyramid), capped by the room left under the sample's height limit (a roof that would
-need less than the lowest pitch becomes flat). The ridge runs along the contour's longest edge
+edge for a pyramid), capped so the ridge stays within the upper end of ``total_height_m`` (a roof
+that would need less than the lowest pitch becomes flat); the walls keep the storey heights the
+tree drew, so the roof comes on top of the sample's wall-height limit as on real houses. The ridge runs along the contour's longest edge
 with probability ``roof_ridge_long_prob``, otherwise along the edge most perpendicular to it; a
-shed's low eave lies on that edge. With probability ``dormer_prob`` a gable or hip on a
-rectangular small building gets one to three dormers: boxes flush with a long facade, standing on
+shed's low eave lies on that edge. With probability ``dormer_prob`` a gable or hip on a small
+four-cornered layer gets one to three dormers: boxes flush with a long facade, standing on
 the eave plane and poking through the roof, each with a small gable (ridge perpendicular to the
 facade) or shed roof.
 
@@ -95,6 +96,10 @@ def dormers(rng, cfg, contour: np.ndarray, roof: Roof, min_feature: float):
     """Dormer contours, heights and roofs on a rectangular ``contour`` under a gable or hip."""
     if len(contour) != 4 or roof.type not in ("gable", "hip"):
         return []
+    d = np.roll(contour, -1, axis=0) - contour
+    u4 = d / np.hypot(d[:, 0], d[:, 1])[:, None]
+    if np.abs(np.einsum("ij,ij->i", u4, np.roll(u4, -1, axis=0))).max() > 0.02:
+        return []  # not a rectangle
     d = np.roll(contour, -1, axis=0) - contour
     length = np.hypot(d[:, 0], d[:, 1])
     k = roof.edge if roof.type == "gable" else int(np.argmax(length))

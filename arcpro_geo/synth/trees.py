@@ -287,8 +287,8 @@ def add_roofs(tree: _Tree) -> None:
             weights = cfg.roof_small_weights
         else:
             weights = cfg.roof_large_weights
-        n.roof = draw_roof(rng, cfg, n.contour, weights, tree.top_limit - eave)
-        if n.roof is None or n.parent is not None or weights is not cfg.roof_small_weights:
+        n.roof = draw_roof(rng, cfg, n.contour, weights, cfg.total_height_m[1] - eave)
+        if n.roof is None or weights is not cfg.roof_small_weights:
             continue
         if rng.random() >= cfg.dormer_prob:
             continue
