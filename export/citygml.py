@@ -99,6 +99,9 @@ def _building(parent, record: BuildingRecord, taken: set[str]) -> None:
         bound = _sub(b, "core:boundary")
         surf = _sub(bound, f"con:{CITY_SURFACE[s.kind]}", gml__id=gml_id(f"{bid}_s{si}", taken))
         _sub(surf, "gml:description", f"layer {names[s.layer]}")
+        for name, value in (("slope", s.slope), ("azimuth", s.azimuth)):  # roof faces, degrees
+            if value is not None:
+                _generic(surf, name, round(float(value), 2))
         ms = _sub(_sub(surf, "core:lod2MultiSurface"), "gml:MultiSurface")
         pid = gml_id(f"{bid}_p{si}", taken)
         poly = _sub(_sub(ms, "gml:surfaceMember"), "gml:Polygon", gml__id=pid)

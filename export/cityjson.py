@@ -117,10 +117,17 @@ def model_geometry(model: BuildingModel, pool: VertexPool) -> dict:
                 continue
             holes = [r for r in (_ring(h, q, pool) for h in s.holes) if r is not None]
             shell.append([ext, *holes])
-            key = (s.kind, s.layer)
+            slope = None if s.slope is None else round(s.slope, 2)
+            azimuth = None if s.azimuth is None else round(s.azimuth, 2) % 360.0
+            key = (s.kind, s.layer, slope, azimuth)
             if key not in sem_index:
                 sem_index[key] = len(sem_surfaces)
-                sem_surfaces.append({"type": CITY_SURFACE[s.kind], "layer": names[s.layer]})
+                sem = {"type": CITY_SURFACE[s.kind], "layer": names[s.layer]}
+                if slope is not None:  # roof faces: slope (degrees), downhill azimuth (from north)
+                    sem["slope"] = slope
+                if azimuth is not None:
+                    sem["azimuth"] = azimuth
+                sem_surfaces.append(sem)
             shell_values.append(sem_index[key])
         solids.append([shell])
         values.append([shell_values])
