@@ -11,6 +11,8 @@ REASONS = (
     "not_watertight",  # the final mesh has open edges or inconsistent winding
     "volume_mismatch",  # the mesh volume differs from the program's exact volume
     "footprint_mismatch",  # the ground surface differs from the union of root contours
+    "height_mismatch",  # the mesh's top is not the program's highest eave + rise
+    "roof_failed",  # a pitched roof's solid could not be built (a degenerate subdivision)
 )
 
 

@@ -28,9 +28,9 @@ def register(subparsers, summary: str) -> None:
     p.add_argument("--count", type=int, required=True, metavar="N", help="number of samples")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the first sample (default 0)")
-    p.add_argument("--preset", default="paper", choices=["paper", "airborne", "sfm"],
+    p.add_argument("--preset", default="paper", choices=["paper", "airborne", "sfm", "flat"],
                    help="augmentation preset: paper (default: segmented building, walls and roofs), "
-                   "airborne (roofs dense, walls sparse), sfm (ground points and clutter)")
+                   "airborne (roofs dense, walls sparse), sfm (ground points and clutter), flat (no pitched roofs)")
     p.add_argument("--footprints", nargs="+", type=Path, default=(), metavar="FILE",
                    help="real footprint files (GeoJSON/GPKG/...) mixed in as root contours")
     p.add_argument("--footprint-prob", type=float, default=0.5, metavar="P",
