@@ -10,7 +10,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from arcpro_geo.compiler import ROOF, compile_program
-from arcpro_geo.dsl import Layer, Program, check_program
+from arcpro_geo.dsl import Layer, Program, Roof, check_program
 from arcpro_geo.synth import city as democity
 from arcpro_geo.synth.city import CityConfig, load_demo_city, make_demo_city, read_truth
 
@@ -119,6 +119,13 @@ def test_wall_density_follows_the_scan_angle():
     # two towers side by side on a podium, different heights: their shared wall shows above the lower
     (Layer("L1", None, 4.0, ((0, 0), (30, 0), (30, 20), (0, 20))), Layer("L2", "L1", 10.0, ((0, 0), (15, 0), (15, 20), (0, 20))),
      Layer("L3", "L1", 16.0, ((15, 0), (30, 0), (30, 20), (15, 20)))),
+    # a gable house with a dormer poking through its roof (roofs: see docs/compiler.md)
+    (Layer("L1", None, 6.0, ((0, 0), (14, 0), (14, 9), (0, 9)), Roof("gable", 4.0, 0)),
+     Layer("L2", "L1", 2.2, ((3, 0), (5.5, 0), (5.5, 2.5), (3, 2.5)), Roof("gable", 1.2, 1))),
+    # a hip roof with a tower through it, and a shed annex touching the house
+    (Layer("L1", None, 6.0, ((0, 0), (14, 0), (14, 9), (0, 9)), Roof("hip", 3.0)),
+     Layer("L2", "L1", 9.0, ((10, 3), (12.5, 3), (12.5, 6), (10, 6)), Roof("pyramid", 2.0)),
+     Layer("L3", None, 3.0, ((14, 2), (18, 2), (18, 7), (14, 7)), Roof("shed", 1.0, 1))),
 ])
 def test_prism_sampling_equals_the_compiled_surface(layers):
     """Sampling the prisms and dropping points inside other prisms gives the compiled outer surface:
@@ -136,7 +143,8 @@ def test_prism_sampling_equals_the_compiled_surface(layers):
     _, dist, _ = trimesh.proximity.closest_point(mesh, xyz - [*shift, 0.0])
     assert dist.max() < 1e-6
     tri = local[model.faces[model.face_kind == ROOF]]
-    roof_area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    # the scan's density is per horizontal m² on a sloped roof (rho * n.r / r_z, n.r ~ n_z)
+    roof_area = 0.5 * np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, 2].sum()
     expected = cfg.roof_density_m2 * roof_area
     assert abs((~wall).sum() - expected) < 4 * math.sqrt(expected)
 

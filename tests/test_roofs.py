@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 import trimesh
-from shapely.geometry import Polygon
+from shapely.geometry import Point, Polygon
 
 from arcpro_geo.compiler import GROUND, ROOF, WALL, CompileError, compile_program
 from arcpro_geo.compiler.build import _closed
@@ -210,3 +210,22 @@ def test_snapping_merging_and_canonical_order_keep_roofs():
     s = snap_program(Program(0.0, (Layer("L1", None, 6.0, RECT), Layer("L2", "L1", 3.0, near, Roof("shed", 1.0, 3)))), 1e-3)
     assert s.layers[1].contour == RECT
     assert s.layers[1].roof.type == "shed" and s.layers[1].contour[s.layers[1].roof.edge] == (L, W)
+
+
+def test_the_compiler_and_the_roof_fitter_share_one_definition():
+    """``refine.roof_fit`` fits ``eave + rise * f``: its unit shapes are the compiler's roofs."""
+    from arcpro_geo.refine.roof_fit import unit_shape
+
+    rng = np.random.default_rng(5)
+    for i in range(60):
+        kind = ("gable", "shed", "hip", "pyramid")[i % 4]
+        contour = _random_contour(rng, convex=kind in ("hip", "pyramid") or i % 2 == 0)
+        c = np.asarray(contour)
+        roof = Roof(kind, 3.0, int(rng.integers(len(c))) if kind in ("gable", "shed") else 0)
+        poly = Polygon(contour)
+        lo, hi = c.min(axis=0), c.max(axis=0)
+        xy = rng.uniform(lo, hi, size=(400, 2))
+        xy = xy[[poly.contains(Point(p)) for p in xy]]
+        ours = roof_shape(c, roof).value(xy)
+        theirs = 3.0 * unit_shape(c, kind, roof.edge, xy)
+        assert np.allclose(ours, theirs, atol=1e-9 * 3.0 + 1e-6), (i, kind, np.abs(ours - theirs).max())

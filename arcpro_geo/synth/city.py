@@ -7,10 +7,11 @@ a smooth NAP-like terrain (0-6 m) in EPSG:28992 near Delft, and scans the town l
 LiDAR survey (flight strips along x with a forward- and a backward-looking channel):
 
 - roofs get the nominal density (``roof_density_m2``); a wall gets ``rho * max(0, n.r) / r_z`` per
-  channel, i.e. only walls that face the sensor, sparsely (tan of the scan angle); only the outer
-  surface is sampled (layer prisms minus what lies inside another prism: the surface the compiler
-  makes, checked against it in the tests, without paying for a boolean union per building), so a
-  roof under a higher layer gets no points;
+  channel, i.e. only walls that face the sensor, sparsely (tan of the scan angle), a sloped roof
+  per horizontal m²; only the outer surface is sampled (layer solids, prisms with their pitched
+  roofs, minus what lies inside another solid: the surface the compiler makes, checked against it
+  in the tests, without paying for a boolean union per building), so a roof under a higher layer
+  gets no points;
 - ground (class 2) everywhere outside buildings, street and yard trees (class 5, multiple
   returns), parked cars (class 1), a few high and low outliers (class 7), building points class 6,
   a few cm of noise; points are stored in acquisition order (GPS time) as real files are.

@@ -110,8 +110,9 @@ def _strip_of(y, y_first: float, cfg: CityConfig):
 
 
 def _prism_triangles(program: Program):
-    """Roof and wall triangles of every layer prism (world metres, outward normals), the layer of
-    each and whether it is a roof."""
+    """Roof and wall triangles of every layer's solid (world metres, outward normals; a pitched
+    layer's sloped faces and walls up to its roof line), the layer of each and whether it is a
+    roof."""
     import mapbox_earcut
 
     base, top = program.base_z(), program.top_z()
@@ -120,6 +121,17 @@ def _prism_triangles(program: Program):
         c = np.asarray(l.contour, float)
         n = len(c)
         z0, z1 = base[l.name], top[l.name]
+        if l.pitched:  # the exact solid of its roof: sloped faces, gable ends, walls; no bottom
+            from ..compiler.roofs import layer_solid
+
+            verts, faces, _ = layer_solid(c - c[0], 0.0, float(l.h), l.roof)
+            t = (verts + (c[0, 0], c[0, 1], z0))[faces]
+            nz = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])[:, 2]
+            t, up = t[nz > -1e-9], nz[nz > -1e-9] > 1e-9
+            tris.append(t)
+            layer.append(np.full(len(t), li))
+            roof.append(up)
+            continue
         idx = mapbox_earcut.triangulate_float64(c, np.array([n], np.uint32)).astype(np.int64).reshape(-1, 3)
         top_tris = np.concatenate([c[idx], np.full((len(idx), 3, 1), z1)], axis=2)
         a0, b0 = np.column_stack([c, np.full(n, z0)]), np.column_stack([np.roll(c, -1, 0), np.full(n, z0)])
@@ -134,14 +146,21 @@ def _prism_triangles(program: Program):
 
 
 def _visible(xyz, layer, roof, program: Program, eps: float = 1e-3) -> np.ndarray:
-    """False for points inside another layer's prism: a roof under the layer standing on it, the
-    walls shared by touching or overlapping layers. Coplanar roofs of overlapping layers count once
+    """False for points inside another layer's solid (below its roof where it is pitched): a roof
+    under the layer standing on it, the walls shared by touching or overlapping layers. Coplanar roofs of overlapping layers count once
     (the lower layer index keeps them). What is left is the outer surface the compiler would make."""
     keep = np.ones(len(xyz), bool)
     base, top = program.base_z(), program.top_z()
     for j, l in enumerate(program.layers):
         z0, z1, z = base[l.name], top[l.name], xyz[:, 2]
-        m = keep & (layer != j) & (((z >= z0 - eps) & (z < z1 - eps)) | (roof & (np.abs(z - z1) < eps) & (layer > j)))
+        if l.pitched:  # inside: above the base, below the roof surface
+            from ..compiler.roofs import roof_shape
+
+            o = np.asarray(l.contour[0], float)
+            r = roof_shape(np.asarray(l.contour, float) - o, l.roof).value(xyz[:, :2] - o)
+            m = keep & (layer != j) & (z >= z0 - eps) & (z < z1 + r - eps)
+        else:
+            m = keep & (layer != j) & (((z >= z0 - eps) & (z < z1 - eps)) | (roof & (np.abs(z - z1) < eps) & (layer > j)))
         if m.any():
             i = np.flatnonzero(m)
             keep[i[shapely.contains_xy(Polygon(l.contour).buffer(eps), xyz[i, 0], xyz[i, 1])]] = False
