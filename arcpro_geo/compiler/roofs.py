@@ -209,10 +209,10 @@ def _finish(c, planes, rings, extra, rise, scale, ridge=None) -> RoofShape:
     regions = []
     for plane, ids in id_rings:
         out = []
-        for i, a in enumerate(ids):
-            b = ids[(i + 1) % len(ids)]
+        inside = _ring_between(P, ids, tol)
+        for a, extra_ids in zip(ids, inside):
             out.append(a)
-            out.extend(_between(P, a, b, tol))
+            out.extend(extra_ids)
         ring2 = P[out]
         area = 0.5 * float(np.dot(ring2[:, 0], np.roll(ring2[:, 1], -1)) - np.dot(np.roll(ring2[:, 0], -1), ring2[:, 1]))
         if area > 1e-12 * scale * scale:
@@ -232,19 +232,39 @@ def _finish(c, planes, rings, extra, rise, scale, ridge=None) -> RoofShape:
     return RoofShape(P, height, planes, tuple(regions))
 
 
-def _between(P: np.ndarray, a: int, b: int, tol: float) -> list[int]:
-    """Ids of the points strictly inside segment a-b (within ``tol``), ordered from a to b."""
-    pa, pb = P[a], P[b]
-    d = pb - pa
-    length2 = float(d @ d)
-    if length2 == 0:
-        return []
-    rel = P - pa
-    t = rel @ d / length2
-    off = np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0]) / np.sqrt(length2)
-    hit = np.flatnonzero((off <= tol) & (t > 1e-12) & (t < 1 - 1e-12))
-    hit = [int(k) for k in hit if k not in (a, b)]
-    return sorted(hit, key=lambda k: t[k])
+def _ring_between(P: np.ndarray, ids: list[int], tol: float) -> list[list[int]]:
+    """For every edge ids[i] -> ids[i+1] of a ring, the points strictly inside it (vectorised
+    :func:`_between`)."""
+    a = P[ids]
+    d = np.roll(a, -1, axis=0) - a
+    length2 = np.einsum("ij,ij->i", d, d)
+    rel = P[None, :, :] - a[:, None, :]  # (E, M, 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.einsum("emk,ek->em", rel, d) / length2[:, None]
+        off = np.abs(rel[..., 0] * d[:, None, 1] - rel[..., 1] * d[:, None, 0]) / np.sqrt(length2)[:, None]
+    hit = (off <= tol) & (t > 1e-12) & (t < 1 - 1e-12) & (length2[:, None] > 0)
+    out = []
+    n = len(ids)
+    for e in range(n):
+        ks = np.flatnonzero(hit[e])
+        if len(ks):
+            ks = [int(k) for k in ks[np.argsort(t[e, ks])] if k != ids[e] and k != ids[(e + 1) % n]]
+        out.append(list(ks))
+    return out
+
+
+def _region_triangles(P: np.ndarray, ring: list[int], tol: float) -> np.ndarray:
+    """Triangles of a roof region: a fan when it is strictly convex (every corner turns left by
+    more than ``tol``), else the general triangulation (which keeps vertices on straight edges)."""
+    from .merge import _triangulate
+
+    q = P[ring]
+    a = q - np.roll(q, 1, axis=0)
+    b = np.roll(q, -1, axis=0) - q
+    cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    if np.all(cross > tol * (np.hypot(a[:, 0], a[:, 1]) + np.hypot(b[:, 0], b[:, 1]))):
+        return np.array([[ring[0], ring[i], ring[i + 1]] for i in range(1, len(ring) - 1)], dtype=np.int64)
+    return _triangulate(P, [ring], tol)
 
 
 def _points_on_edges(c: np.ndarray, P: np.ndarray, tol: float) -> list[list[int]]:
@@ -283,8 +303,7 @@ def layer_solid(contour, z0: float, h: float, roof: Roof) -> tuple[np.ndarray, n
     bottom = np.asarray(mapbox_earcut.triangulate_float64(c, np.array([n], dtype=np.uint32)), dtype=np.int64).reshape(-1, 3)
     tris.append(bottom[:, ::-1])
     for _, ring in shape.regions:
-        t = _triangulate(P, [list(ring)], tol)
-        tris.append(t + n)
+        tris.append(_region_triangles(P, list(ring), tol) + n)
     on_edge = _points_on_edges(c, P, tol)
     for e in range(n):
         f = (e + 1) % n
