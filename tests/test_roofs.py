@@ -9,7 +9,7 @@ from shapely.geometry import Point, Polygon
 
 from arcpro_geo.compiler import GROUND, ROOF, WALL, CompileError, compile_program
 from arcpro_geo.compiler.build import _closed
-from arcpro_geo.compiler.roofs import layer_solid, roof_shape, roof_volume
+from arcpro_geo.compiler.roofs import is_convex, layer_solid, roof_shape, roof_volume
 from arcpro_geo.compiler.types import mesh_volume
 from arcpro_geo.compiler.volume import roofed_volume
 from arcpro_geo.dsl import Layer, Program, ProgramError, Roof, canonicalize, check_program
@@ -229,3 +229,39 @@ def test_the_compiler_and_the_roof_fitter_share_one_definition():
         ours = roof_shape(c, roof).value(xy)
         theirs = 3.0 * unit_shape(c, kind, roof.edge, xy)
         assert np.allclose(ours, theirs, atol=1e-9 * 3.0 + 1e-6), (i, kind, np.abs(ours - theirs).max())
+
+
+def test_overlapping_roofed_siblings_compile_with_exact_volumes():
+    """Up to three overlapping children (any roof, or flat) on a roofed parent: where the roofs and
+    walls of three solids cross, the cross-section integral needs the triple-face events; every
+    program compiles and passes the volume post-condition."""
+    rng = np.random.default_rng(2)
+    kinds = ("flat", "gable", "shed", "hip", "pyramid")
+
+    def roof_for(contour):
+        k = kinds[int(rng.integers(len(kinds)))]
+        if k == "flat":
+            return None
+        if k in ("hip", "pyramid") and not is_convex(contour):
+            k = "gable"
+        return Roof(k, float(rng.uniform(0.3, 6)), int(rng.integers(len(contour))) if k in ("gable", "shed") else 0)
+
+    compiled = 0
+    for i in range(60):
+        root = _random_contour(rng, convex=i % 2 == 0, scale=15.0)
+        poly = Polygon(root)
+        layers = [Layer("L1", None, float(rng.uniform(2, 10)), root, roof_for(root))]
+        minx, miny, maxx, maxy = poly.bounds
+        for _ in range(int(rng.integers(2, 4))):
+            for _ in range(20):
+                w, d = rng.uniform(1, 0.6 * (maxx - minx)), rng.uniform(1, 0.6 * (maxy - miny))
+                x, y = rng.uniform(minx, maxx - w), rng.uniform(miny, maxy - d)
+                box = tuple((round(a, 3), round(b, 3)) for a, b in ((x, y), (x + w, y), (x + w, y + d), (x, y + d)))
+                if poly.contains(Polygon(box)):
+                    layers.append(Layer(f"L{len(layers) + 1}", "L1", float(rng.uniform(0.5, 8)), box, roof_for(box)))
+                    break
+        p = Program(0.0, tuple(layers))
+        m = compile_program(p)
+        assert m.volume == pytest.approx(roofed_volume(p) if any(l.pitched for l in layers) else m.volume, rel=1e-7)
+        compiled += len(layers) >= 3
+    assert compiled >= 40

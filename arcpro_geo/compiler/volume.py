@@ -5,8 +5,9 @@ of every layer's section at that height (its contour below the eaves, the part o
 roof is higher above). Between two consecutive *events* the sections' vertices move linearly in z
 and keep their topology, so the area is a quadratic in z and Simpson's rule integrates it exactly.
 Events are every height where that can change: the layers' levels, the roofs' vertex heights,
-and the heights where an edge of one layer's solid (a roof edge or a vertical corner) passes
-through a face of another (a roof plane or a wall). Extra events cost time, never accuracy.
+the heights where an edge of one layer's solid (a roof edge or a vertical corner) passes through
+a face of another (a roof plane or a wall), and those where faces of three solids meet in a point
+(two sections' crossing entering a third). Extra events cost time, never accuracy.
 """
 from __future__ import annotations
 
@@ -67,12 +68,12 @@ def _events_raw(solids: list[_Solid]) -> np.ndarray:
         ev += [s.base, s.eave, s.top]
         if s.shape is not None:
             ev.extend((s.eave + s.shape.height).tolist())
-    box = np.array([[*s.contour.min(axis=0), *s.contour.max(axis=0)] for s in solids])
+    box = np.array([[*s.contour.min(axis=0), s.base, *s.contour.max(axis=0), s.top] for s in solids])
+    overlap = np.all(box[None, :, :3] <= box[:, None, 3:], axis=2) & np.all(box[:, None, :3] <= box[None, :, 3:], axis=2)
+    ev.extend(_triple_events(solids, overlap))
     for i, a in enumerate(solids):
         for j, b in enumerate(solids):
-            if i == j or (a.shape is None and b.shape is None):
-                continue
-            if box[i, 0] > box[j, 2] or box[j, 0] > box[i, 2] or box[i, 1] > box[j, 3] or box[j, 1] > box[i, 3]:
+            if i == j or (a.shape is None and b.shape is None) or not overlap[i, j]:
                 continue
             if b.shape is not None:  # a's vertical edges and roof edges through b's roof planes
                 pl = b.shape.planes
@@ -101,6 +102,44 @@ def _events_raw(solids: list[_Solid]) -> np.ndarray:
                 zt = p[:, None, 2] + t * (q - p)[:, None, 2]
                 ev.extend(zt[ok].tolist())
     return np.asarray(ev, dtype=np.float64)
+
+
+def _planes(s: _Solid) -> np.ndarray:
+    """(K, 4) planes ``n . X = d`` of a solid's walls and roof faces (3D, local frame)."""
+    c, q = s.contour, np.roll(s.contour, -1, axis=0)
+    d = q - c
+    walls = np.column_stack([d[:, 1], -d[:, 0], np.zeros(len(c)), d[:, 1] * c[:, 0] - d[:, 0] * c[:, 1]])
+    if s.shape is None:
+        return walls
+    pl = s.shape.planes  # z = eave + a x + b y + c
+    roofs = np.column_stack([-pl[:, 0], -pl[:, 1], np.ones(len(pl)), s.eave + pl[:, 2]])
+    return np.concatenate([walls, roofs])
+
+
+def _triple_events(solids: list[_Solid], overlap: np.ndarray) -> list[float]:
+    """Heights where faces of three different, mutually overlapping solids meet in a point (where
+    the crossing of two sections' edges passes into or out of a third section)."""
+    ev: list[float] = []
+    n = len(solids)
+    planes = [_planes(s) for s in solids]
+    for i in range(n):
+        for j in range(i + 1, n):
+            if not overlap[i, j]:
+                continue
+            for k in range(j + 1, n):
+                if not (overlap[i, k] and overlap[j, k]):
+                    continue
+                if all(solids[m].shape is None for m in (i, j, k)):
+                    continue  # three sets of vertical walls meet in vertical lines only
+                a, b, c = planes[i], planes[j], planes[k]
+                A = np.stack(np.broadcast_arrays(a[:, None, None, :3], b[None, :, None, :3], c[None, None, :, :3]), axis=-2)
+                rhs = np.stack(np.broadcast_arrays(a[:, None, None, 3], b[None, :, None, 3], c[None, None, :, 3]), axis=-1)
+                A, rhs = A.reshape(-1, 3, 3), rhs.reshape(-1, 3)
+                det = np.linalg.det(A)
+                ok = np.abs(det) > 1e-12 * np.abs(A).max(axis=(1, 2)) ** 3
+                if ok.any():
+                    ev.extend(np.linalg.solve(A[ok], rhs[ok][..., None])[:, 2, 0].tolist())
+    return ev
 
 
 def _area(solids: list[_Solid], active: list[int], z: float) -> float:
