@@ -154,11 +154,17 @@ def _split_by_ridge(c, n, off, d, dmid, planes, rise, scale) -> RoofShape:
         if side[i] * side[j] < 0:
             t = (dmid - d[i]) / (d[j] - d[i])
             ridge_pts.append(c[i] + t * (c[j] - c[i]))
+    rings = []
+    if is_convex([tuple(p) for p in c]):  # each side is one convex piece: clip directly
+        for side, sign in enumerate((1.0, -1.0)):  # d <= dmid, then d >= dmid
+            piece = _clip([p.copy() for p in c], sign * n[0], sign * n[1], -sign * (off + dmid))
+            if len(piece) >= 3:
+                rings.append((side, np.asarray(piece)))
+        return _finish(c, planes, rings, ridge_pts, None, scale, ridge=(n, off, dmid, rise))
     poly = Polygon(c)
     u = np.array([n[1], -n[0]])
     big = 4.0 * scale + abs(off) + abs(dmid)
     centre = c.mean(axis=0)
-    rings = []
     for side, (lo, hi) in enumerate(((-big, dmid), (dmid, big))):
         # the half-plane lo <= d <= hi as a large rectangle along the ridge
         s0, s1 = float(u @ centre) - big, float(u @ centre) + big
