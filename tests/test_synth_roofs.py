@@ -14,9 +14,9 @@ from shapely.geometry import Polygon
 
 from arcpro_geo.compiler import compile_program
 from arcpro_geo.compiler.roofs import roof_shape
-from arcpro_geo.dsl import check_program
+from arcpro_geo.dsl import Layer, Program, Roof, check_program
 from arcpro_geo.dsl.roofcheck import is_convex
-from arcpro_geo.synth import SynthConfig, make_sample, preset, synth_program
+from arcpro_geo.synth import SynthConfig, make_sample, preset, sample_points, synth_program
 from arcpro_geo.synth.roofs import _run, ridge_edge
 
 SEEDS = range(300)
@@ -156,3 +156,38 @@ def test_roof_settings_are_validated():
                        roof_annex_weights=(("flat", 1.0),))
     p, _ = synth_program(np.random.default_rng(3), flat)
     assert not any(l.pitched for l in p.layers)
+
+
+def test_no_point_lies_inside_a_roofed_solid():
+    """Noise-free points of roofed programs (dormers included) never lie strictly inside any
+    layer's solid: below a roof counts as inside, so a dormer's walls under its parent's roof and
+    the parent's roof under the dormer get no points."""
+    cfg = preset("paper", noise_scale=0.0, incomplete_ratio=(0.0, 0.0))
+    house = Program(0.0, (
+        Layer("L1", None, 6.0, ((0.0, 0.0), (14.0, 0.0), (14.0, 9.0), (0.0, 9.0)), Roof("gable", 4.0, 0)),
+        Layer("L2", "L1", 2.2, ((3.0, 0.0), (5.5, 0.0), (5.5, 2.5), (3.0, 2.5)), Roof("gable", 1.2, 1)),
+        Layer("L3", "L1", 9.0, ((10.5, 5.5), (13.0, 5.5), (13.0, 8.0), (10.5, 8.0)), Roof("pyramid", 3.0)),
+    ))
+    cases = [(house, sample_points(house, np.random.default_rng(k), cfg)) for k in range(3)]
+    checked = 0
+    for seed in range(200):
+        s = make_sample(seed, cfg)
+        if any(l.pitched for l in s.program.layers):
+            cases.append((s.program, s.points))
+        if len(cases) >= 43:
+            break
+    for program, points in cases:
+        pts = points.astype(np.float64)
+        base = program.base_z()
+        ext = float(np.ptp(pts, axis=0).max())
+        for l in program.layers:
+            poly = Polygon(l.contour).buffer(-1e-3 * ext)
+            if poly.is_empty:
+                continue
+            o = np.asarray(l.contour[0])
+            r = roof_shape(np.asarray(l.contour) - o, l.roof).value(pts[:, :2] - o) if l.pitched else 0.0
+            top = base[l.name] + l.h + r
+            inside = shapely.contains_xy(poly, pts[:, 0], pts[:, 1]) & (pts[:, 2] > base[l.name] + 1e-3 * ext) & (pts[:, 2] < top - 1e-3 * ext)
+            assert not inside.any(), (program, l.name)
+        checked += 1
+    assert checked >= 43
