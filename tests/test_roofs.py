@@ -265,3 +265,23 @@ def test_overlapping_roofed_siblings_compile_with_exact_volumes():
         assert m.volume == pytest.approx(roofed_volume(p) if any(l.pitched for l in layers) else m.volume, rel=1e-7)
         compiled += len(layers) >= 3
     assert compiled >= 40
+
+
+def test_a_section_cut_through_the_clip_box_corner_keeps_its_area():
+    """A steep shed whose iso-lines run at 45°: at one height the cut passes (up to rounding)
+    through a corner of the clipping box, which used to leave a spike that shapely calls invalid,
+    an empty section and a false volume mismatch."""
+    p = Program(35.6759, (
+        Layer("L1", None, 3.0945, ((-3.2492919999999987, -8.0789), (1.5757160000000017, -3.052850000000001),
+                                   (5.596556000000001, -7.073690000000001), (12.0299, -0.640346000000001),
+                                   (-0.6357459999999993, 12.025299999999998), (-7.069089999999999, 5.591956),
+                                   (-3.0482499999999995, 1.571116), (-8.0743, -3.2538920000000005))),
+        Layer("L2", None, 11.4358, ((-4.656585999999999, 0.36486399999999897), (-2.8472079999999993, 2.375283999999999),
+                                    (-5.862837999999999, 5.390913999999999), (-7.873257999999999, 3.581536))),
+        Layer("L3", "L1", 10.7759, ((3.3850940000000005, -1.4445140000000007), (8.00906, 3.3804939999999988),
+                                    (-0.6357459999999993, 12.025299999999998), (-5.259711999999999, 7.4013339999999985)),
+              Roof("shed", 30.0, 1)),
+    ))
+    m = compile_program(p)
+    assert m.volume == pytest.approx(roofed_volume(m.program), rel=1e-9)
+    assert m.volume == pytest.approx(2859.4248870093456, rel=1e-9)

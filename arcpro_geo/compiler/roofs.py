@@ -347,7 +347,17 @@ def iso_section(contour, shape: RoofShape, t: float) -> Polygon:
         region = _clip(region, -a, -b, t - cc)
         if len(region) < 3:
             return Polygon()
-    cut = Polygon(region)
-    if not cut.is_valid or cut.area == 0:
+    pts = [region[0]]
+    for p in region[1:]:  # a cut through a corner repeats it: drop repeats, keep the shape
+        if np.abs(p - pts[-1]).max() > 1e-12 * span:
+            pts.append(p)
+    if len(pts) > 1 and np.abs(pts[0] - pts[-1]).max() <= 1e-12 * span:
+        pts.pop()
+    if len(pts) < 3:
+        return Polygon()
+    cut = Polygon(pts)
+    if not cut.is_valid:
+        cut = shapely.make_valid(cut)
+    if cut.area == 0:
         return Polygon()
     return shapely.intersection(poly, cut)
