@@ -213,9 +213,9 @@ def _finish(c, planes, rings, extra, rise, scale, ridge=None) -> RoofShape:
             id_rings.append((plane, ids))
     P = arr[:count].copy()
     regions = []
-    for plane, ids in id_rings:
+    inside_all = _ring_between(P, [ids for _, ids in id_rings], tol)
+    for (plane, ids), inside in zip(id_rings, inside_all):
         out = []
-        inside = _ring_between(P, ids, tol)
         for a, extra_ids in zip(ids, inside):
             out.append(a)
             out.extend(extra_ids)
@@ -238,24 +238,29 @@ def _finish(c, planes, rings, extra, rise, scale, ridge=None) -> RoofShape:
     return RoofShape(P, height, planes, tuple(regions))
 
 
-def _ring_between(P: np.ndarray, ids: list[int], tol: float) -> list[list[int]]:
-    """For every edge ids[i] -> ids[i+1] of a ring, the points strictly inside it (vectorised
-    :func:`_between`)."""
-    a = P[ids]
-    d = np.roll(a, -1, axis=0) - a
+def _ring_between(P: np.ndarray, rings: list[list[int]], tol: float) -> list[list[list[int]]]:
+    """For every edge ids[i] -> ids[i+1] of every ring, the ids of the points strictly inside it
+    (within ``tol`` of the segment), ordered along it; all rings' edges in one vectorised pass."""
+    start = np.array([k for ids in rings for k in ids])
+    end = np.array([ids[(i + 1) % len(ids)] for ids in rings for i in range(len(ids))])
+    a, d = P[start], P[end] - P[start]
     length2 = np.einsum("ij,ij->i", d, d)
     rel = P[None, :, :] - a[:, None, :]  # (E, M, 2)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = np.einsum("emk,ek->em", rel, d) / length2[:, None]
         off = np.abs(rel[..., 0] * d[:, None, 1] - rel[..., 1] * d[:, None, 0]) / np.sqrt(length2)[:, None]
     hit = (off <= tol) & (t > 1e-12) & (t < 1 - 1e-12) & (length2[:, None] > 0)
-    out = []
-    n = len(ids)
-    for e in range(n):
-        ks = np.flatnonzero(hit[e])
-        if len(ks):
-            ks = [int(k) for k in ks[np.argsort(t[e, ks])] if k != ids[e] and k != ids[(e + 1) % n]]
-        out.append(list(ks))
+    hit[np.arange(len(start)), start] = False
+    hit[np.arange(len(start)), end] = False
+    rows, cols = np.nonzero(hit)
+    per_edge: list[list[int]] = [[] for _ in range(len(start))]
+    for e in np.unique(rows):
+        ks = cols[rows == e]
+        per_edge[e] = [int(k) for k in ks[np.argsort(t[e, ks])]]
+    out, pos = [], 0
+    for ids in rings:
+        out.append(per_edge[pos:pos + len(ids)])
+        pos += len(ids)
     return out
 
 
