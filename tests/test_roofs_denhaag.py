@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from arcpro_geo.compiler import ROOF, compile_program
-from arcpro_geo.dsl import Layer, Program, Roof
+from arcpro_geo.dsl import Layer, Program, Roof, load_program
 from arcpro_geo.metrics.datasets import read_reference_buildings
 from arcpro_geo.metrics.mesh import hausdorff
 from needs import shared_data
@@ -51,6 +51,7 @@ def reference(tmp_path_factory):
 
 def test_hand_written_program_reproduces_the_den_haag_building(reference):
     assert reference.roof_class == "pitched"
+    assert load_program(FIXTURE) == _program()  # the JSON reader agrees with the dataclasses
     model = compile_program(_program(), BUILDING)
     local = model.to_trimesh()
     local.vertices = local.vertices - np.asarray(reference.origin_m)
