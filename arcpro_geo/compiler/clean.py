@@ -1,17 +1,86 @@
-"""Removal of zero-area triangles left by exact snapping.
+"""Cleaning at the two ends of the compiler: programs before the union, triangles after it.
 
-When a child's vertex lies on its parent's wall up to float rounding (1e-15 m), the boolean union
-keeps a sliver of that width; snapping the vertices to the program's exact coordinates turns it
-into zero-area triangles: needles (an edge of zero length) and caps (a vertex on the opposite
-edge). Needles are removed by collapsing their short edge, caps by flipping their long edge
-towards the neighbouring triangle, which leaves the surface unchanged (the cap has no area) and
-the mesh closed. Both are the standard mesh-cleaning moves of robust boolean kernels.
+Programs (:func:`simplify_contour`, :func:`clean_program`): decoded and snapped programs carry
+features far below anything the model predicts or a city file can hold: two contour vertices a
+fraction of a millimetre apart, a vertex a hair off the straight line between its neighbours,
+a notch thinner than the output grid. Exact booleans keep them, and once the vertices are rounded
+to the millimetres of a CityJSON file they become repeated points, rings that cross themselves
+and faces that are not planar. Every vertex whose removal moves the contour by less than the
+feature length is therefore dropped before the union.
+
+Triangles (:func:`remove_degenerate`): when a child's vertex lies on its parent's wall up to float
+rounding (1e-15 m), the boolean union keeps a sliver of that width; snapping the vertices to the
+program's exact coordinates turns it into zero-area triangles: needles (an edge of zero length)
+and caps (a vertex on the opposite edge). Needles are removed by collapsing their short edge, caps
+by flipping their long edge towards the neighbouring triangle, which leaves the surface unchanged
+(the cap has no area) and the mesh closed. Both are the standard mesh-cleaning moves of robust
+boolean kernels.
 """
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
+from shapely.geometry import Polygon
+
+from arcpro_geo.dsl import Program, ProgramError, Tolerance, check_contour
 
 from .errors import CompileError
+
+#: The smallest feature a compiled building keeps, as a multiple of the check tolerance
+#: (``Tolerance.length``, 1e-4 of the program's extent): 1e-3 of the extent, a tenth of one
+#: coordinate bin of the grammar, 1 cm for a 10 m building.
+FEATURE_FACTOR = 10.0
+
+
+def feature_length(tol: Tolerance) -> float:
+    """Contour features shorter than this are dropped before the union (see the module doc)."""
+    return FEATURE_FACTOR * tol.length
+
+
+def _thinness(a, p, b) -> float:
+    """Height of the triangle ``a p b`` over its longest side: how far the contour moves, at most,
+    when ``p`` is dropped from ``... a p b ...``."""
+    sides = (math.dist(a, p), math.dist(p, b), math.dist(b, a))
+    cross = (p[0] - a[0]) * (b[1] - a[1]) - (p[1] - a[1]) * (b[0] - a[0])
+    return abs(cross) / max(max(sides), 1e-300)
+
+
+def simplify_contour(contour, length: float) -> tuple:
+    """``contour`` without the vertices whose triangle with their two neighbours is thinner than
+    ``length``: near-duplicate vertices, vertices a hair off a straight edge, the tips of zero-width
+    spikes and the corners of hair-thin notches, the thinnest first; at least three vertices stay.
+    Every remaining vertex keeps its exact coordinates."""
+    pts = [tuple(p) for p in contour]
+    while len(pts) > 3:
+        n = len(pts)
+        thin = [_thinness(pts[i - 1], pts[i], pts[(i + 1) % n]) for i in range(n)]
+        k = int(np.argmin(thin))
+        if thin[k] >= length:
+            break
+        del pts[k]
+    return tuple(pts)
+
+
+def clean_program(program: Program, length: float, tol: Tolerance) -> Program:
+    """``program`` with every contour simplified by :func:`simplify_contour`; a layer keeps its
+    contour where the simplified one would be invalid or stick out of its (simplified) parent by
+    more than ``length`` (welding, which follows, moves vertices by at most that much)."""
+    done: dict[str, tuple] = {}
+    for layer in program.bfs():
+        c = simplify_contour(layer.contour, length)
+        if c != tuple(layer.contour):
+            try:
+                poly = check_contour(c, tol)
+            except ProgramError:
+                c = tuple(layer.contour)
+            else:
+                if layer.parent is not None and not Polygon(done[layer.parent]).buffer(
+                        length, join_style="mitre").covers(poly):
+                    c = tuple(layer.contour)
+        done[layer.name] = c
+    return Program(program.ground_z, tuple(dataclasses.replace(l, contour=done[l.name]) for l in program.layers))
 
 
 def _edges_of(t):

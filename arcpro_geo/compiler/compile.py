@@ -7,6 +7,7 @@ import math
 from arcpro_geo.dsl import DEFAULT_TOLERANCE, Program, ProgramError, Tolerance, check_program
 
 from .build import program_scale, union_prisms
+from .clean import clean_program, feature_length
 from .errors import CompileError
 from .merge import merge_coplanar
 from .postcheck import check_solid
@@ -28,18 +29,29 @@ def program_tolerance(program: Program) -> Tolerance:
 
 
 def weld_program(program: Program, tol: Tolerance) -> Program:
-    """The program with every child vertex within ``tol.length`` of its parent's boundary moved
-    onto it (and near-coincident sibling vertices merged).
+    """The program without features shorter than :func:`~.clean.feature_length` (1e-3 of its
+    extent): contour vertices within that distance of the segment between their neighbours are
+    dropped (:func:`~.clean.clean_program`), child vertices within it of their parent's boundary
+    are moved onto it and near-coincident sibling vertices merged (:func:`snap_program`).
 
     The checks let a child stick out of its parent by ``tol.length`` and treat closer vertices as
-    the same; quantised or rounded programs do both all the time. Built as they are, such programs
-    give walls and overhangs a few micrometres thick, which no face merging can make clean;
-    welded, the features coincide and merge. Nothing moves by more than ``tol.length``, and a
-    program without near-misses is returned unchanged.
+    the same; quantised, rounded and snapped programs do both all the time, and they carry vertices
+    a fraction of a millimetre apart. Built as they are, such programs give walls and overhangs a
+    few micrometres thick, which no face merging can make clean, and rings that repeat or cross
+    themselves once a city file rounds them to millimetres; welded, the features coincide and
+    merge. Nothing moves by more than the feature length, and a program without near-misses is
+    returned unchanged. Should the welded program break a rule, only the near-misses within
+    ``tol.length`` are welded.
     """
     from arcpro_geo.refine.snap import snap_program
 
-    return snap_program(program, tol.length, tol)
+    length = feature_length(tol)
+    welded = snap_program(clean_program(program, length, tol), length, tol)
+    try:
+        check_program(welded, tol)
+    except ProgramError:
+        return snap_program(program, tol.length, tol)
+    return welded
 
 
 def compile_program(program: Program, id: str = "") -> BuildingModel:

@@ -163,6 +163,29 @@ def _boundary_loops(tris: np.ndarray, p2_of) -> list[list[int]]:
     return loops
 
 
+def _simple_rings(ring: list[int]) -> list[list[int]]:
+    """``ring`` cut into rings that visit no vertex twice.
+
+    Where a hole touches the outer boundary at one vertex (a child standing with one corner on its
+    parent's edge), the face's boundary walk passes that vertex twice. A ring through the same
+    point twice is a self-intersecting ring (ISO 19107, val3dity 104); the same boundary as an
+    outer ring plus a hole that touches it at one point is a valid polygon.
+    """
+    out, stack = [], [list(ring)]
+    while stack:
+        r = stack.pop()
+        seen: dict[int, int] = {}
+        for pos, k in enumerate(r):
+            if k in seen:
+                a = seen[k]
+                stack += [r[a:pos], r[:a] + r[pos:]]
+                break
+            seen[k] = pos
+        else:
+            out.append(r)
+    return out
+
+
 def _corner_vertices(pairs: np.ndarray, normals: np.ndarray, n_vertices: int) -> np.ndarray:
     """Vertices to keep: those touching >= 3 surfaces, and those touching exactly 2 surfaces that
     are (anti)parallel, where no well-defined intersection line exists to drop them onto (a thin
@@ -208,12 +231,14 @@ def merge_coplanar(raw: RawMesh, minimal: bool = True) -> MergedMesh:
         p2_of = lambda k: v[k, [i, j]]  # noqa: E731
         rings = []
         for loop in _boundary_loops(f[members], p2_of):
-            ring = [k for k in loop if keep[k]]
-            if len(ring) < 3:
-                raise CompileError("degenerate_surface", f"a face ring keeps only {len(ring)} vertices")
-            rings.append(ring)
+            for ring in _simple_rings([k for k in loop if keep[k]]):
+                if len(ring) < 3:
+                    raise CompileError("degenerate_surface", f"a face ring keeps only {len(ring)} vertices")
+                rings.append(ring)
         ring_area = [_ring_area(v[r][:, [i, j]]) for r in rings]
         outer = int(np.argmax(np.abs(ring_area)))
+        if any(k != outer and a * ring_area[outer] > 0 for k, a in enumerate(ring_area)):
+            raise CompileError("degenerate_surface", "a face has two outer boundaries")
         exterior = rings[outer]
         holes = [r for k, r in enumerate(rings) if k != outer]
         order = [exterior] + holes

@@ -1,0 +1,86 @@
+"""What val3dity found in compiled buildings, as cases: a child standing with one corner on its
+parent's edge (the parent's roof touches its hole at a point), and contours with features far below
+the model's resolution (near-duplicate vertices, a vertex a hair off a straight edge, a zero-width
+spike). Every ring must be simple and no two vertices may be closer than the feature length."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+from shapely.geometry import LinearRing
+
+from arcpro_geo.compiler import ROOF, compile_program, expected_volume, program_tolerance
+from arcpro_geo.compiler.clean import feature_length, simplify_contour
+from arcpro_geo.dsl import Layer, Program, check_program
+
+X0, Y0 = 85_000.0, 447_000.0
+
+
+def _rings_are_simple(model) -> None:
+    for s in model.surfaces:
+        for ring in (s.exterior, *s.holes):
+            assert len(set(ring)) == len(ring), f"ring {ring} passes a vertex twice"
+
+
+def _no_close_vertices(model) -> None:
+    length = feature_length(program_tolerance(model.program))
+    d, _ = cKDTree(model.vertices).query(model.vertices, k=2)
+    assert d[:, 1].min() >= length, f"two vertices {d[:, 1].min():.2e} apart (feature length {length:.2e})"
+
+
+def test_child_touching_its_parents_edge_at_one_corner_gives_a_hole_touching_the_exterior():
+    parent = ((X0, Y0), (X0 + 20, Y0), (X0 + 20, Y0 + 12), (X0, Y0 + 12))
+    child = ((X0 + 8, Y0 + 3), (X0 + 14, Y0 + 6), (X0 + 20, Y0 + 9), (X0 + 11, Y0 + 10))  # (20, 9) on the wall
+    p = Program(0.5, (Layer("L1", None, 6.0, parent), Layer("L2", "L1", 4.0, child)))
+    check_program(p)
+    m = compile_program(p)
+    _rings_are_simple(m)
+    roof = [s for s in m.surfaces if s.kind == ROOF and s.layer == 0]
+    assert len(roof) == 1 and len(roof[0].holes) == 1
+    ext, hole = roof[0].exterior, roof[0].holes[0]
+    assert len(set(ext) & set(hole)) == 1  # the one corner they share
+    assert m.volume == pytest.approx(expected_volume(p), rel=1e-9)
+
+
+def test_sub_resolution_features_are_dropped_before_the_union():
+    tiny = 2e-4  # 0.2 mm in a 20 m building
+    c = [(X0, Y0), (X0 + 10, Y0), (X0 + 10 + tiny, Y0 + tiny), (X0 + 20, Y0), (X0 + 20, Y0 + 12),
+         (X0 + 12, Y0 + 12 + 3e-5), (X0, Y0 + 12)]  # a near-duplicate and a vertex off a straight edge
+    spike = [(X0 + 2, Y0 + 2), (X0 + 9, Y0 + 2), (X0 + 9, Y0 + 8), (X0 + 5, Y0 + 8),
+             (X0 + 5 + 1e-7, Y0 + 11.5), (X0 + 5 - 1e-7, Y0 + 8), (X0 + 2, Y0 + 8)]  # zero-width spike
+    p = Program(0.0, (Layer("L1", None, 5.0, tuple(c)), Layer("L2", "L1", 3.0, tuple(spike))))
+    m = compile_program(p)
+    _rings_are_simple(m)
+    _no_close_vertices(m)
+    assert [len(l.contour) for l in m.program.layers] == [4, 4]
+    assert m.volume == pytest.approx(expected_volume(p), rel=1e-4)
+
+
+def test_simplify_contour_keeps_real_corners_and_exact_coordinates():
+    c = ((0.0, 0.0), (4.0, 0.0), (4.0, 0.02), (5.0, 0.02), (5.0, 3.0), (2.5, 3.0 + 1e-4), (0.0, 3.0))
+    out = simplify_contour(c, 1e-3)
+    assert out == ((0.0, 0.0), (4.0, 0.0), (4.0, 0.02), (5.0, 0.02), (5.0, 3.0), (0.0, 3.0))  # 2 cm step kept
+    assert LinearRing(out).is_simple
+    assert simplify_contour(out[:3], 10.0) == out[:3]  # never below a triangle
+    assert all(math.isfinite(v) for p in out for v in p) and set(out) <= set(c)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_random_near_miss_programs_have_simple_rings_and_separated_vertices(seed):
+    rng = np.random.default_rng(seed)
+    for _ in range(20):
+        w, d = rng.uniform(6, 30, 2)
+        base = [(X0, Y0), (X0 + w, Y0), (X0 + w, Y0 + d), (X0, Y0 + d)]
+        k = int(rng.integers(0, 4))  # a near-duplicate of one corner, < 1 mm away
+        a, b = base[k], base[(k + 1) % 4]
+        t = rng.uniform(1e-5, 5e-4) / math.dist(a, b)
+        base.insert(k + 1, (a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]) + rng.uniform(-2e-5, 2e-5)))
+        cx, cy = X0 + w * rng.uniform(0.3, 0.7), Y0 + d * rng.uniform(0.3, 0.7)
+        child = ((cx, Y0 + rng.uniform(0, 3e-4)), (X0 + w - rng.uniform(0, 3e-4), cy),
+                 (cx, Y0 + d - 1.0), (X0 + 1.0, cy))  # corners within 0.3 mm of the parent's walls
+        p = Program(0.0, (Layer("L1", None, 4.0, tuple(base)), Layer("L2", "L1", 3.0, child)))
+        m = compile_program(p)
+        _rings_are_simple(m)
+        _no_close_vertices(m)
