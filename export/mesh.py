@@ -42,6 +42,21 @@ def city_scene(records: list[BuildingRecord], meta: CityMeta):
     return scene, origin
 
 
+#: glTF is +Y up (glTF 2.0, 3.4 "Coordinate System and Units"); the city is Z up. The root node
+#: turns the Z-up CRS axes into glTF's: a rotation of -90 degrees about X, (x, y, z) -> (x, z, -y),
+#: so that viewers and DCC importers (Blender) stand the city upright with east along +X.
+Z_UP_TO_Y_UP = [-(0.5 ** 0.5), 0.0, 0.0, 0.5 ** 0.5]  # quaternion x, y, z, w
+ROOT_NODE = "city"
+
+
+def _z_up_root(tree: dict) -> None:
+    """Put the scene's root nodes under one node carrying the Z-up -> Y-up rotation."""
+    scene = tree["scenes"][tree.get("scene", 0)]
+    tree.setdefault("nodes", []).append({"name": ROOT_NODE, "rotation": Z_UP_TO_Y_UP,
+                                         "children": list(scene.get("nodes", []))})
+    scene["nodes"] = [len(tree["nodes"]) - 1]
+
+
 def _sidecar(path: Path, origin: np.ndarray, meta: CityMeta) -> None:
     doc = {"origin": [float(v) for v in origin], "crs": meta.crs,
            "note": "file coordinates + origin = CRS coordinates"}
@@ -49,12 +64,18 @@ def _sidecar(path: Path, origin: np.ndarray, meta: CityMeta) -> None:
 
 
 def write_glb(records: list[BuildingRecord], meta: CityMeta, path) -> Path:
-    """Binary glTF; ``asset.extras`` holds the origin and CRS."""
+    """Binary glTF; ``asset.extras`` holds the origin and CRS; one root node turns the Z-up
+    coordinates to glTF's +Y up (:data:`Z_UP_TO_Y_UP`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     scene, origin = city_scene(records, meta)
     extras = {"arcpro_origin": [float(v) for v in origin], "arcpro_crs": meta.crs, "title": meta.title}
-    data = scene.export(file_type="glb", tree_postprocessor=lambda tree: tree["asset"].update(extras=extras))
+
+    def post(tree: dict) -> None:
+        tree["asset"].update(extras=extras)
+        _z_up_root(tree)
+
+    data = scene.export(file_type="glb", tree_postprocessor=post)
     tmp = path.with_name(path.name + ".part")
     tmp.write_bytes(data)
     tmp.replace(path)
