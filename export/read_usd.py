@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from . import usd as _usd  # noqa: F401  (registers the schema)
+from arcpro_geo.compiler.types import KIND_NAMES
+
 from .read_cityjson import program_from_attributes
 from pxr import Sdf, Usd, UsdGeom  # noqa: E402
 
@@ -55,7 +57,9 @@ def read_usd(path, load: bool = True) -> list[UsdBuilding]:
     out = []
     for prim in building_prims(stage):
         attrs = _attrs(prim)
-        mesh_prim = prim.GetChild("Mesh")
+        mesh_prim = prim.GetChild(prim.GetName())
+        if not mesh_prim:
+            mesh_prim = prim.GetChild("Mesh")  # files written before the Mesh had the building's name
         points = faces = layer = None
         kinds: tuple[str, ...] = ()
         if mesh_prim and mesh_prim.IsA(UsdGeom.Mesh):
@@ -65,7 +69,8 @@ def read_usd(path, load: bool = True) -> list[UsdBuilding]:
             points = np.asarray(mesh.GetPointsAttr().Get(), dtype=np.float64) + t
             faces = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), dtype=np.int64).reshape(-1, 3)
             pv = UsdGeom.PrimvarsAPI(mesh)
-            kinds = tuple(pv.GetPrimvar("arcpro:surfaceType").Get())
+            kinds = tuple(KIND_NAMES.get(k, str(k)) if isinstance(k, int) else str(k)
+                          for k in pv.GetPrimvar("arcpro:surfaceType").Get())  # int codes (tokens before)
             layer = np.asarray(pv.GetPrimvar("arcpro:layer").Get(), dtype=np.int32)
         out.append(UsdBuilding(attrs.get("id", prim.GetName()), str(prim.GetPath()), attrs, _program_of(attrs),
                                points, faces, kinds, layer))

@@ -10,13 +10,22 @@ Why it is laid out like this:
 * with tiles, the meshes live in one layer per tile (``tiles/<tile>.usdc``) that the root stage
   references as per-building payloads, while the building prims and their program attributes stay
   in the root layer: a viewer can open the city unloaded, query programs, and load only parts;
-* per-face semantics are uniform primvars (``primvars:arcpro:surfaceType`` ground/wall/roof,
-  ``primvars:arcpro:layer``) plus a GeomSubset partition per kind, so material binding and
-  picking work in ordinary tools; ``displayColor`` colours roofs red-ish, walls light, ground grey.
+* per-face semantics are uniform int primvars (``primvars:arcpro:surfaceType`` 0 ground, 1 wall,
+  2 roof; ``primvars:arcpro:layer``) plus a GeomSubset partition per kind named after it, so
+  material binding and picking work in ordinary tools and DCC importers turn them into face
+  attributes (Blender cannot convert token primvars); ``displayColor`` colours roofs red-ish,
+  walls light, ground grey;
+* for DCC users (Blender's ``wm.usd_import`` with its default options): the Mesh prim has the
+  building's prim name, so the object that the importer makes of the Xform and its only child is
+  named after the building, and every attribute of the city files is also authored as a custom
+  ``userProperties:<name>`` attribute of a type such importers convert (heights as JSON text),
+  which arrive as the object's custom properties; the schema attributes (``custom = false``,
+  typed, ``double[]`` heights) stay what USD tools and ``read_usd`` use.
 """
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +33,7 @@ import numpy as np
 from arcpro_geo.compiler.types import GROUND, KIND_NAMES, ROOF, WALL
 from arcpro_geo.dsl import attributes, format_program, program_to_json
 
-from .records import ROOF_ATTRIBUTES, BuildingRecord, CityMeta
+from .records import ROOF_ATTRIBUTES, BuildingRecord, CityMeta, record_attributes
 
 SCHEMA_DIR = Path(__file__).with_name("usd_schema")
 SCHEMA_NAME = "ArcProProgramAPI"
@@ -49,6 +58,21 @@ def prim_name(building_id: str, taken: set[str]) -> str:
     while name in taken:
         name, k = f"{base}_{k}", k + 1
     taken.add(name)
+    return name
+
+
+def tile_file_name(tile: str, taken: dict[str, str]) -> str:
+    """A file name (without suffix) for ``tile``, distinct for distinct tiles: the id with characters
+    other than letters, digits, ``.``, ``_`` and ``-`` replaced (tile ids are usually file-safe
+    already: ``339_1789``), uniquified when two ids map to the same name. ``taken`` maps each
+    tile id seen so far to its name."""
+    if tile in taken:
+        return taken[tile]
+    base = re.sub(r"[^A-Za-z0-9._-]", "_", tile).strip(".") or "tile"
+    name, k, used = base, 2, set(taken.values())
+    while name in used:
+        name, k = f"{base}_{k}", k + 1
+    taken[tile] = name
     return name
 
 
@@ -121,6 +145,26 @@ def _roof_values(a: dict) -> dict:
     return out
 
 
+def user_properties(record: BuildingRecord) -> dict:
+    """``userProperties:<name>`` -> (Sdf type, value): the id and every attribute the other formats
+    store (``record_attributes``), as the scalar types DCC importers turn into custom properties
+    (lists as JSON text, like the GeoPackage)."""
+    out = {"userProperties:id": (Sdf.ValueTypeNames.String, record.id)}
+    for key, value in record_attributes(record).items():
+        if isinstance(value, bool):
+            typ = Sdf.ValueTypeNames.Bool
+        elif isinstance(value, (int, np.integer)):
+            typ, value = Sdf.ValueTypeNames.Int, int(value)
+        elif isinstance(value, (float, np.floating)):
+            typ, value = Sdf.ValueTypeNames.Double, float(value)
+        elif isinstance(value, (list, tuple)):
+            typ, value = Sdf.ValueTypeNames.String, json.dumps(list(value))
+        else:
+            typ, value = Sdf.ValueTypeNames.String, str(value)
+        out[f"userProperties:{key}"] = (typ, value)
+    return out
+
+
 def _author_program(prim: Usd.Prim, record: BuildingRecord) -> None:
     prim.AddAppliedSchema(SCHEMA_NAME)
     mirror = {}
@@ -128,6 +172,8 @@ def _author_program(prim: Usd.Prim, record: BuildingRecord) -> None:
         prim.CreateAttribute(name, typ, custom=False).Set(value)
         mirror[name.split(":", 1)[1]] = list(value) if isinstance(value, (Vt.DoubleArray, Vt.TokenArray)) else value
     prim.SetCustomDataByKey("arcpro", mirror)  # convenience copy; the attributes are the truth
+    for name, (typ, value) in user_properties(record).items():
+        prim.CreateAttribute(name, typ, custom=True).Set(value)
 
 
 def _author_mesh(stage: Usd.Stage, path: Sdf.Path, record: BuildingRecord, origin: np.ndarray) -> None:
@@ -145,8 +191,8 @@ def _author_mesh(stage: Usd.Stage, path: Sdf.Path, record: BuildingRecord, origi
     colors = np.array([KIND_COLOR[k] for k in range(3)], dtype=np.float32)[kinds]
     disp = mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.uniform)
     disp.Set(Vt.Vec3fArray.FromNumpy(colors))
-    pv.CreatePrimvar("arcpro:surfaceType", Sdf.ValueTypeNames.TokenArray, UsdGeom.Tokens.uniform).Set(
-        Vt.TokenArray([KIND_NAMES[k] for k in kinds]))
+    pv.CreatePrimvar("arcpro:surfaceType", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.uniform).Set(
+        Vt.IntArray.FromNumpy(kinds.astype(np.int32)))
     pv.CreatePrimvar("arcpro:layer", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.uniform).Set(
         Vt.IntArray.FromNumpy(m.face_layer.astype(np.int32)))
     pv.CreatePrimvar("arcpro:surface", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.uniform).Set(
@@ -190,6 +236,7 @@ def write_usd(records: list[BuildingRecord], meta: CityMeta, path, tiles: bool |
     city.GetPrim().CreateAttribute("arcpro:origin", Sdf.ValueTypeNames.Double3, custom=True).Set(
         Gf.Vec3d(*map(float, city_origin)))
     tile_stages: dict[str, Usd.Stage] = {}
+    tile_names: dict[str, str] = {}
     taken: set[str] = set()
     for rec, origin in zip(records, origins):
         name = prim_name(rec.id, taken)
@@ -200,16 +247,16 @@ def write_usd(records: list[BuildingRecord], meta: CityMeta, path, tiles: bool |
         if not rec.has_geometry:
             continue
         if not tiles:
-            _author_mesh(stage, bpath.AppendChild("Mesh"), rec, origin)
+            _author_mesh(stage, bpath.AppendChild(name), rec, origin)
             continue
-        tname = Tf.MakeValidIdentifier(rec.tile or "untiled")
+        tname = tile_file_name(rec.tile or "untiled", tile_names)
         if tname not in tile_stages:
             (path.parent / "tiles").mkdir(exist_ok=True)
             tile_stages[tname] = _new_stage(path.parent / "tiles" / f"{tname}.usdc")
         ts = tile_stages[tname]
         holder = Sdf.Path("/").AppendChild(name)
         UsdGeom.Xform.Define(ts, holder)
-        _author_mesh(ts, holder.AppendChild("Mesh"), rec, origin)
+        _author_mesh(ts, holder.AppendChild(name), rec, origin)
         xf.GetPrim().GetPayloads().AddPayload(Sdf.Payload(f"./tiles/{tname}.usdc", holder))
     for ts in tile_stages.values():
         ts.GetRootLayer().Save()
