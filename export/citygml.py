@@ -4,8 +4,10 @@ polygons with holes) and an ``lod2Solid`` whose shell references those polygons 
 so every polygon is written once. The program and the flat attributes are generic attributes.
 
 Coordinates are written in full CRS precision (shortest round-trip decimal), rings closed as GML
-requires. A building with several disjoint parts gets a ``gml:CompositeSolid`` of one solid per
-part. Buildings without a model keep their attributes and have no geometry.
+requires. A building with several disjoint parts keeps its attributes and gets one
+``bldg:buildingPart`` > ``bldg:BuildingPart`` per part, each with its own boundary surfaces and
+``lod2Solid`` (a ``gml:CompositeSolid`` must be one connected solid, which disjoint parts are not).
+Buildings without a model keep their attributes and have no geometry.
 """
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ import numpy as np
 
 from arcpro_geo.compiler.types import CITY_SURFACE
 
-from .cityjson import _components
+from .cityjson import _components, part_id
 from .read_cityjson import SEMANTIC_KIND, CityJSONSurface, program_from_attributes
 from .records import LIST_ATTRIBUTES, ROOF_TYPE_CODESPACE, BuildingRecord, CityMeta, record_attributes
 
@@ -92,11 +94,27 @@ def _building(parent, record: BuildingRecord, taken: set[str]) -> None:
     if not record.has_geometry:
         _roof_type(b, attrs)
         return
-    m = record.model
+    comps = _components(record.model)
+    if len(comps) == 1:
+        _geometry(b, record.model, comps[0], bid, taken)
+        _roof_type(b, attrs)
+        return
+    _roof_type(b, attrs)  # before the parts: bldg:buildingPart ends the Building's sequence
+    for k, comp in enumerate(comps, start=1):
+        pgid = gml_id(part_id(bid, k), taken)
+        part = _sub(_sub(b, "bldg:buildingPart"), "bldg:BuildingPart", gml__id=pgid)
+        _sub(part, "gml:name", part_id(record.id, k))
+        _geometry(part, record.model, comp, pgid, taken)
+
+
+def _geometry(holder_el, m, comp: list[int], bid: str, taken: set[str]) -> None:
+    """Boundary surfaces of the surfaces ``comp`` of model ``m`` and the ``lod2Solid`` whose shell
+    references their polygons, under ``holder_el`` (a Building or a BuildingPart)."""
     names = [l.name for l in m.program.layers]
     poly_ids: list[str] = []
-    for si, s in enumerate(m.surfaces):
-        bound = _sub(b, "core:boundary")
+    for si in comp:
+        s = m.surfaces[si]
+        bound = _sub(holder_el, "core:boundary")
         surf = _sub(bound, f"con:{CITY_SURFACE[s.kind]}", gml__id=gml_id(f"{bid}_s{si}", taken))
         _sub(surf, "gml:description", f"layer {names[s.layer]}")
         ms = _sub(_sub(surf, "core:lod2MultiSurface"), "gml:MultiSurface")
@@ -108,17 +126,10 @@ def _building(parent, record: BuildingRecord, taken: set[str]) -> None:
             ring = _sub(_sub(poly, "gml:interior"), "gml:LinearRing")
             _sub(ring, "gml:posList", _poslist(m.vertices[list(h)]), srsDimension="3")
         poly_ids.append(pid)
-    comps = _components(m)
-    holder = _sub(b, "core:lod2Solid")
-    if len(comps) > 1:
-        holder = _sub(holder, "gml:CompositeSolid", gml__id=gml_id(f"{bid}_solid", taken))
-    for ci, comp in enumerate(comps):
-        into = _sub(holder, "gml:solidMember") if len(comps) > 1 else holder
-        solid = _sub(into, "gml:Solid", gml__id=gml_id(f"{bid}_solid{ci}", taken))
-        shell = _sub(_sub(solid, "gml:exterior"), "gml:Shell")
-        for si in comp:
-            _sub(shell, "gml:surfaceMember", xlink__href=f"#{poly_ids[si]}")
-    _roof_type(b, attrs)
+    solid = _sub(_sub(holder_el, "core:lod2Solid"), "gml:Solid", gml__id=gml_id(f"{bid}_solid", taken))
+    shell = _sub(_sub(solid, "gml:exterior"), "gml:Shell")
+    for pid in poly_ids:
+        _sub(shell, "gml:surfaceMember", xlink__href=f"#{pid}")
 
 
 def _roof_type(b, attrs: dict) -> None:
@@ -174,11 +185,13 @@ def _ring(el: ET.Element) -> np.ndarray:
 
 def read_citygml(path) -> list[dict]:
     """Buildings of a file written by ``write_citygml``: dicts with ``id``, ``attributes``,
-    ``program`` and ``surfaces`` (``CityJSONSurface`` values, CRS units) and ``solid_refs``."""
+    ``program`` and ``surfaces`` (``CityJSONSurface`` values, CRS units; the parts' too, in part
+    order), ``solid_refs`` and ``parts`` (the BuildingPart names)."""
     root = ET.parse(path).getroot()
     out = []
     for b in root.iter(_q("bldg:Building")):
         attrs = {}
+        parts = [p for bp in b.findall(_q("bldg:buildingPart")) for p in bp.findall(_q("bldg:BuildingPart"))]
         for ga in b.findall(_q("core:genericAttribute")):
             for attr in ga:
                 attrs[attr.find(_q("gen:name")).text] = _value(attr)
@@ -189,7 +202,7 @@ def read_citygml(path) -> list[dict]:
         if rt is not None:
             attrs["roof_type"] = int(rt.text)
         surfaces = []
-        for bound in b.findall(_q("core:boundary")):
+        for bound in [x for holder in (b, *parts) for x in holder.findall(_q("core:boundary"))]:
             for surf in bound:
                 kind = SEMANTIC_KIND[surf.tag.split("}")[1]]
                 desc = surf.find(_q("gml:description"))
@@ -200,5 +213,6 @@ def read_citygml(path) -> list[dict]:
                     surfaces.append(CityJSONSurface(kind, layer, ext, holes))
         refs = [m.get(_q("xlink:href")) for m in b.iter(_q("gml:surfaceMember")) if m.get(_q("xlink:href"))]
         out.append({"id": b.find(_q("gml:name")).text, "gml_id": b.get(_q("gml:id")), "attributes": attrs,
-                    "program": program_from_attributes(attrs), "surfaces": surfaces, "solid_refs": refs})
+                    "program": program_from_attributes(attrs), "surfaces": surfaces, "solid_refs": refs,
+                    "parts": [p.find(_q("gml:name")).text for p in parts]})
     return out

@@ -6,8 +6,10 @@ Why the details are as they are:
 * vertices are quantised to millimetres (``scale`` 0.001) relative to the city's minimum corner,
   the same as 3DBAG, and shared between surfaces and buildings after quantisation, so the file is
   compact and topology is explicit (cjval warns on duplicates);
-* a building whose mesh has several connected parts (disjoint roots) is a ``MultiSolid`` with one
-  solid per part, because a CityJSON ``Solid`` has exactly one exterior shell;
+* a building whose mesh has several connected parts (disjoint roots) is a ``Building`` with one
+  ``BuildingPart`` child per part, each holding one ``Solid`` (a CityJSON 2.0 ``Building`` may not
+  hold a ``MultiSolid``, and a ``CompositeSolid`` of disjoint solids is not one); the attributes
+  and the program stay on the ``Building``, each part records its index (``part``);
 * one semantic object per (surface kind, layer), carrying the layer name, so a viewer can pick a
   layer's roof;
 * buildings without a model (skipped, failed) are kept with their verdict and reason and an empty
@@ -101,49 +103,73 @@ def _ring(ids, q: np.ndarray, pool: VertexPool) -> list[int] | None:
     return out if len(set(out)) >= 3 else None
 
 
-def model_geometry(model: BuildingModel, pool: VertexPool) -> dict:
-    """The LOD2 geometry object of ``model`` (Solid, or MultiSolid for several parts)."""
-    q = pool.quantise(model.vertices)
+def _solid(model: BuildingModel, comp: list[int], q: np.ndarray, pool: VertexPool) -> dict:
+    """The LOD2 ``Solid`` of the surfaces ``comp`` of ``model``, with its semantics."""
     sem_index: dict[tuple[int, int], int] = {}
     sem_surfaces: list[dict] = []
     names = [l.name for l in model.program.layers]
-    solids, values = [], []
-    for comp in _components(model):
-        shell, shell_values = [], []
-        for si in comp:
-            s = model.surfaces[si]
-            ext = _ring(s.exterior, q, pool)
-            if ext is None:
-                continue
-            holes = [r for r in (_ring(h, q, pool) for h in s.holes) if r is not None]
-            shell.append([ext, *holes])
-            key = (s.kind, s.layer)
-            if key not in sem_index:
-                sem_index[key] = len(sem_surfaces)
-                sem_surfaces.append({"type": CITY_SURFACE[s.kind], "layer": names[s.layer]})
-            shell_values.append(sem_index[key])
-        solids.append([shell])
-        values.append([shell_values])
-    if len(solids) == 1:
-        geom = {"type": "Solid", "lod": model.lod, "boundaries": solids[0],
-                "semantics": {"surfaces": sem_surfaces, "values": values[0]}}
+    shell, values = [], []
+    for si in comp:
+        s = model.surfaces[si]
+        ext = _ring(s.exterior, q, pool)
+        if ext is None:
+            continue
+        holes = [r for r in (_ring(h, q, pool) for h in s.holes) if r is not None]
+        shell.append([ext, *holes])
+        key = (s.kind, s.layer)
+        if key not in sem_index:
+            sem_index[key] = len(sem_surfaces)
+            sem_surfaces.append({"type": CITY_SURFACE[s.kind], "layer": names[s.layer]})
+        values.append(sem_index[key])
+    return {"type": "Solid", "lod": model.lod, "boundaries": [shell],
+            "semantics": {"surfaces": sem_surfaces, "values": [values]}}
+
+
+def model_geometry(model: BuildingModel, pool: VertexPool) -> list[dict]:
+    """One LOD2 ``Solid`` per connected part of ``model`` (one for most buildings)."""
+    q = pool.quantise(model.vertices)
+    return [_solid(model, comp, q, pool) for comp in _components(model)]
+
+
+def part_id(building_id: str, k: int) -> str:
+    """The id of part ``k`` (from 1) of a building with several parts."""
+    return f"{building_id}-part{k}"
+
+
+def _extent(model: BuildingModel, comp: list[int] | None = None) -> list[float]:
+    if comp is None:
+        v = model.vertices
     else:
-        geom = {"type": "MultiSolid", "lod": model.lod, "boundaries": solids,
-                "semantics": {"surfaces": sem_surfaces, "values": values}}
-    return geom
+        idx = sorted({k for si in comp for r in (model.surfaces[si].exterior, *model.surfaces[si].holes) for k in r})
+        v = model.vertices[idx]
+    return [float(x) for x in (*v.min(0), *v.max(0))]
 
 
-def city_object(record: BuildingRecord, pool: VertexPool) -> dict:
-    """The ``Building`` city object of ``record`` (attributes always, geometry when modelled)."""
+def city_objects(record: BuildingRecord, pool: VertexPool) -> dict[str, dict]:
+    """The ``Building`` city object of ``record`` (attributes always, geometry when modelled) and,
+    for a building of several disjoint parts, its ``BuildingPart`` children (one Solid each)."""
     attrs = record_attributes(record)
     if record.program is not None:
         attrs["program_json"] = program_to_json(record.program)
     obj: dict = {"type": "Building", "attributes": attrs, "geometry": []}
-    if record.has_geometry:
-        obj["geometry"].append(model_geometry(record.model, pool))
-        lo, hi = record.model.vertices.min(0), record.model.vertices.max(0)
-        obj["geographicalExtent"] = [float(v) for v in (*lo, *hi)]
-    return obj
+    out = {record.id: obj}
+    if not record.has_geometry:
+        return out
+    m = record.model
+    q = pool.quantise(m.vertices)
+    comps = _components(m)
+    solids = [_solid(m, comp, q, pool) for comp in comps]
+    obj["geographicalExtent"] = _extent(m)
+    if len(solids) == 1:
+        obj["geometry"] = solids
+        return out
+    obj["children"] = []
+    for k, (solid, comp) in enumerate(zip(solids, comps), start=1):
+        pid = part_id(record.id, k)
+        obj["children"].append(pid)
+        out[pid] = {"type": "BuildingPart", "parents": [record.id], "attributes": {"part": k},
+                    "geographicalExtent": _extent(m, comp), "geometry": [solid]}
+    return out
 
 
 def _metadata(records: list[BuildingRecord], meta: CityMeta) -> dict:
@@ -160,7 +186,9 @@ def build_cityjson(records: list[BuildingRecord], meta: CityMeta) -> dict:
     _check_unique(records)
     transform = city_transform(records)
     pool = VertexPool(transform)
-    objects = {r.id: city_object(r, pool) for r in records}
+    objects = {}
+    for r in records:
+        objects.update(city_objects(r, pool))
     return {
         "type": "CityJSON", "version": CITYJSON_VERSION, "transform": transform,
         "metadata": _metadata(records, meta), "CityObjects": objects, "vertices": pool.vertices,
@@ -173,6 +201,9 @@ def _check_unique(records: list[BuildingRecord]) -> None:
         if r.id in seen:
             raise ValueError(f"duplicate building id {r.id!r}: ids must be unique in a city file")
         seen.add(r.id)
+    for r in records:
+        if r.has_geometry and len(_components(r.model)) > 1 and part_id(r.id, 1) in seen:
+            raise ValueError(f"building id {part_id(r.id, 1)!r} clashes with a part of building {r.id!r}")
 
 
 def _write_atomic(path: Path, text_chunks) -> Path:
@@ -202,7 +233,7 @@ def cityjsonseq_lines(records: list[BuildingRecord], meta: CityMeta):
     yield json.dumps(header, separators=(",", ":"), ensure_ascii=False) + "\n"
     for r in records:
         pool = VertexPool(transform)
-        feature = {"type": "CityJSONFeature", "id": r.id, "CityObjects": {r.id: city_object(r, pool)},
+        feature = {"type": "CityJSONFeature", "id": r.id, "CityObjects": city_objects(r, pool),
                    "vertices": pool.vertices}
         yield json.dumps(feature, separators=(",", ":"), ensure_ascii=False) + "\n"
 

@@ -32,8 +32,9 @@ class CityJSONBuilding:
     id: str
     attributes: dict
     program: Program | None
-    surfaces: tuple[CityJSONSurface, ...]
-    geometry_type: str | None  # "Solid", "MultiSolid" or None
+    surfaces: tuple[CityJSONSurface, ...]  # of the Building and of its BuildingParts, in part order
+    geometry_type: str | None  # "Solid", "MultiSolid" (older files) or None; the parts' for a Building with parts
+    parts: tuple[str, ...] = ()  # ids of the BuildingPart children
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,7 +69,8 @@ def program_from_attributes(attrs: dict, where: str = "") -> Program | None:
 
 def load_documents(path) -> tuple[dict, list[dict]]:
     """``(header, features)``: for a CityJSON file the document itself and one pseudo-feature per
-    city object sharing its vertices; for CityJSONSeq the first line and the feature lines."""
+    top-level city object (with its children, e.g. a Building's parts) sharing its vertices; for
+    CityJSONSeq the first line and the feature lines."""
     path = Path(path)
     if is_seq_path(path):
         with open(path, encoding="utf-8") as f:
@@ -89,8 +91,10 @@ def load_documents(path) -> tuple[dict, list[dict]]:
         doc = json.load(f)
     if doc.get("type") != "CityJSON":
         raise ValueError(f"{path}: not a CityJSON document (type {doc.get('type')!r})")
-    feats = [{"type": "CityJSONFeature", "id": k, "CityObjects": {k: v}, "vertices": doc["vertices"]}
-             for k, v in doc.get("CityObjects", {}).items()]
+    objs = doc.get("CityObjects", {})
+    feats = [{"type": "CityJSONFeature", "id": k, "vertices": doc["vertices"],
+              "CityObjects": {k: v, **{c: objs[c] for c in v.get("children", []) if c in objs}}}
+             for k, v in objs.items() if not v.get("parents")]
     return doc, feats
 
 
@@ -129,11 +133,12 @@ def read_cityjson(path) -> CityJSONFile:
             if obj.get("type") != "Building":
                 continue
             attrs = dict(obj.get("attributes", {}))
-            geoms = obj.get("geometry", [])
-            surfaces = _surfaces(geoms[0], world) if geoms else []
+            parts = [c for c in obj.get("children", []) if feat["CityObjects"].get(c, {}).get("type") == "BuildingPart"]
+            geoms = [g for o in [obj, *(feat["CityObjects"][c] for c in parts)] for g in o.get("geometry", [])[:1]]
+            surfaces = [s for g in geoms for s in _surfaces(g, world)]
             buildings.append(CityJSONBuilding(
                 id=oid, attributes=attrs, program=program_from_attributes(attrs, oid),
-                surfaces=tuple(surfaces), geometry_type=geoms[0]["type"] if geoms else None,
+                surfaces=tuple(surfaces), geometry_type=geoms[0]["type"] if geoms else None, parts=tuple(parts),
             ))
     md = header.get("metadata", {})
     return CityJSONFile(Path(path), crs_from_url(md.get("referenceSystem")), md, tuple(buildings),
@@ -147,10 +152,18 @@ def _remap_boundaries(b, remap: dict[int, int]):
 
 
 def subset_cityjson(doc: dict, keep: set[str]) -> dict:
-    """A copy of CityJSON ``doc`` with only the city objects in ``keep`` and only the vertices
-    they use (re-indexed); the metadata's extent is left as the city's."""
+    """A copy of CityJSON ``doc`` with only the city objects in ``keep`` (and their children, the
+    parts of a kept building) and only the vertices they use (re-indexed); the metadata's extent is
+    left as the city's."""
     remap: dict[int, int] = {}
     objects = {}
+    keep = set(keep)
+    todo = list(keep)
+    while todo:  # a kept building keeps its parts
+        for c in doc["CityObjects"].get(todo.pop(), {}).get("children", []):
+            if c not in keep:
+                keep.add(c)
+                todo.append(c)
     for oid, obj in doc["CityObjects"].items():
         if oid not in keep:
             continue

@@ -1,5 +1,6 @@
-"""CityJSON 2.0 / CityJSONSeq: validity (official cjval when installed, plus the geometric checks
-cjval leaves out), and write -> read round trips of programs and vertex positions."""
+"""CityJSON 2.0 / CityJSONSeq: our structural and geometric checks, buildings of several parts as
+BuildingParts, and write -> read round trips of programs and vertex positions. The official schemas
+and val3dity run in tests/test_validators.py."""
 from __future__ import annotations
 
 import json
@@ -23,44 +24,6 @@ from test_export_fixtures import fixture_records
 META = CityMeta(crs="EPSG:7415", title="fixture city", model_id="test-model")
 
 
-def cjval_binary() -> str | None:
-    found = shutil.which("cjval")
-    if found:
-        return found
-    cand = Path(os.path.expanduser("~/.cargo/bin/cjval"))
-    return str(cand) if cand.exists() else None
-
-
-def run_cjval(path: Path, tmp_path: Path) -> tuple[bool, str]:
-    """(valid, output). cjval exits 0 for invalid files too, so the verdict comes from its JSON
-    report's ``valid`` field (``-r``), or from its summary line for versions without reports."""
-    exe = cjval_binary()
-    report = tmp_path / (path.name + ".report.json")
-    seq = str(path).endswith(".jsonl")
-    args = [exe] + ([] if seq else [str(path)]) + ["-r", str(report)]
-    stdin = open(path, "rb") if seq else subprocess.DEVNULL
-    try:
-        proc = subprocess.run(args, stdin=stdin, capture_output=True, timeout=120)
-    finally:
-        if seq:
-            stdin.close()
-    out = proc.stdout.decode(errors="replace") + proc.stderr.decode(errors="replace")
-    if report.exists():
-        rep = json.loads(report.read_text())
-        return bool(rep["valid"]), out + json.dumps(rep, indent=1)
-    if "unexpected argument" in out or "Found argument" in out:  # an old cjval without -r
-        proc = subprocess.run(args[:-2], stdin=open(path, "rb") if seq else subprocess.DEVNULL,
-                              capture_output=True, timeout=120)
-        out = proc.stdout.decode(errors="replace")
-    return ("❌" not in out and "invalid" not in out.lower()), out
-
-
-needs_cjval = pytest.mark.skipif(
-    cjval_binary() is None,
-    reason="cjval (the official CityJSON validator) is not installed: cargo install --locked cjval --features build-binary",
-)
-
-
 def check_document(doc: dict) -> None:
     """Our validator (export/validate_cityjson.py) finds no error."""
     report = validate_cityjson(doc)
@@ -74,13 +37,21 @@ def test_document_structure_and_metadata():
     assert doc["type"] == "CityJSON" and doc["version"] == "2.0"
     assert doc["metadata"]["referenceSystem"] == "https://www.opengis.net/def/crs/EPSG/0/7415"
     assert doc["transform"]["scale"] == [0.001, 0.001, 0.001]
-    assert set(doc["CityObjects"]) == {r.id for r in records}
+    buildings = {k for k, o in doc["CityObjects"].items() if o["type"] == "Building"}
+    assert buildings == {r.id for r in records}
     ext = doc["metadata"]["geographicalExtent"]
     allv = np.concatenate([r.model.vertices for r in records if r.model is not None])
     np.testing.assert_allclose(ext, [*allv.min(0), *allv.max(0)])
     types = {r.id: doc["CityObjects"][r.id]["geometry"] for r in records}
     pair = next(r for r in records if r.id.endswith("pair"))
-    assert types[pair.id][0]["type"] == "MultiSolid"  # two disjoint roots: two solids
+    assert types[pair.id] == []  # two disjoint roots: a Building with two BuildingParts, one Solid each
+    pair_obj = doc["CityObjects"][pair.id]
+    assert pair_obj["children"] == [f"{pair.id}-part1", f"{pair.id}-part2"]
+    assert pair_obj["attributes"]["layers"] == 2  # the program stays on the Building
+    for k, pid in enumerate(pair_obj["children"], start=1):
+        part = doc["CityObjects"][pid]
+        assert part["type"] == "BuildingPart" and part["parents"] == [pair.id] and part["attributes"] == {"part": k}
+        assert [g["type"] for g in part["geometry"]] == ["Solid"]
     box = next(r for r in records if r.id.endswith("box"))
     assert types[box.id][0]["type"] == "Solid" and types[box.id][0]["lod"] == "2.2"
     skipped = doc["CityObjects"]["skip me"]
@@ -111,6 +82,7 @@ def test_round_trip_programs_and_vertices(tmp_path, seq):
     assert back.is_seq is seq and back.crs == "EPSG:7415"
     got = back.by_id()
     assert list(got) == [r.id for r in records]
+    assert len(got[next(r.id for r in records if r.id.endswith("pair"))].parts) == 2
     for r in records:
         b = got[r.id]
         assert b.program == r.program
@@ -140,9 +112,9 @@ def test_seq_features_are_self_contained(tmp_path):
 def test_subset_keeps_only_used_vertices():
     records = fixture_records()
     doc = build_cityjson(records, META)
-    keep = {records[1].id, records[3].id, "skip me"}
+    keep = {records[1].id, records[3].id, "skip me"}  # records[3]: the building of two parts
     sub = subset_cityjson(doc, keep)
-    assert set(sub["CityObjects"]) == keep
+    assert set(sub["CityObjects"]) == keep | {f"{records[3].id}-part1", f"{records[3].id}-part2"}
     check_document(sub)
     assert len(sub["vertices"]) < len(doc["vertices"])
 
@@ -151,16 +123,6 @@ def test_duplicate_ids_are_refused():
     r = fixture_records()[0]
     with pytest.raises(ValueError, match="duplicate building id"):
         build_cityjson([r, r], META)
-
-
-@needs_cjval
-@pytest.mark.parametrize("name", ["city.city.json", "city.city.jsonl"])
-def test_cjval_reports_valid(tmp_path, name):
-    path = tmp_path / name
-    writer = write_cityjsonseq if name.endswith("jsonl") else write_cityjson
-    writer(fixture_records(), META, path)
-    valid, out = run_cjval(path, tmp_path)
-    assert valid, out
 
 
 def _first_solid(doc):
@@ -230,6 +192,6 @@ def test_cjio_reads_our_file(tmp_path):
     assert rep["version"] == "2.0" and rep["epsg"] == 7415 and rep["transform"]
     assert rep["duplicates"] == 0 and rep["orphans"] == 0
     info = "\n".join(rep["info"])
-    assert "Building (9)" in info and "LoD = ['2.2']" in info
+    assert "Building (9)" in info and "BuildingPart (2)" in info and "LoD = ['2.2']" in info
     assert "semantics surfaces = ['GroundSurface', 'RoofSurface', 'WallSurface']" in info
     np.testing.assert_allclose(rep["computed"], rep["bbox"])
