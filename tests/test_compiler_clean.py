@@ -84,3 +84,31 @@ def test_random_near_miss_programs_have_simple_rings_and_separated_vertices(seed
         m = compile_program(p)
         _rings_are_simple(m)
         _no_close_vertices(m)
+
+
+def test_roots_touching_along_an_edge_are_separate_parts():
+    """Two roots that share only a vertical edge: no mesh vertex is shared (each part a closed
+    2-manifold), so the writers give each its own solid."""
+    from arcpro_geo.export.cityjson import _components
+
+    a = ((X0, Y0), (X0 + 10, Y0), (X0 + 10, Y0 + 8), (X0, Y0 + 8))
+    b = ((X0 + 10, Y0 + 8), (X0 + 18, Y0 + 8), (X0 + 18, Y0 + 15), (X0 + 10, Y0 + 15))
+    p = Program(0.0, (Layer("L1", None, 4.0, a), Layer("L2", None, 6.0, b), Layer("L3", "L2", 2.0,
+                      ((X0 + 12, Y0 + 10), (X0 + 16, Y0 + 10), (X0 + 16, Y0 + 13), (X0 + 12, Y0 + 13)))))
+    m = compile_program(p)
+    comps = _components(m)
+    assert len(comps) == 2
+    used = [{k for si in c for r in (m.surfaces[si].exterior, *m.surfaces[si].holes) for k in r} for c in comps]
+    assert not used[0] & used[1]
+    assert sorted({m.surfaces[si].layer for si in comps[1]}) == [1, 2]  # the second root with its child
+    assert m.volume == pytest.approx(expected_volume(p), rel=1e-9)
+
+
+def test_nearly_coincident_walls_of_overlapping_roots_coincide():
+    """Overlapping roots whose walls are 10 micrometres apart: no zero-width wall face remains."""
+    a = ((X0, Y0), (X0 + 12, Y0), (X0 + 12, Y0 + 9), (X0, Y0 + 9))
+    b = ((X0 + 6, Y0 + 9 - 1e-5), (X0 + 6, Y0 + 3), (X0 + 20, Y0 + 3), (X0 + 20, Y0 + 9 + 1e-5))
+    p = Program(0.0, (Layer("L1", None, 5.0, a), Layer("L2", None, 5.5, b)))
+    m = compile_program(p)
+    _rings_are_simple(m)
+    _no_close_vertices(m)

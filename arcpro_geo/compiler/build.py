@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 
 from arcpro_geo.dsl import Program
 
-from .clean import remove_degenerate
+from .clean import drop_flat_shells, remove_degenerate
 from .errors import CompileError
 
 MANIFOLD_TOL = 0.0  # exact booleans: sliver handling is ours (clean.py, merge.py)
@@ -117,6 +117,7 @@ def union_prisms(program: Program) -> RawMesh:
         cleaned = None
     if cleaned is not None and _closed(cleaned[0]):
         faces, tri_layer = cleaned  # otherwise keep the union's slivers: closed, merely not minimal
+    faces, tri_layer = drop_flat_shells(vertices, faces, tri_layer, eps=1e-9 * scale**3)
     used = np.zeros(len(vertices), dtype=bool)
     used[faces.ravel()] = True
     remap = np.cumsum(used) - 1

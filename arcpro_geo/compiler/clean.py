@@ -63,6 +63,47 @@ def simplify_contour(contour, length: float) -> tuple:
     return tuple(pts)
 
 
+def _closest(p, a, b) -> tuple[float, float]:
+    """(distance from ``p`` to segment ``ab``, position along it in 0..1)."""
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    d2 = dx * dx + dy * dy
+    t = 0.0 if d2 == 0 else min(max(((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / d2, 0.0), 1.0)
+    return math.hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy), t
+
+
+def adopt_parent_corners(program: Program, length: float, tol: Tolerance) -> Program:
+    """``program`` with every parent vertex that lies within ``length`` of a child's edge (not at its
+    ends) inserted into that edge.
+
+    A child's edge that runs along its parent's wall for a stretch and then cuts across a notch of
+    the parent leaves, where the two nearly coincide, a roof sliver a fraction of a millimetre wide:
+    a face ring that runs out and back along the same line (val3dity 104). With the parent's corner
+    in the child's contour the shared stretch coincides exactly. Nothing moves by more than
+    ``length``; a layer whose contour would become invalid keeps its own.
+    """
+    by_name = {l.name: l for l in program.layers}
+    out = {}
+    for layer in program.layers:
+        c = list(layer.contour)
+        if layer.parent is not None:
+            for v in by_name[layer.parent].contour:
+                if v in c:
+                    continue
+                n = len(c)
+                hits = [(d, i) for i in range(n) for d, t in [_closest(v, c[i], c[(i + 1) % n])]
+                        if d < length and 0.0 < t < 1.0 and math.dist(v, c[i]) >= length
+                        and math.dist(v, c[(i + 1) % n]) >= length]
+                if hits:
+                    c.insert(min(hits)[1] + 1, tuple(v))
+            if len(c) != len(layer.contour):
+                try:
+                    check_contour(c, tol)
+                except ProgramError:
+                    c = list(layer.contour)
+        out[layer.name] = tuple(c)
+    return Program(program.ground_z, tuple(dataclasses.replace(l, contour=out[l.name]) for l in program.layers))
+
+
 def clean_program(program: Program, length: float, tol: Tolerance) -> Program:
     """``program`` with every contour simplified by :func:`simplify_contour`; a layer keeps its
     contour where the simplified one would be invalid or stick out of its (simplified) parent by
@@ -195,3 +236,33 @@ def _collapse(m: _Mesh, t: int) -> list[int]:
             m.set(u, tuple(p if x == q else x for x in f2), m.layer[u])
             touched.append(u)
     return touched
+
+
+def drop_flat_shells(vertices: np.ndarray, faces: np.ndarray, tri_layer: np.ndarray, eps: float):
+    """Faces and layer ids without the closed shells that enclose no volume (``|volume| <= eps``).
+
+    Where sibling walls coincide up to float rounding, the union can leave a fin: the same
+    triangles twice, facing both ways, connected to nothing else. Closed and consistently wound,
+    it passes every topological check, but it is no solid (val3dity 301, too few polygons)."""
+    n = len(vertices)
+    parent = np.arange(n)
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for a, b, c in faces.tolist():
+        ra, rb, rc = find(a), find(b), find(c)
+        parent[rb] = ra
+        parent[find(rc)] = ra
+    shell = np.array([find(a) for a in faces[:, 0].tolist()])
+    p = (vertices - vertices.min(axis=0))[faces]  # local: no cancellation at CRS coordinates
+    six_vol = np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2]))
+    keep = np.ones(len(faces), dtype=bool)
+    for root in np.unique(shell):
+        members = shell == root
+        if abs(six_vol[members].sum()) / 6.0 <= eps:
+            keep &= ~members
+    return faces[keep], tri_layer[keep]

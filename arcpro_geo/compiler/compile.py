@@ -7,9 +7,10 @@ import math
 from arcpro_geo.dsl import DEFAULT_TOLERANCE, Program, ProgramError, Tolerance, check_program
 
 from .build import program_scale, union_prisms
-from .clean import clean_program, feature_length
+from .clean import adopt_parent_corners, clean_program, feature_length
 from .errors import CompileError
-from .merge import merge_coplanar
+from .merge import MergedMesh, merge_coplanar
+from .parts import join_parts, part_programs
 from .postcheck import check_solid
 from .types import BuildingModel
 
@@ -32,7 +33,9 @@ def weld_program(program: Program, tol: Tolerance) -> Program:
     """The program without features shorter than :func:`~.clean.feature_length` (1e-3 of its
     extent): contour vertices within that distance of the segment between their neighbours are
     dropped (:func:`~.clean.clean_program`), child vertices within it of their parent's boundary
-    are moved onto it and near-coincident sibling vertices merged (:func:`snap_program`).
+    are moved onto it, siblings' near-coincident vertices and walls made to coincide
+    (:func:`snap_program`), and parent corners that lie on a child's edge inserted into it
+    (:func:`~.clean.adopt_parent_corners`).
 
     The checks let a child stick out of its parent by ``tol.length`` and treat closer vertices as
     the same; quantised, rounded and snapped programs do both all the time, and they carry vertices
@@ -46,7 +49,8 @@ def weld_program(program: Program, tol: Tolerance) -> Program:
     from arcpro_geo.refine.snap import snap_program
 
     length = feature_length(tol)
-    welded = snap_program(clean_program(program, length, tol), length, tol)
+    welded = snap_program(clean_program(program, length, tol), length, tol, sibling_edges=True)
+    welded = adopt_parent_corners(welded, length, tol)
     try:
         check_program(welded, tol)
     except ProgramError:
@@ -54,24 +58,9 @@ def weld_program(program: Program, tol: Tolerance) -> Program:
     return welded
 
 
-def compile_program(program: Program, id: str = "") -> BuildingModel:
-    """Compile ``program`` into the union of its layer prisms as one closed, manifold mesh.
-
-    The program is validated first; the union is built with manifold3d in a local frame, mapped back
-    to exact float64 world coordinates, merged into the minimal set of planar polygonal surfaces
-    (with holes) labelled ground/wall/roof and by layer, and re-triangulated. The post-conditions
-    (watertight, exact volume, footprint coverage) are checked before returning. Vertices within
-    the check tolerance of their parent's boundary are welded onto it first (:func:`weld_program`);
-    the model carries the welded program, which is the one its mesh is exactly the union of.
-
-    Raises :class:`CompileError` (a ValueError) with ``reason`` saying what failed.
-    """
-    tol = program_tolerance(program)
-    try:
-        check_program(program, tol)
-    except ProgramError as e:
-        raise CompileError("invalid_program", str(e)) from e
-    program = weld_program(program, tol)
+def _compile_part(program: Program) -> MergedMesh:
+    """The checked surfaces of one part (:mod:`.parts`): the minimal merge, or the union's own
+    triangles where the minimal re-triangulation fails on near-degenerate input."""
     raw = union_prisms(program)
     try:
         merged = merge_coplanar(raw)
@@ -82,6 +71,29 @@ def compile_program(program: Program, id: str = "") -> BuildingModel:
         log.debug("minimal face merge failed (%s); keeping the union's triangles", e)
         merged = merge_coplanar(raw, minimal=False)
         check_solid(program, merged.vertices, merged.faces, merged.face_kind, raw.scale_m)
+    return merged
+
+
+def compile_program(program: Program, id: str = "") -> BuildingModel:
+    """Compile ``program`` into the union of its layer prisms as one closed, manifold mesh.
+
+    The program is validated first; the union is built with manifold3d in a local frame, mapped back
+    to exact float64 world coordinates, merged into the minimal set of planar polygonal surfaces
+    (with holes) labelled ground/wall/roof and by layer, and re-triangulated. The post-conditions
+    (watertight, exact volume, footprint coverage) are checked before returning. Vertices within
+    the check tolerance of their parent's boundary are welded onto it first (:func:`weld_program`);
+    the model carries the welded program, which is the one its mesh is exactly the union of. Roots
+    that only touch are built as separate parts (:mod:`.parts`), each a closed 2-manifold.
+
+    Raises :class:`CompileError` (a ValueError) with ``reason`` saying what failed.
+    """
+    tol = program_tolerance(program)
+    try:
+        check_program(program, tol)
+    except ProgramError as e:
+        raise CompileError("invalid_program", str(e)) from e
+    program = weld_program(program, tol)
+    merged = join_parts(program, [(part, _compile_part(part)) for part in part_programs(program, tol)])
     return BuildingModel(
         id=str(id),
         program=program,

@@ -229,16 +229,19 @@ def merge_coplanar(raw: RawMesh, minimal: bool = True) -> MergedMesh:
         normal = normals[c]
         i, j = _projection(normal)
         p2_of = lambda k: v[k, [i, j]]  # noqa: E731
-        rings = []
-        for loop in _boundary_loops(f[members], p2_of):
-            for ring in _simple_rings([k for k in loop if keep[k]]):
-                if len(ring) < 3:
-                    raise CompileError("degenerate_surface", f"a face ring keeps only {len(ring)} vertices")
-                rings.append(ring)
+        loops = [[k for k in loop if keep[k]] for loop in _boundary_loops(f[members], p2_of)]
+        for ring in loops:
+            if len(ring) < 3:
+                raise CompileError("degenerate_surface", f"a face ring keeps only {len(ring)} vertices")
+        rings = [r for loop in loops for r in _simple_rings(loop)]
         ring_area = [_ring_area(v[r][:, [i, j]]) for r in rings]
         outer = int(np.argmax(np.abs(ring_area)))
-        if any(k != outer and a * ring_area[outer] > 0 for k, a in enumerate(ring_area)):
-            raise CompileError("degenerate_surface", "a face has two outer boundaries")
+        if any(len(r) < 3 for r in rings) or any(k != outer and a * ring_area[outer] > 0 for k, a in enumerate(ring_area)):
+            if minimal:
+                raise CompileError("degenerate_surface", "a face boundary pinches into a spike or two outer rings")
+            rings = loops  # the union's triangles stay closed; the rings are as the walk found them
+            ring_area = [_ring_area(v[r][:, [i, j]]) for r in rings]
+            outer = int(np.argmax(np.abs(ring_area)))
         exterior = rings[outer]
         holes = [r for k, r in enumerate(rings) if k != outer]
         order = [exterior] + holes

@@ -69,10 +69,13 @@ def _valid(contour, parent: tuple[Point2, ...] | None, tol: Tolerance) -> bool:
     return parent is None or Polygon(parent).buffer(tol.length, join_style="mitre").covers(poly)
 
 
-def snap_program(program: Program, threshold: float, tol: Tolerance | None = None) -> Program:
+def snap_program(program: Program, threshold: float, tol: Tolerance | None = None,
+                 sibling_edges: bool = False) -> Program:
     """The program with each child's vertices snapped to its parent's vertices or edges within
     ``threshold`` (world units), recursively from the roots, and near-coincident sibling vertices
-    merged. Statement order and names are kept; heights are unchanged."""
+    merged. With ``sibling_edges`` a vertex near an earlier sibling's edge (roots included) moves
+    onto it too, so that nearly coincident walls of siblings coincide. Statement order and names
+    are kept; heights are unchanged."""
     if threshold <= 0:
         return program
     if tol is None:
@@ -89,6 +92,11 @@ def snap_program(program: Program, threshold: float, tol: Tolerance | None = Non
         earlier = [p for ring in siblings_done.get(layer.parent, []) for p in ring]
         if earlier:
             contour = [_snap_vertex_only(p, earlier, threshold, parent) for p in contour]
+        if sibling_edges and earlier:
+            rings = siblings_done[layer.parent]
+            contour = [p if p in earlier or (parent is not None and p in parent) else
+                       min((snap_point(p, r, threshold) for r in rings), key=lambda q: math.dist(p, q))
+                       for p in contour]
         candidate = _dedupe(contour)
         snapped[layer.name] = candidate if _valid(candidate, parent, tol) else tuple(layer.contour)
         siblings_done.setdefault(layer.parent, []).append(snapped[layer.name])
