@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Sets up everything arcpro-geo needs on a fresh Debian/Ubuntu machine with Python 3.11:
-# system libraries (when run as root), a virtual environment in .venv with the pinned
-# Python packages, and the official CityJSON validator (cjval) used by the tests.
+# system libraries (when run as root) and a virtual environment in .venv with the pinned
+# Python packages. The tests build or install the real validators and clients they need
+# (tests/validators.py).
 # Safe to run again: every step is skipped when already done.
 set -euo pipefail
 cd "$(dirname "$0")/.."

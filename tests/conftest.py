@@ -23,3 +23,7 @@ def pytest_runtest_makereport(item, call):
         if NEEDS_PREFIX in reason:
             rep.outcome = "failed"
             rep.longrepr = f"{reason} -- CI must have it ({REQUIRE_ENV}=1)"
+
+
+# session fixtures for the real validators and clients (val3dity, schemas, glTF validator, Blender)
+pytest_plugins = ["validators"]

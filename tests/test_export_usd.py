@@ -88,3 +88,44 @@ def test_schema_is_registered_in_a_fresh_process(tmp_path):
             "print(sorted(d.GetPropertyNames()))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert "arcpro:programJson" in out.stdout and "arcpro:maxHeight" in out.stdout
+
+
+def test_tile_files_do_not_collide(tmp_path):
+    """Tile ids that only differ in a leading digit (Tf.MakeValidIdentifier maps both 339_1789 and
+    439_1789 to _39_1789) get their own tile files."""
+    import dataclasses
+
+    from arcpro_geo.export.usd import tile_file_name
+
+    taken: dict[str, str] = {}
+    assert [tile_file_name(t, taken) for t in ("339_1789", "439_1789", "339_1789", "a/b", "a_b")] == \
+        ["339_1789", "439_1789", "339_1789", "a_b", "a_b_2"]
+    records = [r for r in fixture_records() if r.model is not None][:4]
+    records = [dataclasses.replace(r, tile=("339_1789", "439_1789")[i % 2]) for i, r in enumerate(records)]
+    path = write_usd(records, META, tmp_path / "city.usda")
+    assert sorted(p.name for p in (tmp_path / "tiles").iterdir()) == ["339_1789.usdc", "439_1789.usdc"]
+    assert validate_stage(path) == []
+    back = {b.id: b for b in read_usd(path)}
+    for r in records:
+        np.testing.assert_allclose(back[r.id].points, r.model.vertices, atol=1e-4)
+
+
+def test_blender_facing_layout(tmp_path):
+    """The Mesh prim carries the building's prim name, user-facing attributes are userProperties
+    custom attributes of convertible types, and surface types an int primvar."""
+    from arcpro_geo.export.records import record_attributes
+
+    records = fixture_records()
+    path = write_usd(records, META, tmp_path / "city.usda", tiles=False)
+    stage = Usd.Stage.Open(str(path))
+    r = next(r for r in records if r.id.endswith("tower"))
+    name = prim_name(r.id, set())
+    prim = stage.GetPrimAtPath(f"/City/Buildings/{name}")
+    assert prim.GetChild(name).IsA(UsdGeom.Mesh) and not prim.GetChild("Mesh")
+    attrs = {a.GetName(): a for a in prim.GetAttributes() if a.GetName().startswith("userProperties:")}
+    assert attrs["userProperties:id"].Get() == r.id and all(a.IsCustom() for a in attrs.values())
+    assert set(attrs) == {"userProperties:id"} | {f"userProperties:{k}" for k in record_attributes(r)}
+    assert attrs["userProperties:heights"].Get() == "[10.0, 12.5]"
+    assert str(attrs["userProperties:layers"].GetTypeName()) == "int"
+    st = UsdGeom.PrimvarsAPI(prim.GetChild(name)).GetPrimvar("arcpro:surfaceType")
+    assert str(st.GetTypeName()) == "int[]" and sorted(set(st.Get())) == [0, 1, 2]
