@@ -5,7 +5,7 @@ Why the details are as they are:
 
 * vertices are quantised to millimetres (``scale`` 0.001) relative to the city's minimum corner,
   the same as 3DBAG, and shared between surfaces and buildings after quantisation, so the file is
-  compact and topology is explicit (cjval warns on duplicates);
+  compact and topology is explicit (validators warn on duplicates);
 * a building whose mesh has several connected parts (disjoint roots) is a ``Building`` with one
   ``BuildingPart`` child per part, each holding one ``Solid`` (a CityJSON 2.0 ``Building`` may not
   hold a ``MultiSolid``, and a ``CompositeSolid`` of disjoint solids is not one); the attributes

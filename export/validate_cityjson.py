@@ -1,11 +1,12 @@
-"""A CityJSON 2.0 / CityJSONSeq validator for the checks that matter for our output.
+"""A CityJSON 2.0 / CityJSONSeq validator for the checks that matter for our output, in-process.
 
-The official validator (cjval, Rust) cannot always be installed (it needs crates.io), so the tests
-run this one always and cjval when it is on PATH. It covers cjval's error checks that apply to
-our files (structure, vertex indices, semantics arrays) and its warnings (duplicate and unused
-vertices), plus geometric checks cjval leaves out: rings with >= 3 distinct vertices, closed
-2-manifold shells (every edge used once in each direction) and outward orientation (positive
-signed volume), and an extent that contains every vertex.
+The official validator (cjval, Rust) cannot be installed everywhere; the tests check our files with
+the official CityJSON 2.0 schemas and with val3dity (tests/test_validators.py), and this module
+runs anywhere without them. It covers cjval's error checks that apply to our files (structure,
+vertex indices, semantics arrays) and its warnings (duplicate and unused vertices), plus geometric
+checks: rings with >= 3 distinct vertices, closed 2-manifold shells (every edge used once in each
+direction) and outward orientation (positive signed volume), and an extent that contains every
+vertex.
 """
 from __future__ import annotations
 
