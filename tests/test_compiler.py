@@ -230,7 +230,7 @@ def test_random_programs_are_watertight_with_the_exact_volume():
         assert_solid(m)
         want = expected_volume(m.program)  # the welded program: vertices moved by <= the tolerance
         assert m.volume == pytest.approx(want, rel=1e-7)
-        assert m.volume == pytest.approx(expected_volume(p), rel=1e-3)
+        assert m.volume == pytest.approx(expected_volume(p), rel=5e-3)  # welding moves <= 1e-3 x extent
         n_multi += len(p.layers) > 2
         n_overlap += want < sum_of_layer_volumes(p) * (1 - 1e-9)
     assert n_multi > 50 and n_overlap > 10  # the sample really covers multi-layer and overlapping trees
@@ -263,4 +263,4 @@ def test_one_thousand_synthesised_programs_compile_watertight_with_the_exact_vol
         mesh = trimesh.Trimesh(m.vertices, m.faces, process=False)
         assert mesh.is_watertight and mesh.is_winding_consistent, mode
         assert m.volume == pytest.approx(expected_volume(m.program), rel=1e-7), mode
-        assert m.volume == pytest.approx(expected_volume(p), rel=1e-3), mode
+        assert m.volume == pytest.approx(expected_volume(p), rel=5e-3), mode  # corners part by 1e-3 x extent

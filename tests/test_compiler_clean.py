@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
-from shapely.geometry import LinearRing
+from shapely.geometry import LinearRing, Polygon
 
 from arcpro_geo.compiler import ROOF, compile_program, expected_volume, program_tolerance
 from arcpro_geo.compiler.clean import feature_length, simplify_contour
@@ -112,3 +112,21 @@ def test_nearly_coincident_walls_of_overlapping_roots_coincide():
     m = compile_program(p)
     _rings_are_simple(m)
     _no_close_vertices(m)
+
+
+def test_siblings_touching_at_one_corner_are_parted():
+    """Two children of one layer that meet at a single corner (their walls diverge from it) would
+    meet along a vertical edge: the later one's corner steps back by the feature length. With a
+    third sibling filling around the point, nothing moves."""
+    parent = ((X0, Y0), (X0 + 20, Y0), (X0 + 20, Y0 + 20), (X0, Y0 + 20))
+    a = ((X0 + 2, Y0 + 2), (X0 + 10, Y0 + 2), (X0 + 10, Y0 + 10), (X0 + 2, Y0 + 9))
+    b = ((X0 + 10, Y0 + 10), (X0 + 18, Y0 + 11), (X0 + 18, Y0 + 18), (X0 + 11, Y0 + 18))
+    p = Program(0.0, (Layer("L1", None, 3.0, parent), Layer("L2", "L1", 4.0, a), Layer("L3", "L1", 4.0, b)))
+    m = compile_program(p)
+    moved = m.program.layers[2].contour
+    assert moved[0] != b[0] and moved[1:] == b[1:]
+    assert math.dist(moved[0], b[0]) == pytest.approx(feature_length(program_tolerance(p)), rel=1e-6)
+    assert Polygon(moved).distance(Polygon(a)) > 0
+    filler = ((X0 + 10, Y0 + 2), (X0 + 18, Y0 + 2), (X0 + 18, Y0 + 11), (X0 + 10, Y0 + 10))
+    q = Program(0.0, p.layers + (Layer("L4", "L1", 4.0, filler),))
+    assert compile_program(q).program.layers[2].contour == b

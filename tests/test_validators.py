@@ -79,21 +79,9 @@ def test_schemas_demo_city(demo_run, schema_check):
     assert ok, out
 
 
-#: The one Delft building val3dity still rejects, with why: two children of one layer at the same
-#: height touch at a single corner and their walls diverge from it (a 9 cm wedge), so the union's
-#: shell meets itself along that vertical edge (306). It is no sub-resolution feature, and the two
-#: siblings cannot be separate parts (they stand on the same parent). Listed, not hidden: the test
-#: fails when it becomes valid, or when any other building is invalid.
-DELFT_KNOWN_INVALID = {"b1128005c-00ba-11e6-b420-2bdcc4ab5d7f": {306}}
-
-
 def test_val3dity_delft(delft_run, val3dity, tmp_path):
     for name in ("city.city.json", "city.city.jsonl"):
-        rep = run_val3dity(val3dity, delft_run / name, tmp_path)
-        assert len(rep["features"]) == 160
-        bad = invalid_features(rep)
-        codes = {bid: {int(e.split()[0]) for e in errs} for bid, errs in bad.items()}
-        assert codes == DELFT_KNOWN_INVALID, json.dumps(bad, indent=1)
+        _assert_all_valid(run_val3dity(val3dity, delft_run / name, tmp_path), 160)
 
 
 def test_schemas_delft(delft_run, schema_check):

@@ -22,7 +22,7 @@ import dataclasses
 import math
 
 import numpy as np
-from shapely.geometry import Polygon
+from shapely.geometry import Point, Polygon
 
 from arcpro_geo.dsl import Program, ProgramError, Tolerance, check_contour
 
@@ -102,6 +102,70 @@ def adopt_parent_corners(program: Program, length: float, tol: Tolerance) -> Pro
                     c = list(layer.contour)
         out[layer.name] = tuple(c)
     return Program(program.ground_z, tuple(dataclasses.replace(l, contour=out[l.name]) for l in program.layers))
+
+
+def _inward(c: list, k: int, length: float, poly: Polygon):
+    """Vertex ``k`` of ring ``c`` moved by ``length`` into the polygon along its corner's bisector,
+    or None when neither way along the bisector lies inside."""
+    q, a, b = c[k], c[k - 1], c[(k + 1) % len(c)]
+    ua = (a[0] - q[0], a[1] - q[1])
+    ub = (b[0] - q[0], b[1] - q[1])
+    la, lb = math.hypot(*ua), math.hypot(*ub)
+    d = (ua[0] / la + ub[0] / lb, ua[1] / la + ub[1] / lb)
+    n = math.hypot(*d)
+    if n < 1e-12:  # a straight vertex: move along the inward normal
+        d, n = (-ua[1] / la, ua[0] / la), 1.0
+    for sign in (1.0, -1.0):
+        p = (q[0] + sign * length * d[0] / n, q[1] + sign * length * d[1] / n)
+        if poly.contains(Point(p)):
+            return p
+    return None
+
+
+def separate_touching_siblings(program: Program, length: float, tol: Tolerance) -> Program:
+    """``program`` with siblings (children of one layer) that touch only at single points moved apart
+    there by ``length``: the corner of the later sibling at the touching point steps into its own
+    interior.
+
+    Two prisms that meet at one corner meet along a vertical edge, where their union is not a
+    2-manifold (a shell touching itself: val3dity 306). Roots are built as separate parts instead
+    (:mod:`.parts`); siblings stand on the same parent, so they are parted by a gap of ``length``.
+    Where a third sibling also reaches the point, the siblings together fill around it and nothing
+    moves. A layer whose moved contour would be invalid keeps its own.
+    """
+    out = {l.name: list(l.contour) for l in program.layers}
+    kids = program.children_map()
+    for parent, names in kids.items():
+        if parent is None or len(names) < 2:
+            continue
+        for i, na in enumerate(names):
+            for nb in names[i + 1:]:
+                pa, pb = Polygon(out[na]), Polygon(out[nb])
+                common = pa.intersection(pb)
+                if common.is_empty or common.area > tol.area or common.length > tol.length:
+                    continue
+                others = [Polygon(out[n]) for n in names if n not in (na, nb)]
+                c = list(out[nb])
+                for k, q in enumerate(c):
+                    if pa.distance(Point(q)) > tol.length:
+                        continue
+                    # a third sibling at the point fills around it: the union is a 2-manifold there
+                    if any(o.distance(Point(q)) <= tol.length for o in others):
+                        continue
+                    near = [c[k - 1], c[(k + 1) % len(c)]]
+                    near += [((q[0] + r[0]) / 2, (q[1] + r[1]) / 2) for r in near[:2]]
+                    if any(pa.distance(Point(r)) <= tol.length for r in near):
+                        continue  # a wall shared from the point on (up to rounding): no corner contact
+                    moved = _inward(c, k, length, pb)
+                    if moved is not None:
+                        c[k] = moved
+                try:
+                    poly = check_contour(c, tol)
+                except ProgramError:
+                    continue
+                if Polygon(out[parent]).buffer(tol.length, join_style="mitre").covers(poly) and pa.distance(poly) > 0:
+                    out[nb] = c
+    return Program(program.ground_z, tuple(dataclasses.replace(l, contour=tuple(out[l.name])) for l in program.layers))
 
 
 def clean_program(program: Program, length: float, tol: Tolerance) -> Program:

@@ -7,7 +7,7 @@ import math
 from arcpro_geo.dsl import DEFAULT_TOLERANCE, Program, ProgramError, Tolerance, check_program
 
 from .build import program_scale, union_prisms
-from .clean import adopt_parent_corners, clean_program, feature_length
+from .clean import adopt_parent_corners, clean_program, feature_length, separate_touching_siblings
 from .errors import CompileError
 from .merge import MergedMesh, merge_coplanar
 from .parts import join_parts, part_programs
@@ -35,7 +35,8 @@ def weld_program(program: Program, tol: Tolerance) -> Program:
     dropped (:func:`~.clean.clean_program`), child vertices within it of their parent's boundary
     are moved onto it, siblings' near-coincident vertices and walls made to coincide
     (:func:`snap_program`), and parent corners that lie on a child's edge inserted into it
-    (:func:`~.clean.adopt_parent_corners`).
+    (:func:`~.clean.adopt_parent_corners`); siblings touching at single points are parted there by
+    the feature length (:func:`~.clean.separate_touching_siblings`).
 
     The checks let a child stick out of its parent by ``tol.length`` and treat closer vertices as
     the same; quantised, rounded and snapped programs do both all the time, and they carry vertices
@@ -50,7 +51,7 @@ def weld_program(program: Program, tol: Tolerance) -> Program:
 
     length = feature_length(tol)
     welded = snap_program(clean_program(program, length, tol), length, tol, sibling_edges=True)
-    welded = adopt_parent_corners(welded, length, tol)
+    welded = separate_touching_siblings(adopt_parent_corners(welded, length, tol), length, tol)
     try:
         check_program(welded, tol)
     except ProgramError:

@@ -10,6 +10,7 @@ whose snapped contour would break the program's rules keeps its original contour
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -100,7 +101,7 @@ def snap_program(program: Program, threshold: float, tol: Tolerance | None = Non
         candidate = _dedupe(contour)
         snapped[layer.name] = candidate if _valid(candidate, parent, tol) else tuple(layer.contour)
         siblings_done.setdefault(layer.parent, []).append(snapped[layer.name])
-    layers = tuple(Layer(l.name, l.parent, l.h, snapped[l.name]) for l in program.layers)
+    layers = tuple(dataclasses.replace(l, contour=snapped[l.name]) for l in program.layers)  # roof kept
     return Program(program.ground_z, layers)
 
 
