@@ -130,3 +130,21 @@ def test_siblings_touching_at_one_corner_are_parted():
     filler = ((X0 + 10, Y0 + 2), (X0 + 18, Y0 + 2), (X0 + 18, Y0 + 11), (X0 + 10, Y0 + 10))
     q = Program(0.0, p.layers + (Layer("L4", "L1", 4.0, filler),))
     assert compile_program(q).program.layers[2].contour == b
+
+
+def test_abutting_roots_split_at_different_points_share_their_wall_exactly():
+    """A footprint split into parts: one root's wall is split by the corners of two others, whose
+    corner lies on it only up to float rounding. The corner joins the first root's contour, the
+    shared stretches coincide and no zero-width slot is left in the ground surface."""
+    t = 0.37  # a corner on the slanted shared wall, computed, so only up to rounding on it
+    a0, a1 = (X0 + 10.0, Y0 + 0.3), (X0 + 10.6, Y0 + 12.1)
+    mid = (a0[0] + t * (a1[0] - a0[0]), a0[1] + t * (a1[1] - a0[1]))
+    east = (a0, (X0 + 18, Y0), (X0 + 18, Y0 + 12), a1)
+    south = ((X0, Y0), a0, mid, (X0, Y0 + 5))
+    north = ((X0, Y0 + 5), mid, a1, (X0, Y0 + 12))
+    p = Program(0.0, (Layer("L1", None, 6.0, east), Layer("L2", None, 9.0, south), Layer("L3", None, 4.0, north)))
+    m = compile_program(p)
+    _rings_are_simple(m)
+    assert m.program.layers[1].contour[2] in m.program.layers[0].contour  # the (welded) corner
+    ground = [s for s in m.surfaces if s.kind == 0]
+    assert len(ground) == 1 and not ground[0].holes  # one ground face, no slot

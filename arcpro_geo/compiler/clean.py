@@ -72,34 +72,39 @@ def _closest(p, a, b) -> tuple[float, float]:
 
 
 def adopt_parent_corners(program: Program, length: float, tol: Tolerance) -> Program:
-    """``program`` with every parent vertex that lies within ``length`` of a child's edge (not at its
-    ends) inserted into that edge.
+    """``program`` with every vertex of a layer's parent or of its siblings (roots are siblings)
+    that lies within ``length`` of the layer's edge (not at its ends) inserted into that edge.
 
     A child's edge that runs along its parent's wall for a stretch and then cuts across a notch of
     the parent leaves, where the two nearly coincide, a roof sliver a fraction of a millimetre wide:
-    a face ring that runs out and back along the same line (val3dity 104). With the parent's corner
-    in the child's contour the shared stretch coincides exactly. Nothing moves by more than
-    ``length``; a layer whose contour would become invalid keeps its own.
+    a face ring that runs out and back along the same line (val3dity 104). Two abutting roots (a
+    footprint split into parts) whose shared wall is split at different points on either side
+    meet only up to float rounding, and the union keeps a slot of zero width between them. With
+    the other layer's corners in the contour, shared stretches have the same end points and
+    coincide exactly. Nothing moves by more than ``length``; a layer whose contour would become
+    invalid keeps its own.
     """
     by_name = {l.name: l for l in program.layers}
+    kids = program.children_map()
     out = {}
     for layer in program.layers:
         c = list(layer.contour)
-        if layer.parent is not None:
-            for v in by_name[layer.parent].contour:
-                if v in c:
-                    continue
-                n = len(c)
-                hits = [(d, i) for i in range(n) for d, t in [_closest(v, c[i], c[(i + 1) % n])]
-                        if d < length and 0.0 < t < 1.0 and math.dist(v, c[i]) >= length
-                        and math.dist(v, c[(i + 1) % n]) >= length]
-                if hits:
-                    c.insert(min(hits)[1] + 1, tuple(v))
-            if len(c) != len(layer.contour):
-                try:
-                    check_contour(c, tol)
-                except ProgramError:
-                    c = list(layer.contour)
+        donors = [] if layer.parent is None else list(by_name[layer.parent].contour)
+        donors += [p for n in kids.get(layer.parent, []) if n != layer.name for p in by_name[n].contour]
+        for v in donors:
+            if v in c:
+                continue
+            n = len(c)
+            hits = [(d, i) for i in range(n) for d, t in [_closest(v, c[i], c[(i + 1) % n])]
+                    if d < length and 0.0 < t < 1.0 and math.dist(v, c[i]) >= length
+                    and math.dist(v, c[(i + 1) % n]) >= length]
+            if hits:
+                c.insert(min(hits)[1] + 1, tuple(v))
+        if len(c) != len(layer.contour):
+            try:
+                check_contour(c, tol)
+            except ProgramError:
+                c = list(layer.contour)
         out[layer.name] = tuple(c)
     return Program(program.ground_z, tuple(dataclasses.replace(l, contour=out[l.name]) for l in program.layers))
 

@@ -34,7 +34,7 @@ def weld_program(program: Program, tol: Tolerance) -> Program:
     extent): contour vertices within that distance of the segment between their neighbours are
     dropped (:func:`~.clean.clean_program`), child vertices within it of their parent's boundary
     are moved onto it, siblings' near-coincident vertices and walls made to coincide
-    (:func:`snap_program`), and parent corners that lie on a child's edge inserted into it
+    (:func:`snap_program`), and parent or sibling corners that lie on a layer's edge inserted into it
     (:func:`~.clean.adopt_parent_corners`); siblings touching at single points are parted there by
     the feature length (:func:`~.clean.separate_touching_siblings`).
 
