@@ -4,11 +4,8 @@ and val3dity run in tests/test_validators.py."""
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import copy
 
