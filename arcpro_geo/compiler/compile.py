@@ -7,8 +7,10 @@ import math
 from arcpro_geo.dsl import DEFAULT_TOLERANCE, Program, ProgramError, Tolerance, check_program
 
 from .build import program_scale, union_prisms
+from .clean import adopt_parent_corners, clean_program, feature_length, separate_touching_siblings
 from .errors import CompileError
-from .merge import merge_coplanar
+from .merge import MergedMesh, merge_coplanar
+from .parts import join_parts, part_programs
 from .postcheck import check_solid
 from .types import BuildingModel
 
@@ -28,38 +30,38 @@ def program_tolerance(program: Program) -> Tolerance:
 
 
 def weld_program(program: Program, tol: Tolerance) -> Program:
-    """The program with every child vertex within ``tol.length`` of its parent's boundary moved
-    onto it (and near-coincident sibling vertices merged).
+    """The program without features shorter than :func:`~.clean.feature_length` (1e-3 of its
+    extent): contour vertices within that distance of the segment between their neighbours are
+    dropped (:func:`~.clean.clean_program`), child vertices within it of their parent's boundary
+    are moved onto it, siblings' near-coincident vertices and walls made to coincide
+    (:func:`snap_program`), and parent or sibling corners that lie on a layer's edge inserted into it
+    (:func:`~.clean.adopt_parent_corners`); siblings touching at single points are parted there by
+    the feature length (:func:`~.clean.separate_touching_siblings`).
 
     The checks let a child stick out of its parent by ``tol.length`` and treat closer vertices as
-    the same; quantised or rounded programs do both all the time. Built as they are, such programs
-    give walls and overhangs a few micrometres thick, which no face merging can make clean;
-    welded, the features coincide and merge. Nothing moves by more than ``tol.length``, and a
-    program without near-misses is returned unchanged.
+    the same; quantised, rounded and snapped programs do both all the time, and they carry vertices
+    a fraction of a millimetre apart. Built as they are, such programs give walls and overhangs a
+    few micrometres thick, which no face merging can make clean, and rings that repeat or cross
+    themselves once a city file rounds them to millimetres; welded, the features coincide and
+    merge. Nothing moves by more than the feature length, and a program without near-misses is
+    returned unchanged. Should the welded program break a rule, only the near-misses within
+    ``tol.length`` are welded.
     """
     from arcpro_geo.refine.snap import snap_program
 
-    return snap_program(program, tol.length, tol)
-
-
-def compile_program(program: Program, id: str = "") -> BuildingModel:
-    """Compile ``program`` into the union of its layer prisms as one closed, manifold mesh.
-
-    The program is validated first; the union is built with manifold3d in a local frame, mapped back
-    to exact float64 world coordinates, merged into the minimal set of planar polygonal surfaces
-    (with holes) labelled ground/wall/roof and by layer, and re-triangulated. The post-conditions
-    (watertight, exact volume, footprint coverage) are checked before returning. Vertices within
-    the check tolerance of their parent's boundary are welded onto it first (:func:`weld_program`);
-    the model carries the welded program, which is the one its mesh is exactly the union of.
-
-    Raises :class:`CompileError` (a ValueError) with ``reason`` saying what failed.
-    """
-    tol = program_tolerance(program)
+    length = feature_length(tol)
+    welded = snap_program(clean_program(program, length, tol), length, tol, sibling_edges=True)
+    welded = separate_touching_siblings(adopt_parent_corners(welded, length, tol), length, tol)
     try:
-        check_program(program, tol)
-    except ProgramError as e:
-        raise CompileError("invalid_program", str(e)) from e
-    program = weld_program(program, tol)
+        check_program(welded, tol)
+    except ProgramError:
+        return snap_program(program, tol.length, tol)
+    return welded
+
+
+def _compile_part(program: Program) -> MergedMesh:
+    """The checked surfaces of one part (:mod:`.parts`): the minimal merge, or the union's own
+    triangles where the minimal re-triangulation fails on near-degenerate input."""
     raw = union_prisms(program)
     try:
         merged = merge_coplanar(raw)
@@ -70,6 +72,29 @@ def compile_program(program: Program, id: str = "") -> BuildingModel:
         log.debug("minimal face merge failed (%s); keeping the union's triangles", e)
         merged = merge_coplanar(raw, minimal=False)
         check_solid(program, merged.vertices, merged.faces, merged.face_kind, raw.scale_m)
+    return merged
+
+
+def compile_program(program: Program, id: str = "") -> BuildingModel:
+    """Compile ``program`` into the union of its layer prisms as one closed, manifold mesh.
+
+    The program is validated first; the union is built with manifold3d in a local frame, mapped back
+    to exact float64 world coordinates, merged into the minimal set of planar polygonal surfaces
+    (with holes) labelled ground/wall/roof and by layer, and re-triangulated. The post-conditions
+    (watertight, exact volume, footprint coverage) are checked before returning. Vertices within
+    the check tolerance of their parent's boundary are welded onto it first (:func:`weld_program`);
+    the model carries the welded program, which is the one its mesh is exactly the union of. Roots
+    that only touch are built as separate parts (:mod:`.parts`), each a closed 2-manifold.
+
+    Raises :class:`CompileError` (a ValueError) with ``reason`` saying what failed.
+    """
+    tol = program_tolerance(program)
+    try:
+        check_program(program, tol)
+    except ProgramError as e:
+        raise CompileError("invalid_program", str(e)) from e
+    program = weld_program(program, tol)
+    merged = join_parts(program, [(part, _compile_part(part)) for part in part_programs(program, tol)])
     return BuildingModel(
         id=str(id),
         program=program,
