@@ -66,7 +66,7 @@ class PassOptions:
     lod1_percentile: float = 70.0
     fit_vs_lod1: bool = True
     roof_fit: bool = True
-    roof_fit_parts: int = 4
+    roof_fit_parts: int = 1
 
     @classmethod
     def from_run(cls, o) -> "PassOptions":
