@@ -13,7 +13,9 @@ import argparse
 import json
 from pathlib import Path
 
-WEIGHTS = Path(__file__).resolve().parents[1] / "arcpro_geo" / "model" / "weights" / "default.safetensors"
+from arcpro_geo.resources import default_weights
+
+WEIGHTS = default_weights()
 COLUMNS = [("method", "method"), ("n", "n"), ("success_rate", "R_s"), ("hd_unit", "mean HD"),
            ("hd_unit_median", "median HD"), ("hd_sq_unit", "HD²"), ("layer_accuracy", "layer-count acc."),
            ("vertex_error", "vertex-count error"), ("root_vertices", "#n"), ("true_root_vertices", "true #n"),

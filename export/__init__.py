@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import os
 import sys
-from pathlib import Path
 
 if "pxr" not in sys.modules:
-    _schema = str(Path(__file__).with_name("usd_schema"))
+    from arcpro_geo.resources import usd_schema_dir
+
+    _schema = str(usd_schema_dir())
     _paths = [p for p in os.environ.get("PXR_PLUGINPATH_NAME", "").split(os.pathsep) if p]
     if _schema not in _paths:
         os.environ["PXR_PLUGINPATH_NAME"] = os.pathsep.join([_schema, *_paths])

@@ -32,10 +32,11 @@ import numpy as np
 
 from arcpro_geo.compiler.types import GROUND, KIND_NAMES, ROOF, WALL
 from arcpro_geo.dsl import attributes, format_program, program_to_json
+from arcpro_geo.resources import usd_schema_dir
 
 from .records import ROOF_ATTRIBUTES, BuildingRecord, CityMeta, record_attributes
 
-SCHEMA_DIR = Path(__file__).with_name("usd_schema")
+SCHEMA_DIR = usd_schema_dir()
 SCHEMA_NAME = "ArcProProgramAPI"
 KIND_COLOR = {GROUND: (0.45, 0.45, 0.45), WALL: (0.9, 0.88, 0.82), ROOF: (0.78, 0.25, 0.2)}
 

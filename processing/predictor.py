@@ -17,8 +17,9 @@ from typing import Protocol, Sequence, runtime_checkable
 import numpy as np
 
 from arcpro_geo.dsl import Program
+from arcpro_geo.resources import default_weights
 
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "arcpro_geo" / "model" / "weights" / "default.safetensors"
+DEFAULT_CHECKPOINT = default_weights()
 
 
 class ModelLoadError(Exception):

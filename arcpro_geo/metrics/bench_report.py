@@ -155,7 +155,9 @@ def sha256_file(path: str | Path) -> str:
 
 
 def default_checkpoint_path() -> Path:
-    return Path(__file__).resolve().parents[1] / "model" / "weights" / "default.safetensors"
+    from arcpro_geo.resources import default_weights
+
+    return default_weights()
 
 
 def describe_checkpoint(path: str | Path | None) -> dict:

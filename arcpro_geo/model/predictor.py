@@ -19,6 +19,7 @@ from scipy.spatial import cKDTree
 
 from arcpro_geo.dsl import (DEFAULT_TOLERANCE, GRAMMAR, Layer, Normalization, Program, ProgramError, Repair, check_program,
                             decode, repair_program_report)
+from arcpro_geo.resources import default_weights
 
 from .checkpoint import CheckpointError, load_model
 from .data import footprint_to_unit, prepare_points, subsample
@@ -27,7 +28,7 @@ from .encoder import collate_voxels
 from .footprint import collate_footprints
 from .surface import fit_error
 
-DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default.safetensors"
+DEFAULT_WEIGHTS = default_weights()
 MIN_POINTS = 10
 SNAP_BINS = 1.5   # snapping threshold, in numeric bins of the unit frame
 
