@@ -6,7 +6,8 @@ those callables, so ``arcpro --help`` stays fast.
 
 Exit codes are declared once in :data:`EXIT_CODES` (docs/cli.md is generated from it and checked
 by a test). Whatever goes wrong, no traceback reaches the user: errors are printed on stderr as
-``arcpro COMMAND: error: ...`` and mapped to one of those codes.
+``arcpro COMMAND: error: ...`` and mapped to one of those codes. A command whose optional
+dependencies are not installed is a usage error that names the extra to install (``extras.py``).
 """
 from __future__ import annotations
 
@@ -30,7 +31,8 @@ EXIT_CODES = (
                    "LOD1 fallback where one could be built), unreadable inputs of `predict`, samples without mesh"),
     (EXIT_CONFIG, "configuration or usage error: a bad option, flag or config file, an unusable output "
                   "location (`--out` is a file, not writable), an invalid program file, a run directory of "
-                  "another configuration; nothing was computed"),
+                  "another configuration, an extra the command needs not installed (the message names it: "
+                  "`pip install 'arcpro-geo[model]'`); nothing was computed"),
     (EXIT_FATAL, "fatal input or machinery error: a missing, corrupt or unusable input file (no finite "
                  "points, geographic CRS, no overlap, no usable footprint), an unreadable checkpoint, the "
                  "disk full, a crashed worker, every building of a batch failing the same way; what was "
@@ -205,6 +207,11 @@ def main(argv: list[str] | None = None) -> int:
     except RecursionError:
         return fail(EXIT_CONFIG, "input nested too deeply to be read")
     except Exception as e:  # a bug: still no traceback for the user, but say what and how to see more
+        from .extras import from_import_error
+
+        missing = from_import_error(e) if isinstance(e, ImportError) else None
+        if missing is not None:  # an extra's module imported deep inside a command
+            return fail(EXIT_CONFIG, str(missing))
         logging.getLogger(__name__).debug("internal error", exc_info=True)
         return fail(EXIT_INTERNAL, f"internal error: {type(e).__name__}: {e} (rerun with --log-level DEBUG "
                     "for the traceback)")

@@ -39,11 +39,15 @@ def _demo(args) -> int:
     if args.buildings < 6:
         raise UsageError(f"--buildings must be >= 6 (the demo city's hard cases need room), got {args.buildings}")
     city_dir, run_dir = args.out / "city", args.out / "run"
+    from arcpro_geo.processing.extras import require, require_for_run
+
+    require("model", "gis")  # before the options: checking them reads CRSs (pyproj)
     try:  # check the options (and so the model) before spending time on the city
-        RunOptions(points=("city.laz",), footprints="footprints.gpkg", out=str(run_dir), model=args.model,
-                   formats=args.formats, workers=args.workers)
+        opts_check = RunOptions(points=("city.laz",), footprints="footprints.gpkg", out=str(run_dir),
+                                model=args.model, formats=args.formats, workers=args.workers)
     except RunConfigError as e:
         raise UsageError(str(e)) from e
+    require_for_run(opts_check.formats)
     from arcpro_geo.processing.cli import FatalError
     from arcpro_geo.processing.predictor import ModelLoadError, resolve_spec
 

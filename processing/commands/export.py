@@ -44,6 +44,9 @@ def _export(args) -> int:
         formats = parse_formats(args.formats)
     except ValueError as e:
         raise UsageError(str(e)) from e
+    from arcpro_geo.processing.extras import format_extras, require
+
+    require(*format_extras(formats))
     try:
         records, meta = load_run(args.run_dir)
     except RunDirError as e:

@@ -47,6 +47,9 @@ def _filter(args) -> int:
             raise UsageError(f"OUTPUT must have INPUT's format ({fmt}): {args.output}")
     except (FilterError, ValueError) as e:
         raise UsageError(str(e)) from e
+    from arcpro_geo.processing.extras import FORMAT_EXTRAS, require
+
+    require(FORMAT_EXTRAS.get(fmt))
     if not args.input.is_file():
         raise FatalError(f"{args.input}: no such file")
     try:

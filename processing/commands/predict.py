@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 SUFFIXES = (".ply", ".las", ".laz", ".xyz", ".txt", ".npy")
+GIS_SUFFIXES = (".ply", ".las", ".laz")  # read with laspy / open3d: the 'gis' extra
 
 
 def register(subparsers, summary: str) -> None:
@@ -129,15 +130,15 @@ def run(args) -> int:
         raise UsageError("--footprint takes a single input cloud (the building it outlines)")
     ring = read_footprint_ring(args.footprint) if args.footprint is not None else None
     kind = args.decoding
-    try:
-        import torch
+    from arcpro_geo.processing.extras import require
 
-        from arcpro_geo.dsl import format_program, save_program
-        from arcpro_geo.model.checkpoint import CheckpointError
-        from arcpro_geo.model.decode import Strategy
-        from arcpro_geo.model.predictor import Predictor
-    except ImportError as e:
-        raise UsageError(f"prediction needs the 'model' extra (torch, safetensors): {e}") from e
+    require("model", "gis" if any(p.suffix.lower() in GIS_SUFFIXES for p in args.points) else None)
+    import torch
+
+    from arcpro_geo.dsl import format_program, save_program
+    from arcpro_geo.model.checkpoint import CheckpointError
+    from arcpro_geo.model.decode import Strategy
+    from arcpro_geo.model.predictor import Predictor
     if args.threads:
         torch.set_num_threads(args.threads)
     try:

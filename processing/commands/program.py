@@ -251,6 +251,9 @@ def _compile(args) -> int:
 
 
 def _render(args) -> int:
+    from arcpro_geo.processing.extras import require
+
+    require("render")
     from arcpro_geo.compiler import render_model
     from arcpro_geo.processing.cli import EXIT_FATAL, UsageError
 

@@ -35,8 +35,10 @@ def register(subparsers, summary: str) -> None:
 
 def _run(args) -> int:
     from arcpro_geo.processing.cli import UsageError
+    from arcpro_geo.processing.extras import require
     from arcpro_geo.processing.options import RunConfigError, resolve_options
 
+    require("model", "gis")  # before the options: checking them reads CRSs (pyproj)
     try:
         opts = resolve_options(vars(args), args.config)
     except RunConfigError as e:
@@ -66,6 +68,9 @@ def execute(opts, command: str, prepared=None) -> int:
     import sys
     from concurrent.futures.process import BrokenProcessPool
 
+    from arcpro_geo.processing.extras import require_for_run
+
+    require_for_run(opts.formats, opts.scheduler)
     from arcpro_geo.processing.cli import (EXIT_CONFIG, EXIT_FATAL, EXIT_INTERRUPTED, EXIT_TERMINATED,
                                            describe_os_error, terminated)
     from arcpro_geo.processing.manifest import ManifestMismatchError

@@ -47,12 +47,12 @@ def register(subparsers, summary: str) -> None:
 def run(args) -> int:
     from arcpro_geo.processing.cli import EXIT_OK, UsageError
 
-    try:
-        from arcpro_geo.model.checkpoint import CheckpointError
-        from arcpro_geo.model.config import load_run_config
-        from arcpro_geo.model.train import train
-    except ImportError as e:
-        raise UsageError(f"the model needs the 'model' extra (torch, safetensors): {e}") from e
+    from arcpro_geo.processing.extras import require
+
+    require("model")
+    from arcpro_geo.model.checkpoint import CheckpointError
+    from arcpro_geo.model.config import load_run_config
+    from arcpro_geo.model.train import train
     if args.export_fp16:
         from arcpro_geo.model.checkpoint import export_fp16
 
