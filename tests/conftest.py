@@ -10,7 +10,10 @@ for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
 
 import pytest
 
-from needs import NEEDS_PREFIX, REQUIRE_ENV
+from needs import DATA_ENV, NEEDS_PREFIX, REQUIRE_ENV, SHARED_DATA
+
+# the library (arcpro_geo.metrics.datasets.shared_data_root) looks where tests/needs.py looks
+os.environ[DATA_ENV] = str(SHARED_DATA)
 
 
 @pytest.hookimpl(hookwrapper=True)

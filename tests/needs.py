@@ -6,6 +6,13 @@ A user's fresh clone has no ``../shared``: such tests skip there, with a reason 
 
 Use ``data = shared_data("delft")`` inside a test (or a fixture), or the markers
 ``needs_shared("delft")`` / ``needs_tool(path_or_name)`` on a test.
+
+Where it lives: ``$ARCPRO_SHARED`` (the folder holding ``data/``, ``validators/``, ``notes/``;
+default ``../shared`` beside the checkout) and ``$ARCPRO_SHARED_DATA`` (the data folder, the
+variable the library's ``arcpro_geo.metrics.datasets.shared_data_root`` reads; default
+``$ARCPRO_SHARED/data``). ``conftest.py`` exports the resolved data folder as
+``ARCPRO_SHARED_DATA``, so the library and these helpers always look at the same place:
+``ARCPRO_SHARED=/nonexistent pytest`` is a run without shared data.
 """
 from __future__ import annotations
 
@@ -17,14 +24,18 @@ import pytest
 
 NEEDS_PREFIX = "needs external:"
 REQUIRE_ENV = "ARCPRO_REQUIRE_EXTERNAL"
-SHARED = Path(os.environ.get("ARCPRO_SHARED", Path(__file__).resolve().parents[2] / "shared"))
+DATA_ENV = "ARCPRO_SHARED_DATA"
+SHARED = Path(os.environ.get("ARCPRO_SHARED") or Path(__file__).resolve().parents[2] / "shared")
+SHARED_DATA = Path(os.environ.get(DATA_ENV) or SHARED / "data")
 
 
 def shared_path(rel: str) -> Path:
-    """``../shared/data/REL`` (or ``../shared/REL`` for ``validators/...``), without checking."""
-    if rel.startswith(("data/", "validators/", "notes/")):
+    """``SHARED_DATA/REL`` (or ``SHARED/REL`` for ``validators/...``, ``notes/...``), without checking."""
+    if rel.startswith("data/"):
+        return SHARED_DATA / rel[len("data/"):]
+    if rel.startswith(("validators/", "notes/")):
         return SHARED / rel
-    return SHARED / "data" / rel
+    return SHARED_DATA / rel
 
 
 def shared_data(rel: str) -> Path:

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,10 +11,11 @@ from arcpro_geo.synth import SynthConfig, load_footprint_bank, make_sample
 from arcpro_geo.synth.contours import signed_area, valid_contour
 from arcpro_geo.synth.io import read_ply_points, write_ply_points
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "footprints"
-TUD = DATA / "tudcampus.geojson"
-WIPPOLDER = DATA / "wippolder.gpkg"
-needs_data = pytest.mark.skipif(not TUD.exists(), reason="shared footprint data not present")
+from needs import needs_shared, shared_path
+
+TUD = shared_path("footprints/tudcampus.geojson")
+WIPPOLDER = shared_path("footprints/wippolder.gpkg")
+needs_data = needs_shared("footprints")
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,4 @@
 """Assignment and tiles: streamed == whole-file, Delft counts, CRS errors, SfM, tile borders."""
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,10 +8,11 @@ from arcpro_geo.tiling import (MissingCRSError, NoOverlapError, TilingOptions, T
                                tile_buildings)
 from arcpro_geo.tiling.synthetic import make_scene, write_scene_footprints, write_scene_laz
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-DELFT_LAZ = [DATA / "delft" / "ahn3_cropped_1.laz", DATA / "delft" / "ahn3_cropped_2.laz"]
-DELFT_FP = DATA / "delft" / "bgt_pand.sqlite"
-needs_data = pytest.mark.skipif(not DELFT_FP.is_file(), reason="shared data not present")
+from needs import needs_shared, shared_path
+
+DELFT_LAZ = [shared_path("delft/ahn3_cropped_1.laz"), shared_path("delft/ahn3_cropped_2.laz")]
+DELFT_FP = shared_path("delft/bgt_pand.sqlite")
+needs_data = needs_shared("delft")
 RD = "EPSG:28992"
 
 
@@ -73,9 +73,9 @@ def test_wrong_crs_reports_both_extents():
     assert "after reprojection" in msg and "bgt_pand.sqlite" in msg
 
 
-@needs_data
+@needs_shared("amsterdam")
 def test_footprints_without_points_are_reported():
-    ams = DATA / "amsterdam"
+    ams = shared_path("amsterdam")
     tiles, summary = tile_buildings(sorted(ams.glob("*.laz")), ams / "bag_buildings_demo.gpkg",
                                     TilingOptions(points_crs=RD))
     assert len(summary.footprints) == 31

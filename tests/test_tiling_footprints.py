@@ -1,6 +1,5 @@
 """Footprint reading: formats, ids, repairs, MultiPolygons, rejection, reprojection, bad files."""
 import json
-from pathlib import Path
 
 import geopandas
 import pyproj
@@ -9,8 +8,10 @@ import shapely
 
 from arcpro_geo.tiling import FootprintFileError, TilingConfigError, read_footprints
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-needs_data = pytest.mark.skipif(not (DATA / "delft").is_dir(), reason="shared data not present")
+from needs import needs_shared, shared_path
+
+DELFT_FP = shared_path("delft/bgt_pand.sqlite")
+needs_data = needs_shared("delft/bgt_pand.sqlite")
 
 
 def _geojson(path, features, crs="EPSG:28992"):
@@ -28,13 +29,13 @@ def _square(x, y, s):
 
 @needs_data
 def test_delft_footprints_and_ids():
-    fs = read_footprints(DATA / "delft" / "bgt_pand.sqlite")
+    fs = read_footprints(DELFT_FP)
     assert len(fs.footprints) == 160 and not fs.rejected
     assert fs.id_field == "gml_id" and fs.crs == "EPSG:28992" and fs.layer is None
     f = fs.footprints[0]
     assert f.id == "b31e1feb1-00ba-11e6-b420-2bdcc4ab5d7f" and f.index == 0
     assert f.polygon.is_valid and f.polygon.exterior.is_ccw and f.attributes["identificatiebagpnd"] == 503100000018603
-    by_bag = read_footprints(DATA / "delft" / "bgt_pand.sqlite", id_field="identificatiebagpnd")
+    by_bag = read_footprints(DELFT_FP, id_field="identificatiebagpnd")
     assert by_bag.footprints[0].id == "503100000018603"
 
 

@@ -1,5 +1,4 @@
 """Point readers: LAS/LAZ chunking and CRS, PLY/PCD/XYZ, bad files."""
-from pathlib import Path
 
 import laspy
 import numpy as np
@@ -9,8 +8,10 @@ from arcpro_geo.tiling import NonFiniteCoordinatesError, PointFileError, TilingC
 from arcpro_geo.tiling.points import open_point_source
 from arcpro_geo.tiling.synthetic import make_scene, write_scene_laz
 
-DELFT = Path(__file__).resolve().parents[2] / "shared" / "data" / "delft"
-needs_delft = pytest.mark.skipif(not DELFT.is_dir(), reason="shared Delft data not present")
+from needs import needs_shared, shared_path
+
+DELFT = shared_path("delft")
+needs_delft = needs_shared("delft")
 
 
 def _concat(chunks):
