@@ -8,12 +8,20 @@ once (pool: in the initializer; Dask: the per-process cache in :mod:`.predictor`
 
 Batches are pure functions of their buildings: Dask may rerun a batch on another worker when one
 dies, and the result is the same.
+
+Pool workers die with their driver: each watches the driver process (a pidfd) and exits the moment
+it is gone, so a ``kill -9`` of the driver leaves no worker, forkserver or resource tracker
+behind (an idle worker would otherwise wait forever on its call queue, and keep the forkserver and
+the resource tracker alive with it).
 """
 from __future__ import annotations
 
 import logging
 import os
+import select
 import signal
+import threading
+import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Iterable, Iterator
 
@@ -40,9 +48,43 @@ class InProcessEngine:
         pass
 
 
-def _init_worker(spec: PredictorSpec, threads: int) -> None:
-    """Pool worker start: Ctrl-C is the driver's business (it stops cleanly and shuts the pool
-    down), the thread count is split between workers, and the model is loaded once."""
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _exit_with_driver(driver_pid: int) -> None:
+    """Exit this process as soon as ``driver_pid`` has exited. The driver is not the parent of a
+    forkserver's workers, so the parent-death signal would not do; a pidfd turns readable when the
+    process exits (Linux >= 5.3), else the pid is checked twice a second."""
+    try:
+        fd = os.pidfd_open(driver_pid)
+    except ProcessLookupError:
+        os._exit(1)
+    except (AttributeError, OSError):
+        fd = None
+
+    def watch() -> None:
+        if fd is not None:
+            select.select([fd], [], [])
+        else:
+            while _pid_alive(driver_pid):
+                time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="arcpro-driver-watch", daemon=True).start()
+
+
+def _init_worker(spec: PredictorSpec, threads: int, driver_pid: int) -> None:
+    """Pool worker start: the worker exits with its driver, Ctrl-C is the driver's business (it
+    stops cleanly and shuts the pool down), the thread count is split between workers, and the
+    model is loaded once."""
+    _exit_with_driver(driver_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = str(threads)
@@ -59,7 +101,7 @@ class PoolEngine:
         method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
         threads = max(1, (os.cpu_count() or 1) // workers)
         self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method),
-                                        initializer=_init_worker, initargs=(spec, threads))
+                                        initializer=_init_worker, initargs=(spec, threads, os.getpid()))
 
     def map(self, batches: Iterable[list]) -> Iterator[tuple[int, list]]:
         pending: dict = {}

@@ -7,6 +7,9 @@ rest. Results are keyed by footprint id (recording an id twice keeps the latest,
 is never duplicated) and returned in footprint order. The manifest remembers the run's config
 hash: reopening it with a different configuration is an error, since mixing results of two
 configurations would make the output differ from an uninterrupted run.
+
+Tests interrupt a run at an exact building with ``ARCPRO_FAULT`` (see :mod:`.faults`): the fault
+fires in ``record`` right after the N-th commit of this process.
 """
 from __future__ import annotations
 
@@ -15,6 +18,7 @@ import os
 import sqlite3
 from typing import Iterable, Iterator
 
+from .faults import fault_from_env
 from .results import BuildingResult
 
 MANIFEST_NAME = "manifest.sqlite"
@@ -30,6 +34,8 @@ class RunManifest:
         self._conn = conn
         self.path = path
         self.config_hash = config_hash
+        self._fault = None  # test hook: ARCPRO_FAULT=ACTION-after:N (set by open)
+        self._recorded = 0
 
     @classmethod
     def open(cls, run_dir, config_hash: str, footprint_order: Iterable[str] | None = None) -> "RunManifest":
@@ -38,6 +44,7 @@ class RunManifest:
         ``footprint_order`` (ids in footprint-file order) is stored on first open and fixes the
         order of ``results()``; ids recorded that are not in it come after, in recording order.
         """
+        fault = fault_from_env()
         os.makedirs(run_dir, exist_ok=True)
         path = os.path.join(os.fspath(run_dir), MANIFEST_NAME)
         conn = sqlite3.connect(path, isolation_level=None, timeout=30.0)
@@ -50,6 +57,7 @@ class RunManifest:
                                                 status TEXT NOT NULL, result TEXT NOT NULL);
         """)
         m = cls(conn, path, config_hash)
+        m._fault = fault
         m._check_meta()
         if footprint_order is not None:
             m._store_order(list(footprint_order))
@@ -106,6 +114,9 @@ class RunManifest:
             seq = self._conn.execute("SELECT COALESCE(MAX(seq), -1) + 1 FROM results").fetchone()[0]
             self._conn.execute("INSERT OR REPLACE INTO results VALUES (?, ?, ?, ?)",
                                (result.id, seq, result.status, result.to_json()))
+        self._recorded += 1
+        if self._fault is not None and self._recorded == self._fault.after:
+            self._fault.trigger()
 
     def results(self) -> Iterator[BuildingResult]:
         """Recorded results in footprint order (then recording order for unknown ids)."""

@@ -1,20 +1,22 @@
 """The Dask engine on a real ``LocalCluster`` (2 worker processes on loopback): the output equals
-the in-process run's, also when a worker process is killed while tasks run."""
+the in-process run's, also when a worker process is killed while tasks run. The kill happens at an
+exact point of the run (right after the driver has recorded its second building), not after a
+timer."""
 from __future__ import annotations
 
 import os
 import signal
-import threading
-import time
 
 import pytest
 
 from arcpro_geo.processing.cli import main
+from arcpro_geo.processing.manifest import RunManifest
 
-from test_run_common import base_args, inputs, manifest_count, report  # noqa: F401
+from test_run_common import base_args, inputs, manifest_count, read_lines, report  # noqa: F401
 
 pytestmark = pytest.mark.timeout(180)
 ARGS = ("--formats", "cityjson", "--batch-points", "1")  # one building per task
+KILL_AFTER = 2  # the sliver (rejected before the model pass) and the first predicted building
 
 
 @pytest.fixture(scope="module")
@@ -26,23 +28,26 @@ def cluster():
             yield c, client
 
 
-def test_dask_with_a_worker_killed_equals_in_process(inputs, cluster, tmp_path):
+def test_dask_with_a_worker_killed_equals_in_process(inputs, cluster, tmp_path, monkeypatch):
     c, client = cluster
     ref = tmp_path / "ref"
     assert main(base_args(inputs, ref, *ARGS)) == 0
     out = tmp_path / "dask"
-    pids = list(client.run(os.getpid).values())
-    codes = []
-    t = threading.Thread(target=lambda: codes.append(main(base_args(inputs, out, *ARGS, "--scheduler",
-                                                                    c.scheduler_address))))
-    t.start()
-    deadline = time.monotonic() + 60
-    while manifest_count(out) < 1 and t.is_alive() and time.monotonic() < deadline:
-        time.sleep(0.01)
-    killed_at = manifest_count(out)
-    os.kill(pids[0], signal.SIGKILL)  # the nanny restarts it; the scheduler reruns its tasks
-    t.join(timeout=150)
-    assert codes == [0]
-    assert 0 < killed_at < len(inputs["ids"]), "the kill must land mid-run"
+    pid_of = client.run(os.getpid)  # worker address -> process id
+    killed: list[dict] = []
+    record = RunManifest.record
+
+    def record_then_kill(self, result):
+        record(self, result)
+        if not killed and manifest_count(out) == KILL_AFTER:
+            busy = [w for w, keys in client.processing().items() if keys and w in pid_of]
+            victim = (busy or sorted(pid_of))[0]
+            killed.append({"worker": victim, "busy": bool(busy), "recorded": manifest_count(out)})
+            os.kill(pid_of[victim], signal.SIGKILL)  # the nanny restarts it; the scheduler reruns its tasks
+
+    monkeypatch.setattr(RunManifest, "record", record_then_kill)
+    assert main(base_args(inputs, out, *ARGS, "--scheduler", c.scheduler_address)) == 0
+    assert len(killed) == 1 and 0 < killed[0]["recorded"] < len(inputs["ids"]), "the kill must land mid-run"
     assert (out / "programs.jsonl").read_text() == (ref / "programs.jsonl").read_text()
     assert report(out)["counts"] == report(ref)["counts"]
+    assert [l["id"] for l in read_lines(out)] == inputs["ids"]

@@ -1,12 +1,14 @@
-"""Run manifest: atomic records, resume after kill -9 equals an uninterrupted run."""
+"""Run manifest: atomic records, resume after kill -9 equals an uninterrupted run, and the
+``ARCPRO_FAULT`` test hook that interrupts a run right after its N-th record."""
+import os
 import signal
 import subprocess
 import sys
 import textwrap
-import time
 
 import pytest
 
+from arcpro_geo.processing.faults import FAULT_ENV, Fault, FaultSpecError, fault_from_env, parse_fault
 from arcpro_geo.processing.manifest import ManifestMismatchError, RunManifest
 from arcpro_geo.processing.results import BuildingResult
 
@@ -24,7 +26,7 @@ def result_for(bid: str) -> BuildingResult:
 
 
 WORKER = textwrap.dedent("""
-    import sys, time
+    import sys
     sys.path.insert(0, {tests!r})
     from test_processing_manifest import IDS, result_for
     from arcpro_geo.processing.manifest import RunManifest
@@ -32,15 +34,22 @@ WORKER = textwrap.dedent("""
     for bid in IDS:
         if not m.is_done(bid):
             m.record(result_for(bid))
-            time.sleep({delay})
 """)
 
 
-def run_worker(run_dir, delay: float) -> subprocess.Popen:
-    import os
+def run_worker(run_dir, fault: str | None = None) -> subprocess.CompletedProcess:
+    """The worker in a fresh process; ``fault`` is an ARCPRO_FAULT value (the manifest fires it
+    right after recording that many buildings)."""
+    code = WORKER.format(tests=os.path.dirname(__file__), run=str(run_dir))
+    env = {k: v for k, v in os.environ.items() if k != FAULT_ENV}
+    if fault:
+        env[FAULT_ENV] = fault
+    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
 
-    code = WORKER.format(tests=os.path.dirname(__file__), run=str(run_dir), delay=delay)
-    return subprocess.Popen([sys.executable, "-c", code])
+
+def seqs(run_dir) -> list[int]:
+    with RunManifest.open(run_dir, "cfg1", IDS) as m:
+        return sorted(r[0] for r in m._conn.execute("SELECT seq FROM results"))
 
 
 def test_record_reopen_order_and_duplicates(tmp_path):
@@ -72,24 +81,40 @@ def test_result_validation():
 
 def test_resume_after_kill_equals_uninterrupted_run(tmp_path):
     ref = tmp_path / "ref"
-    assert run_worker(ref, 0.0).wait(timeout=120) == 0
+    assert run_worker(ref).returncode == 0
     run = tmp_path / "run"
-    p = run_worker(run, 0.02)
-    deadline = time.time() + 60
-    while time.time() < deadline:
-        time.sleep(0.05)
-        try:
-            with RunManifest.open(run, "cfg1") as m:
-                if len(m.done_ids()) >= 10:
-                    break
-        except Exception:  # the manifest may not exist yet
-            continue
-    p.send_signal(signal.SIGKILL)
-    p.wait(timeout=30)
+    killed = run_worker(run, "kill-after:10")
+    assert killed.returncode == -signal.SIGKILL, killed.stderr
     with RunManifest.open(run, "cfg1", IDS) as m:
-        partial = len(m.done_ids())
-    assert 10 <= partial < len(IDS)  # really interrupted mid-run
-    assert run_worker(run, 0.0).wait(timeout=120) == 0  # the same command again
+        assert len(m.done_ids()) == 10  # exactly what was committed before the kill
+    assert run_worker(run).returncode == 0  # the same command again
     with RunManifest.open(run, "cfg1", IDS) as a, RunManifest.open(ref, "cfg1", IDS) as b:
         got, want = [r.to_json() for r in a.results()], [r.to_json() for r in b.results()]
     assert got == want and len(got) == len(IDS)
+    assert seqs(run) == list(range(len(IDS))), "a building was recorded twice"
+
+
+@pytest.mark.parametrize("fault, code, message", [
+    ("sigint-after:4", -signal.SIGINT, "KeyboardInterrupt"),  # Python re-raises an uncaught Ctrl-C as SIGINT
+    ("raise-after:4", 1, "FaultInjected: ARCPRO_FAULT=raise-after:4: injected crash after 4 recorded buildings"),
+])
+def test_sigint_and_crash_faults_fire_after_the_nth_record(tmp_path, fault, code, message):
+    proc = run_worker(tmp_path, fault)
+    assert proc.returncode == code and message in proc.stderr, proc.stderr
+    with RunManifest.open(tmp_path, "cfg1", IDS) as m:
+        assert sorted(m.done_ids()) == IDS[:4]
+
+
+@pytest.mark.parametrize("spec", ["kill-after:0", "kill-at:3", "boom-after:2", "kill-after:x", "kill"])
+def test_a_bad_fault_spec_is_refused(tmp_path, monkeypatch, spec):
+    monkeypatch.setenv(FAULT_ENV, spec)
+    with pytest.raises(FaultSpecError, match="expected ACTION-after:N"):
+        RunManifest.open(tmp_path, "cfg1", IDS)
+    assert not (tmp_path / "manifest.sqlite").exists()
+
+
+def test_fault_spec_parsing():
+    assert parse_fault("kill-after:3") == Fault("kill", 3)
+    assert parse_fault(" sigint-after:12 ") == Fault("sigint", 12)
+    assert fault_from_env({}) is None and fault_from_env({FAULT_ENV: ""}) is None
+    assert fault_from_env({FAULT_ENV: "raise-after:1"}) == Fault("raise", 1)

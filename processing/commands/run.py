@@ -73,6 +73,7 @@ def execute(opts, command: str, prepared=None) -> int:
     require_for_run(opts.formats, opts.scheduler)
     from arcpro_geo.processing.cli import (EXIT_CONFIG, EXIT_FATAL, EXIT_INTERRUPTED, EXIT_TERMINATED,
                                            describe_os_error, terminated)
+    from arcpro_geo.processing.faults import FaultSpecError
     from arcpro_geo.processing.manifest import ManifestMismatchError
     from arcpro_geo.processing.modelpass import BatchFailedError
     from arcpro_geo.processing.options import RunConfigError, check_out_dir
@@ -100,7 +101,7 @@ def execute(opts, command: str, prepared=None) -> int:
         return fail(EXIT_FATAL, e)
     try:
         outcome = run_job(opts, prepared=prepared)
-    except ManifestMismatchError as e:
+    except (ManifestMismatchError, FaultSpecError) as e:
         return fail(EXIT_CONFIG, e)
     except ConnectionError as e:
         return fail(EXIT_FATAL, e)
