@@ -31,15 +31,16 @@ class MissingExtraError(UsageError):
     """A command needs extras that are not installed: a usage error (exit code 2), printed as
     ``arcpro COMMAND: error: this command needs the 'model' extra: pip install ...``."""
 
-    def __init__(self, extras: Iterable[str], modules: Iterable[str]):
+    def __init__(self, extras: Iterable[str], modules: Iterable[str], hint: str = ""):
         self.extras, self.modules = tuple(dict.fromkeys(extras)), tuple(dict.fromkeys(modules))
+        self.hint = hint
         super().__init__()
 
     def __str__(self) -> str:
         names = " and ".join(f"'{e}'" for e in self.extras)
         noun = "extra" if len(self.extras) == 1 else "extras"
         return (f"this command needs the {names} {noun}: pip install 'arcpro-geo[{','.join(self.extras)}]' "
-                f"(not installed: {', '.join(self.modules)})")
+                f"(not installed: {', '.join(self.modules)}){self.hint}")
 
 
 def _installed(module: str) -> bool:
@@ -70,7 +71,14 @@ def format_extras(formats: Iterable[str]) -> list[str]:
 def require_for_run(formats: Iterable[str], scheduler: str | None = None) -> None:
     """What ``arcpro run`` / ``arcpro demo`` need: the model, the GIS readers, the writers of
     ``formats`` and, on a Dask cluster, ``distributed``."""
-    require("model", "gis", *format_extras(formats), "distributed" if scheduler else None)
+    formats = list(formats)
+    try:
+        require("model", "gis", *format_extras(formats), "distributed" if scheduler else None)
+    except MissingExtraError as e:
+        only_formats = [f for f in formats if FORMAT_EXTRAS.get(f) in e.extras and FORMAT_EXTRAS[f] != "gis"]
+        if only_formats:
+            e.hint = f"; or leave {', '.join(only_formats)} out of --formats"
+        raise
 
 
 def extra_of_module(name: str | None) -> str | None:

@@ -102,6 +102,8 @@ def test_an_import_deep_inside_a_command_still_names_the_extra(tmp_path):
 def test_one_extra_missing(tmp_path, blocked, argv, extras):
     (r,) = run_blocked(blocked, [argv], tmp_path)
     assert r["code"] == 2 and needs_message(r) == extras
+    if extras == ["usd"]:
+        assert r["err"].rstrip().endswith("or leave usd out of --formats"), r["err"]
 
 
 def test_core_commands_work_without_any_extra(tmp_path):
