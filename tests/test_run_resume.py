@@ -16,7 +16,7 @@ import textwrap
 
 import pytest
 
-from arcpro_geo.processing.cli import main
+from arcpro_geo.processing.cli import EXIT_INTERNAL, main
 from arcpro_geo.processing.faults import FAULT_ENV, FaultInjected
 
 from test_run_common import REPO, base_args, inputs, manifest_count, read_lines, report  # noqa: F401
@@ -83,11 +83,11 @@ def test_ctrl_c_stops_cleanly_and_resumes(inputs, reference, tmp_path):
     _resume_equals_reference(inputs, reference, out)
 
 
-def test_crash_mid_run_resumes(inputs, reference, tmp_path, monkeypatch):
+def test_crash_mid_run_resumes(inputs, reference, tmp_path, monkeypatch, capsys):
     out = tmp_path / "crashed"
     monkeypatch.setenv(FAULT_ENV, "raise-after:5")
-    with pytest.raises(FaultInjected):
-        main(base_args(inputs, out, *ARGS))
+    assert main(base_args(inputs, out, *ARGS)) == EXIT_INTERNAL  # an unexpected exception: no traceback
+    assert f"internal error: {FaultInjected.__name__}" in capsys.readouterr().err
     monkeypatch.delenv(FAULT_ENV)
     assert manifest_count(out) == 5
     _resume_equals_reference(inputs, reference, out)
