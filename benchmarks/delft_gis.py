@@ -1,6 +1,7 @@
 """Delft, real AHN3 LiDAR, the GIS setting: models against the footprint LOD1 and roofer, dense and thinned.
 
     python benchmarks/delft_gis.py [--model A.safetensors --model B.safetensors] \
+        [--variant "model-only=--no-roof-fit --no-fit-vs-lod1" ...] \
         [--keep 1.0 --keep 0.12 --keep 0.036] [-o docs/bench/delft_gis.json]
 
 For each point density (each point of both LAZ files kept with probability ``keep``, drawn with
@@ -10,7 +11,9 @@ each model, ``arcpro run`` reconstructs the 160 BGT footprints (one worker, the 
 Every method is then measured the same way, against the DENSE class-6 points inside each footprint
 (the points a user's full scan has), as the RMSE of point-to-surface distances:
 
-* ``arcpro:<model>``: the program each building got (an LOD1 fallback where the run degraded it);
+* ``arcpro:<model>[:<variant>]``: the program each building got from ``arcpro run`` with the
+  model and the variant's extra options (the default options when no variant is given): the
+  footprint LOD1 where the run kept it;
 * ``footprint-lod1``: the footprint extruded from the run's ground estimate to the 70th percentile
   of the building's points at that density (3dfier's LOD1), made in the same run;
 * ``roofer``: roofer's LoD2.2 output (dense, and thinned to 1 point/m2) from
@@ -34,7 +37,6 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
 ROOFER = {1.0: "delft_roofer.city.json", 0.12: "delft_1ppm_roofer.city.json"}
 LOD1_PERCENTILE = 70.0
 
@@ -57,12 +59,13 @@ def thin(src: list[Path], keep: float, out_dir: Path) -> list[Path]:
     return out
 
 
-def run_model(points: list[Path], footprints: Path, model: str | None, out: Path) -> dict:
+def run_model(points: list[Path], footprints: Path, model: str | None, out: Path, extra: list[str] = ()) -> dict:
     cmd = [sys.executable, "-m", "arcpro_geo.processing.cli", "run", "--points", *map(str, points),
            "--footprints", str(footprints), "--points-crs", "EPSG:28992", "--out", str(out),
            "--formats", "gpkg", "--workers", "1", "--quiet"]
     if model:
         cmd += ["--model", model]
+    cmd += list(extra)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -108,6 +111,8 @@ def summarise(rows: list[dict], methods: list[str]) -> dict:
             if better and m != "footprint-lod1" else None,
             "triangles_median": float(np.median([r[m]["triangles"] for r in got])) if got else None,
             "fallbacks": sum(r[m].get("verdict") == "degraded" for r in got),
+            "sources": {k: sum(r[m].get("source") == k for r in got) for k in ("model", "roof_fit", "lod1")
+                        if any(r[m].get("source") == k for r in got)},
             "every_method_n": len(every),
             "every_method_rmse_median_m": float(np.median([r[m]["rmse_m"] for r in every])) if every else None,
         }
@@ -118,11 +123,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", action="append", default=None,
                     help="checkpoint to measure (repeatable; default: the shipped model)")
+    ap.add_argument("--variant", action="append", default=None, metavar="NAME=OPTIONS",
+                    help="arcpro run options to measure, e.g. 'parts=--roof-fit-parts 4' (repeatable; default: one "
+                    "variant with the default options)")
     ap.add_argument("--keep", action="append", type=float, default=None,
                     help="fraction of points kept (repeatable; default 1.0 0.12 0.036)")
     ap.add_argument("-o", "--out", type=Path, default=None)
     args = ap.parse_args()
     models = args.model or [None]
+    variants = []
+    for v in args.variant or ["="]:
+        name, _, opts = v.partition("=")
+        variants.append((name.strip(), opts.split()))
     keeps = args.keep or [1.0, 0.12, 0.036]
 
     from arcpro_geo.compiler import compile_program
@@ -151,6 +163,7 @@ def main() -> None:
     result = {"settings": {"command": " ".join(["python", "benchmarks/delft_gis.py", *sys.argv[1:]]),
                            "models": [m or "shipped default" for m in models],
                            "model_sha256_16": [sha(m) for m in models], "keep": keeps,
+                           "variants": {n: o for n, o in variants},
                            "lod1_percentile": LOD1_PERCENTILE, "thinning_seed": 0,
                            "python": platform.python_version()}, "densities": []}
     for keep in keeps:
@@ -164,12 +177,12 @@ def main() -> None:
                 r["footprint-lod1"] = measure(footprint_lod1(tiles[bid], LOD1_PERCENTILE), bid) if bid in tiles else None
             methods = ["footprint-lod1"]
             walls = {}
-            for i, model in enumerate(models):
-                name = f"arcpro:{Path(model).stem if model else 'shipped'}"
+            for i, (model, (vname, vopts)) in enumerate((m, v) for m in models for v in variants):
+                name = f"arcpro:{Path(model).stem if model else 'shipped'}" + (f":{vname}" if vname else "")
                 if name in methods:
                     name = f"{name}#{i}"
                 methods.append(name)
-                run = run_model(pts_files, fp, model, tmp / f"run{i}")
+                run = run_model(pts_files, fp, model, tmp / f"run{i}", vopts)
                 walls[name] = run["wall_s"]
                 for bid, r in rows.items():
                     got = run["rows"].get(bid)
@@ -177,7 +190,8 @@ def main() -> None:
                         r[name] = None
                         continue
                     mesh = compile_program(program_from_json(got["program"]), id=bid).to_trimesh()
-                    r[name] = measure(mesh, bid, {"verdict": got.get("verdict") or got.get("status")})
+                    r[name] = measure(mesh, bid, {"verdict": got.get("verdict") or got.get("status"),
+                                                  "source": got.get("source")})
             if keep in ROOFER:
                 ref = {b.id: b for b in read_reference_buildings(data / "peers" / "roofer_delft" / ROOFER[keep]).buildings}
                 methods.append("roofer")
