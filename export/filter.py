@@ -22,7 +22,7 @@ from .filter_lang import (
 __all__ = ["ATTRIBUTES", "LAYER_FIELDS", "FilterError", "Subject", "Expression", "compile_filter",
            "filter_records", "subject_of"]
 
-RECORD_FIELDS = ("verdict", "reason", "fit_rmse", "fit_p90", "id", "model_id", "tile")
+RECORD_FIELDS = ("verdict", "reason", "source", "fit_rmse", "fit_p90", "id", "model_id", "tile")
 
 
 @dataclass(frozen=True, eq=False)

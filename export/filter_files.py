@@ -33,7 +33,8 @@ def _clean(v):
 
 def _subject(bid: str, attrs: dict) -> Subject:
     values = {"id": bid}
-    for key, names in (("verdict", ("verdict",)), ("reason", ("reason",)), ("fit_rmse", ("fit_rmse", "fitRmse")),
+    for key, names in (("verdict", ("verdict",)), ("reason", ("reason",)), ("source", ("source",)),
+                       ("fit_rmse", ("fit_rmse", "fitRmse")),
                        ("fit_p90", ("fit_p90", "fitP90")), ("model_id", ("model_id", "modelId")), ("tile", ("tile",))):
         for n in names:
             if _clean(attrs.get(n)) is not None:

@@ -151,3 +151,11 @@ def test_hostile_expressions_are_bounded():
 def test_division_by_zero_is_unknown_not_a_crash():
     records = make_records(5)
     assert filter_records(records, "layers / 0 > 1") == []
+
+
+def test_source_of_the_program_is_filterable():
+    box = Program(0.0, (Layer("L1", None, 5.0, ((0.0, 0.0), (4.0, 0.0), (4.0, 4.0), (0.0, 4.0))),))
+    recs = [BuildingRecord(id=f"b{i}", program=box, source=s) for i, s in enumerate(["model", "roof_fit", "lod1", None])]
+    assert [r.id for r in filter_records(recs, compile_filter('source == "roof_fit"'))] == ["b1"]
+    # a building without a source (no program) matches no comparison, like every null value
+    assert [r.id for r in filter_records(recs, compile_filter('source != "lod1" and verdict == "ok"'))] == ["b0", "b1"]
