@@ -17,8 +17,8 @@ def main() -> int:
     ap.add_argument("--best-of", type=int, default=8)
     ap.add_argument("--dataset", default="synthetic")
     args = ap.parse_args()
-    from arcpro_geo.metrics.bench_methods import load_predictor
-    from arcpro_geo.metrics.bench_quality import QualitySettings, run_quality
+    from arcpro_geo.bench.methods import load_predictor
+    from arcpro_geo.bench.quality import QualitySettings, run_quality
 
     methods = ("arcpro", "arcpro-bestk", "arcpro-refine")
     r = run_quality(args.dataset, methods, load_predictor(args.model), None, limit=args.buildings,

@@ -22,9 +22,9 @@ def main() -> int:
     ap.add_argument("--no-run", action="store_true", help="skip the arcpro run rows")
     args = ap.parse_args()
     os.environ["OMP_NUM_THREADS"] = str(args.threads)
-    from arcpro_geo.metrics.bench_methods import load_predictor
-    from arcpro_geo.metrics.bench_report import describe_checkpoint
-    from arcpro_geo.metrics.bench_speed import run_speed, speed_markdown
+    from arcpro_geo.bench.methods import load_predictor
+    from arcpro_geo.bench.report import describe_checkpoint
+    from arcpro_geo.bench.speed import run_speed, speed_markdown
 
     predictor = load_predictor(args.model)
     result = run_speed(predictor, args.model, describe_checkpoint(args.model), args.buildings, args.repeats,

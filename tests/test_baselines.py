@@ -5,7 +5,7 @@ import trimesh
 from shapely.geometry import Polygon
 
 from arcpro_geo.metrics import mesh_counts, mesh_distances, success_rate
-from arcpro_geo.metrics.baselines import BASELINES, detect_planes, lod1_baseline, obb_baseline, outline, ransac_baseline
+from arcpro_geo.bench.baselines import BASELINES, detect_planes, lod1_baseline, obb_baseline, outline, ransac_baseline
 
 
 def _box():

@@ -11,9 +11,12 @@ import json
 import numpy as np
 import pytest
 
-from arcpro_geo.metrics.bench_data import HELD_OUT_SEED_BASE, BenchCase, load_cases
-from arcpro_geo.metrics.bench_quality import QualitySettings, run_quality, summarise_records
-from arcpro_geo.metrics.bench_report import COLUMNS, describe_checkpoint, write_quality
+from arcpro_geo.bench.cases import HELD_OUT_SEED_BASE, BenchCase, load_cases
+from arcpro_geo.bench.quality import QualitySettings, run_quality, summarise_records
+from arcpro_geo.bench.report import COLUMNS, describe_checkpoint, write_quality
+from needs import needs_shared
+
+DATA_OF = {"denhaag": "lod2/DenHaag_01.city.json", "rotterdam": "lod2/rotterdam_subset.json", "ahn3": "buildings"}
 
 FAST = QualitySettings(samples=500, lfd_limit=1, lfd_sets=2, best_of=2)
 
@@ -32,12 +35,13 @@ def ckpt(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def predictor(ckpt):
-    from arcpro_geo.metrics.bench_methods import load_predictor
+    from arcpro_geo.bench.methods import load_predictor
 
     return load_predictor(ckpt)
 
 
-@pytest.mark.parametrize("name", ["denhaag", "rotterdam", "ahn3", "synthetic", "synthetic-4gon", "synthetic-6gon"])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=needs_shared(DATA_OF[n])) for n in DATA_OF]
+                         + ["synthetic", "synthetic-4gon", "synthetic-6gon"])
 def test_every_dataset_loads(name):
     cases, spec = load_cases(name, limit=2)
     assert len(cases) == 2 and spec.name == name
@@ -95,7 +99,7 @@ def test_success_rate_counts_failures(predictor):
 
 
 def _spec():
-    from arcpro_geo.metrics.bench_data import DatasetSpec
+    from arcpro_geo.bench.cases import DatasetSpec
 
     return DatasetSpec("synthetic", 2, 0, {})
 
@@ -111,6 +115,7 @@ def test_groups_and_all_rows():
     assert all_row["hd_unit"] == pytest.approx(0.2) and all_row["hd_unit_median"] == pytest.approx(0.2)
 
 
+@needs_shared("buildings")
 def test_writers_and_ahn3_without_reference(tmp_path, predictor):
     r = run_quality("ahn3", ["arcpro", "lod1"], predictor, None, limit=2, settings=FAST)
     paths = write_quality(r, tmp_path)
@@ -124,8 +129,9 @@ def test_writers_and_ahn3_without_reference(tmp_path, predictor):
     assert d["dataset"]["name"] == "ahn3" and len(d["records"]) == 4 and d["rows"][0]["hd_unit"] is None
 
 
+@needs_shared("lod2/DenHaag_01.city.json")
 def test_denhaag_flat_pitched_rows_and_report_page(tmp_path, predictor, ckpt):
-    from arcpro_geo.metrics.bench_docs import ReportPlan, make_report
+    from arcpro_geo.bench.page import ReportPlan, make_report
 
     plan = ReportPlan(denhaag=4, picture_buildings=1, lfd_limit=1)
     page = make_report(tmp_path, ckpt, plan, log=lambda m: None, parts=("quality", "pictures"),
@@ -141,7 +147,7 @@ def test_denhaag_flat_pitched_rows_and_report_page(tmp_path, predictor, ckpt):
 
 
 def test_sweep_plot(tmp_path):
-    from arcpro_geo.metrics.bench_sweeps import run_sweep, sweep_markdown, write_sweep
+    from arcpro_geo.bench.sweeps import run_sweep, sweep_markdown, write_sweep
 
     r = run_sweep("points", ["obb"], None, n_buildings=2, values=[200, 600], settings=FAST)
     assert [p["value"] for p in r.points] == [200, 600] and all(p["n"] == 2 for p in r.points)
@@ -150,7 +156,7 @@ def test_sweep_plot(tmp_path):
 
 
 def test_decode_speed_rows(predictor):
-    from arcpro_geo.metrics.bench_speed import decode_rows, speed_markdown, SpeedResult, _ratio
+    from arcpro_geo.bench.speed import decode_rows, speed_markdown, SpeedResult, _ratio
 
     cases, _ = load_cases("synthetic", limit=2)
     rows = decode_rows(predictor, [c.points_m for c in cases], repeats=1)
@@ -161,6 +167,7 @@ def test_decode_speed_rows(predictor):
     assert "KV cache / no cache" in md
 
 
+@needs_shared("lod2/rotterdam_subset.json")
 def test_cli_quality_and_errors(tmp_path, ckpt):
     from arcpro_geo.processing.cli import main
 

@@ -6,7 +6,8 @@ import pytest
 import trimesh
 
 from arcpro_geo.compiler.types import GROUND, ROOF, WALL
-from arcpro_geo.metrics.datasets import (
+from arcpro_geo.bench.datasets import (
+    SharedDataMissing,
     load_building_clouds,
     load_reference_dataset,
     read_reference_buildings,
@@ -14,14 +15,40 @@ from arcpro_geo.metrics.datasets import (
     triangulate_polygon_3d,
 )
 from arcpro_geo.metrics.sampling import SparseSampling
-
-DATA = shared_data_root()
-needs_data = pytest.mark.skipif(not (DATA / "lod2").is_dir(), reason=f"shared data not found at {DATA}")
+from needs import needs_shared, shared_data
 
 
 @pytest.fixture(scope="module")
 def denhaag():
+    shared_data("lod2/DenHaag_01.city.json")
     return load_reference_dataset("denhaag")
+
+
+def test_shared_data_root_order_and_error(tmp_path, monkeypatch):
+    """$ARCPRO_SHARED_DATA alone when set; else ../shared/data beside the current directory, then
+    beside the checkout; absent everywhere: an error that names where it looked."""
+    data = tmp_path / "shared" / "data"
+    data.mkdir(parents=True)
+    monkeypatch.setenv("ARCPRO_SHARED_DATA", str(data))
+    assert shared_data_root() == data
+    monkeypatch.setenv("ARCPRO_SHARED_DATA", str(tmp_path / "nowhere"))
+    with pytest.raises(SharedDataMissing, match="nowhere.*ARCPRO_SHARED_DATA points to a missing folder"):
+        shared_data_root()
+    monkeypatch.delenv("ARCPRO_SHARED_DATA")
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    assert shared_data_root() == data  # ../shared/data from the current directory comes first
+    monkeypatch.chdir(tmp_path)
+    import arcpro_geo.bench.datasets as ds
+
+    monkeypatch.setattr(ds, "_checkout_root", lambda: tmp_path / "x" / "repo")
+    with pytest.raises(SharedDataMissing) as e:
+        shared_data_root()
+    msg = str(e.value)
+    assert str(tmp_path.parent / "shared" / "data") in msg and str(tmp_path / "x" / "shared" / "data") in msg
+    monkeypatch.setattr(ds, "_checkout_root", lambda: work)  # a checkout at tmp/work: ../shared/data
+    assert shared_data_root() == data
 
 
 def test_triangulate_square_with_hole_in_vertical_plane():
@@ -78,7 +105,6 @@ def test_read_errors(tmp_path):
         load_reference_dataset("atlantis")
 
 
-@needs_data
 def test_denhaag_reference(denhaag):
     assert len(denhaag) == 844 and not denhaag.skipped and denhaag.crs == "EPSG:7415"
     watertight = np.mean([trimesh.Trimesh(b.vertices_m, b.faces).is_watertight for b in denhaag.buildings])
@@ -96,14 +122,14 @@ def test_denhaag_reference(denhaag):
     assert -5 < b.ground_z < 10 and set(np.unique(b.face_kind)) <= {GROUND, WALL, ROOF}
 
 
-@needs_data
+@needs_shared("lod2/rotterdam_subset.json")
 def test_rotterdam_reference():
     ds = load_reference_dataset("rotterdam")
     assert len(ds) == 16
     assert all((b.face_kind == ROOF).any() and (b.face_kind == WALL).any() for b in ds.buildings)
 
 
-@needs_data
+@needs_shared("buildings")
 def test_ahn_building_clouds():
     clouds = load_building_clouds(limit=3)
     assert [c.name for c in clouds] == ["0", "1", "2"]

@@ -1,20 +1,10 @@
-"""Evaluation metrics (paper Table 2), baselines and reference datasets.
+"""Evaluation metrics (paper Table 2): pure functions of meshes and points.
 
 Mesh metrics: ``mesh_distances`` (HD, Chamfer), ``mesh_counts`` (#V, #F, #P), ``success_rate``;
-fit to the input points: ``point_fit``; Light Field Distance: ``arcpro_geo.metrics.lfd``;
-baselines: ``arcpro_geo.metrics.baselines``; datasets: ``arcpro_geo.metrics.datasets``.
+fit to the input points: ``point_fit``; Light Field Distance: ``arcpro_geo.metrics.lfd``; the
+sparse-sampling protocol: ``SparseSampling``. Nothing here imports the model, tiling or the CLI:
+baselines, reference datasets and benchmark orchestration live in :mod:`arcpro_geo.bench`.
 """
-from arcpro_geo.metrics.baselines import BASELINES, lod1_baseline, obb_baseline, ransac_baseline
-from arcpro_geo.metrics.datasets import (
-    REFERENCE_DATASETS,
-    BuildingCloud,
-    ReferenceBuilding,
-    ReferenceDataset,
-    load_building_clouds,
-    load_reference_dataset,
-    read_reference_buildings,
-    shared_data_root,
-)
 from arcpro_geo.metrics.evaluate import BuildingScore, score_building, summarise
 from arcpro_geo.metrics.fit import PointFit, fit_rmse, point_fit
 from arcpro_geo.metrics.lfd import (
@@ -44,26 +34,14 @@ from arcpro_geo.metrics.mesh import (
 )
 
 __all__ = [
-    "BASELINES",
-    "REFERENCE_DATASETS",
-    "BuildingCloud",
     "BuildingScore",
     "score_building",
     "summarise",
     "LightFieldDescriptor",
-    "ReferenceBuilding",
-    "ReferenceDataset",
     "SparseSampling",
     "descriptor_distance",
     "light_field_descriptor",
     "light_field_distance",
-    "load_building_clouds",
-    "load_reference_dataset",
-    "lod1_baseline",
-    "obb_baseline",
-    "ransac_baseline",
-    "read_reference_buildings",
-    "shared_data_root",
     "DEFAULT_PLANE_ANGLE_DEG",
     "DEFAULT_SAMPLES",
     "MeshCounts",

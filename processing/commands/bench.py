@@ -98,8 +98,8 @@ def _log(msg: str) -> None:
 
 def _model(args, needed: bool):
     """(predictor, checkpoint description) or (None, None) when no model method is asked for."""
-    from arcpro_geo.metrics.bench_methods import PredictorUnavailable, load_predictor
-    from arcpro_geo.metrics.bench_report import describe_checkpoint
+    from arcpro_geo.bench.methods import PredictorUnavailable, load_predictor
+    from arcpro_geo.bench.report import describe_checkpoint
 
     if not needed:
         return None, None
@@ -130,10 +130,10 @@ def _fatal(fn):
 
 @_fatal
 def _quality(args) -> int:
-    from arcpro_geo.metrics.bench_data import DATASETS
-    from arcpro_geo.metrics.bench_methods import ARCPRO_METHODS, parse_methods
-    from arcpro_geo.metrics.bench_quality import QualitySettings, run_quality
-    from arcpro_geo.metrics.bench_report import quality_markdown, write_quality
+    from arcpro_geo.bench.cases import DATASETS
+    from arcpro_geo.bench.methods import ARCPRO_METHODS, parse_methods
+    from arcpro_geo.bench.quality import QualitySettings, run_quality
+    from arcpro_geo.bench.report import quality_markdown, write_quality
     from arcpro_geo.processing.cli import UsageError
 
     if args.dataset not in DATASETS:
@@ -164,7 +164,7 @@ def _speed(args) -> int:
     if args.buildings < 2 or args.repeats < 1 or args.threads < 1:
         raise UsageError("need --buildings >= 2, --repeats >= 1, --threads >= 1")
     os.environ["OMP_NUM_THREADS"] = str(args.threads)  # read when torch is first imported, just below
-    from arcpro_geo.metrics.bench_speed import run_speed, speed_markdown, write_speed
+    from arcpro_geo.bench.speed import run_speed, speed_markdown, write_speed
 
     predictor, info = _model(args, True)
     result = run_speed(predictor, args.model, info, args.buildings, args.repeats, with_run=not args.no_run, log=_log)
@@ -175,8 +175,8 @@ def _speed(args) -> int:
 
 @_fatal
 def _sweep(args) -> int:
-    from arcpro_geo.metrics.bench_methods import ARCPRO_METHODS, parse_methods
-    from arcpro_geo.metrics.bench_sweeps import SWEEPS, run_sweep, sweep_markdown, write_sweep
+    from arcpro_geo.bench.methods import ARCPRO_METHODS, parse_methods
+    from arcpro_geo.bench.sweeps import SWEEPS, run_sweep, sweep_markdown, write_sweep
     from arcpro_geo.processing.cli import UsageError
 
     names = list(SWEEPS) if args.name == "all" else [args.name]
@@ -196,8 +196,8 @@ def _sweep(args) -> int:
 
 @_fatal
 def _pictures(args) -> int:
-    from arcpro_geo.metrics.bench_data import load_cases
-    from arcpro_geo.metrics.bench_pictures import picture_rows, render_grid
+    from arcpro_geo.bench.cases import load_cases
+    from arcpro_geo.bench.pictures import picture_rows, render_grid
     from arcpro_geo.processing.cli import UsageError
 
     if args.dataset in ("ahn3",) or args.buildings < 1:
@@ -214,7 +214,7 @@ def _pictures(args) -> int:
 
 @_fatal
 def _report(args) -> int:
-    from arcpro_geo.metrics.bench_docs import ReportPlan, make_report, write_page
+    from arcpro_geo.bench.page import ReportPlan, make_report, write_page
 
     if args.page_only:
         print(write_page(args.out))

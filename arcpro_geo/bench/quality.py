@@ -19,8 +19,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from arcpro_geo.metrics.bench_data import BenchCase, DatasetSpec, load_cases
-from arcpro_geo.metrics.bench_methods import (ARCPRO_METHODS, Prediction, check_method, extrusion_stats,
+from arcpro_geo.bench.cases import BenchCase, DatasetSpec, load_cases
+from arcpro_geo.bench.methods import (ARCPRO_METHODS, Prediction, check_method, extrusion_stats,
                                               program_stats, run_method)
 
 SCORE_FIELDS = ("n_vertices", "n_faces", "n_planes", "hd_m", "hd_unit", "hd_sq_unit", "chamfer_l1_unit",

@@ -33,11 +33,48 @@ REFERENCE_DATASETS = {
 AHN_BUILDINGS = "buildings"
 
 
+SHARED_DATA_ENV = "ARCPRO_SHARED_DATA"
+
+
+class SharedDataMissing(FileNotFoundError):
+    """The shared real-data folder is not where it was looked for (the message says where)."""
+
+
+def _checkout_root() -> Path | None:
+    """The repository this module runs from, when it is a source checkout (editable install);
+    None for an installed copy (site-packages has no ``pyproject.toml`` of ours above it)."""
+    root = Path(__file__).resolve().parents[2]
+    toml = root / "pyproject.toml"
+    if toml.is_file() and 'name = "arcpro-geo"' in toml.read_text(encoding="utf-8", errors="replace"):
+        return root
+    return None
+
+
+def shared_data_candidates() -> list[Path]:
+    """Where :func:`shared_data_root` looks, in order: ``$ARCPRO_SHARED_DATA`` alone when it is
+    set; otherwise ``../shared/data`` relative to the current directory, then relative to the
+    repository when running from a checkout."""
+    env = os.environ.get(SHARED_DATA_ENV)
+    if env:
+        return [Path(env)]
+    out = [Path.cwd().resolve().parent / "shared" / "data"]
+    repo = _checkout_root()
+    if repo is not None and (repo.parent / "shared" / "data") not in out:
+        out.append(repo.parent / "shared" / "data")
+    return out
+
+
 def shared_data_root() -> Path:
-    """The shared real-data folder: ``$ARCPRO_SHARED_DATA`` or ``../shared/data`` beside the
-    repository (where CI and development machines keep it; it is never copied into the repo)."""
-    env = os.environ.get("ARCPRO_SHARED_DATA")
-    return Path(env) if env else Path(__file__).resolve().parents[3] / "shared" / "data"
+    """The shared real-data folder (never copied into the repository), or
+    :class:`SharedDataMissing` naming every place it was looked for."""
+    tried = shared_data_candidates()
+    for p in tried:
+        if p.is_dir():
+            return p
+    where = " nor ".join(str(p) for p in tried)
+    how = (f"{SHARED_DATA_ENV} points to a missing folder" if os.environ.get(SHARED_DATA_ENV)
+           else f"set {SHARED_DATA_ENV} to the folder that holds lod2/, buildings/ and delft/")
+    raise SharedDataMissing(f"shared data folder not found: neither {where} exists ({how})")
 
 
 @dataclass(frozen=True, eq=False)

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
-from arcpro_geo.metrics.bench_data import load_cases
-from arcpro_geo.metrics.bench_quality import QualitySettings, run_quality
+from arcpro_geo.bench.cases import load_cases
+from arcpro_geo.bench.quality import QualitySettings, run_quality
 
 #: name -> (SynthConfig field, values, x-axis label, value -> override)
 SWEEPS: dict[str, tuple[str, tuple[float, ...], str, Callable]] = {
@@ -94,7 +94,7 @@ def plot_sweep(result, path: str | Path) -> Path:
 
 
 def write_sweep(result, out_dir: str | Path, image_dir: str | Path | None = None) -> dict[str, Path]:
-    from arcpro_geo.metrics.bench_report import _atomic_write
+    from arcpro_geo.bench.report import _atomic_write
 
     d = result if isinstance(result, dict) else result.to_json()
     out = Path(out_dir)

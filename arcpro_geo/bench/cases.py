@@ -81,7 +81,7 @@ def load_cases(name: str, limit: int | None = None, seed: int = 0, data_root=Non
 
 
 def _reference_cases(name, limit, seed, data_root):
-    from arcpro_geo.metrics.datasets import load_reference_dataset
+    from arcpro_geo.bench.datasets import load_reference_dataset
     from arcpro_geo.metrics.sampling import SparseSampling
 
     ds = load_reference_dataset(name, data_root=data_root, limit=limit)
@@ -100,7 +100,7 @@ def _reference_cases(name, limit, seed, data_root):
 
 
 def _ahn3_cases(limit, data_root):
-    from arcpro_geo.metrics.datasets import AHN_BUILDINGS, load_building_clouds, shared_data_root
+    from arcpro_geo.bench.datasets import AHN_BUILDINGS, load_building_clouds, shared_data_root
 
     folder = (Path(data_root) if data_root is not None else shared_data_root()) / AHN_BUILDINGS
     clouds = load_building_clouds(folder, limit=limit)

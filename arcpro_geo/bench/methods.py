@@ -4,7 +4,7 @@
 - ``arcpro-bestk``: best-of-K: K candidates per building, each compiled and scored by its fit
   to the input points, the best kept;
 - ``arcpro-refine``: best-of-K followed by the continuous refinement of heights and vertices;
-- ``obb``, ``lod1``, ``ransac``: the baselines of :mod:`arcpro_geo.metrics.baselines`.
+- ``obb``, ``lod1``, ``ransac``: the baselines of :mod:`arcpro_geo.bench.baselines`.
 
 The model is used only through ``arcpro_geo.model``'s ``Predictor`` (``Predictor.load(path)`` and
 ``predict(list_of_points, ground_z=...)``), so this module never imports torch. Each method
@@ -20,7 +20,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from arcpro_geo.metrics.bench_data import BenchCase
+from arcpro_geo.bench.cases import BenchCase
 
 BASELINE_METHODS = ("obb", "lod1", "ransac")
 #: The model methods: (candidates K, continuous refinement). K > 1 decodes K beams.
@@ -110,7 +110,7 @@ def run_method(method: str, cases: Sequence[BenchCase], predictor=None, batch_si
 
 
 def _run_baseline(method: str, case: BenchCase) -> Prediction:
-    from arcpro_geo.metrics.baselines import BASELINES
+    from arcpro_geo.bench.baselines import BASELINES
 
     t0 = time.perf_counter()
     try:

@@ -136,7 +136,7 @@ def end_to_end_rows(model_path: str | None, clouds: list[np.ndarray]) -> list[Sp
 
 
 def delft_paths(data_root=None) -> tuple[list[Path], Path] | None:
-    from arcpro_geo.metrics.datasets import shared_data_root
+    from arcpro_geo.bench.datasets import shared_data_root
 
     d = (Path(data_root) if data_root else shared_data_root()) / "delft"
     laz = [d / "ahn3_cropped_1.laz", d / "ahn3_cropped_2.laz"]
@@ -201,8 +201,8 @@ def _ratio(rows: dict, a: str, b: str, name: str) -> SpeedRow | None:
 def run_speed(predictor, model_path: str | None, model_info: dict | None, n_buildings: int = 32,
               repeats: int = 2, with_run: bool = True, data_root=None,
               log: Callable[[str], None] | None = None) -> SpeedResult:
-    from arcpro_geo.metrics.bench_data import load_cases
-    from arcpro_geo.metrics.bench_quality import environment
+    from arcpro_geo.bench.cases import load_cases
+    from arcpro_geo.bench.quality import environment
 
     say = log or (lambda _m: None)
     cases, _ = load_cases("synthetic", limit=n_buildings, seed=0)
@@ -231,7 +231,7 @@ def run_speed(predictor, model_path: str | None, model_info: dict | None, n_buil
 
 def speed_markdown(result) -> str:
     d = result if isinstance(result, dict) else result.to_json()
-    from arcpro_geo.metrics.bench_report import describe_model_line
+    from arcpro_geo.bench.report import describe_model_line
 
     env = d.get("environment", {})
     lines = [f"### Speed ({env.get('cpus')} CPUs visible, OMP_NUM_THREADS={env.get('omp_num_threads')})", ""]
@@ -247,7 +247,7 @@ def speed_markdown(result) -> str:
 
 
 def write_speed(result, out_dir) -> dict[str, Path]:
-    from arcpro_geo.metrics.bench_report import _atomic_write
+    from arcpro_geo.bench.report import _atomic_write
 
     d = result if isinstance(result, dict) else result.to_json()
     out = Path(out_dir)

@@ -13,8 +13,8 @@ from typing import Sequence
 
 import numpy as np
 
-from arcpro_geo.metrics.bench_data import BenchCase
-from arcpro_geo.metrics.bench_methods import BASELINE_METHODS, run_method
+from arcpro_geo.bench.cases import BenchCase
+from arcpro_geo.bench.methods import BASELINE_METHODS, run_method
 
 PANEL_PX = 320
 COLORS = {"points": (30, 90, 200), "ours": (215, 120, 60), "reference": (150, 150, 150), "baseline": (90, 160, 90)}

@@ -63,13 +63,13 @@ QUALITY_RUNS = (("denhaag", ALL_METHODS), ("rotterdam", ALL_METHODS), ("ahn3", A
 def make_report(out_docs: str | Path, model_path: str | None = None, plan: ReportPlan = ReportPlan(),
                 log: Callable[[str], None] = print, parts: tuple[str, ...] = ("quality", "speed", "sweeps", "pictures"),
                 quality_runs: tuple = QUALITY_RUNS) -> Path:
-    from arcpro_geo.metrics.bench_data import load_cases
-    from arcpro_geo.metrics.bench_methods import load_predictor
-    from arcpro_geo.metrics.bench_pictures import picture_rows, render_grid
-    from arcpro_geo.metrics.bench_quality import QualitySettings, run_quality
-    from arcpro_geo.metrics.bench_report import describe_checkpoint, write_quality
-    from arcpro_geo.metrics.bench_speed import run_speed, write_speed
-    from arcpro_geo.metrics.bench_sweeps import SWEEPS, run_sweep, write_sweep
+    from arcpro_geo.bench.cases import load_cases
+    from arcpro_geo.bench.methods import load_predictor
+    from arcpro_geo.bench.pictures import picture_rows, render_grid
+    from arcpro_geo.bench.quality import QualitySettings, run_quality
+    from arcpro_geo.bench.report import describe_checkpoint, write_quality
+    from arcpro_geo.bench.speed import run_speed, write_speed
+    from arcpro_geo.bench.sweeps import SWEEPS, run_sweep, write_sweep
 
     out = Path(out_docs)
     res_dir, img_dir = out / "bench", out / "images"
@@ -120,7 +120,7 @@ def paper_table2_markdown() -> str:
 
 def comparison_markdown(quality: dict) -> str:
     """Our Den Haag rows (all buildings) beside the paper's sparse-sampling rows, on HD²."""
-    from arcpro_geo.metrics.bench_report import fmt
+    from arcpro_geo.bench.report import fmt
 
     lines = ["| method | source | #V | #F | #P | R_s | HD (linear, unit) | HD² (unit) | paper HD |", "|---|---|---|---|---|---|---|---|---|"]
     for r in quality["rows"]:
@@ -135,7 +135,7 @@ def comparison_markdown(quality: dict) -> str:
 
 
 def ngon_markdown(q4: dict | None, q6: dict | None) -> str:
-    from arcpro_geo.metrics.bench_report import fmt
+    from arcpro_geo.bench.report import fmt
 
     lines = ["| source | 4-gon #n | 4-gon HD (linear) | 4-gon HD² | 6-gon #n | 6-gon HD (linear) | 6-gon HD² |",
              "|---|---|---|---|---|---|---|"]
@@ -164,9 +164,9 @@ LOD2 references sampled with the same sparse protocol, so the comparison is of m
 
 
 def write_page(out_docs: str | Path) -> Path:
-    from arcpro_geo.metrics.bench_report import describe_model_line, quality_markdown
-    from arcpro_geo.metrics.bench_speed import speed_markdown
-    from arcpro_geo.metrics.bench_sweeps import SWEEPS, sweep_markdown
+    from arcpro_geo.bench.report import describe_model_line, quality_markdown
+    from arcpro_geo.bench.speed import speed_markdown
+    from arcpro_geo.bench.sweeps import SWEEPS, sweep_markdown
 
     out = Path(out_docs)
     res = out / "bench"
