@@ -126,3 +126,73 @@ def test_counts_agree_with_compiled_building_surfaces():
     counts = mesh_counts(model)  # a BuildingModel is accepted directly
     assert (counts.n_vertices, counts.n_faces, counts.n_planes) == (model.n_vertices, model.n_faces, model.n_planes)
     assert counts.n_planes == 13  # L: 2 caps + 6 walls; tower: roof + 4 walls (its base is inside)
+
+
+# ---------------------------------------------------------------- one Hausdorff, checked by brute force
+
+
+def _brute_force_hausdorff(a, b, n: int = 60_000) -> float:
+    """Reference HD by a different route: very dense samples of both surfaces and exhaustive
+    nearest-sample search (a kd-tree gives the exact nearest sample). Its error is bounded by
+    the sample spacing, far below the tolerances used here."""
+    from scipy.spatial import cKDTree
+
+    pa, _ = trimesh.sample.sample_surface(a, n, seed=11)
+    pb, _ = trimesh.sample.sample_surface(b, n, seed=12)
+    return float(max(cKDTree(pb).query(pa)[0].max(), cKDTree(pa).query(pb)[0].max()))
+
+
+def _compiled(text: str):
+    from arcpro_geo.compiler import compile_program
+    from arcpro_geo.dsl import parse_program
+
+    return compile_program(parse_program(text)).to_trimesh()
+
+
+PODIUM = """Φ = SetGround(z=0.0)
+L1 = CreateLayer(parent=Φ, h=10.0, c=[(0.0, 0.0), (20.0, 0.0), (20.0, 10.0), (0.0, 10.0)])
+L2 = CreateLayer(parent=L1, h=4.5, c=[(2.0, 2.0), (18.0, 2.0), (18.0, 8.0), (2.0, 8.0)])"""
+SLAB = """Φ = SetGround(z=0.0)
+L1 = CreateLayer(parent=Φ, h=12.0, c=[(0.0, 0.0), (20.0, 0.0), (20.0, 10.0), (0.0, 10.0)])"""
+ELL = """Φ = SetGround(z=0.0)
+L1 = CreateLayer(parent=Φ, h=8.0, c=[(0.0, 0.0), (16.0, 0.0), (16.0, 6.0), (6.0, 6.0), (6.0, 14.0), (0.0, 14.0)])"""
+
+
+@pytest.mark.parametrize("pair", ["box-tall", "podium-slab", "ell-slab", "cube-rotated"])
+def test_hausdorff_agrees_with_brute_force(pair):
+    from arcpro_geo.metrics import hausdorff
+
+    if pair == "box-tall":
+        a, b = trimesh.creation.box([2, 3, 4]), trimesh.creation.box([2, 3, 5.5])
+    elif pair == "cube-rotated":
+        a = unit_cube()
+        b = unit_cube()
+        b.apply_transform(trimesh.transformations.rotation_matrix(np.radians(30), [0, 0, 1]))
+    else:
+        a, b = _compiled(PODIUM if pair == "podium-slab" else ELL), _compiled(SLAB)
+    ref = _brute_force_hausdorff(a, b)
+    extent = float(np.ptp(np.vstack([a.vertices, b.vertices]), axis=0).max())
+    assert hausdorff(a, b) == pytest.approx(ref, abs=0.01 * extent)
+    if pair == "box-tall":
+        assert hausdorff(a, b) == pytest.approx(0.75, abs=1e-9)  # the tops are 0.75 apart, exactly
+
+
+def test_program_hausdorff_is_the_metrics_one():
+    """The model's validation HD is a thin call: same value as the metrics on compiled solids."""
+    from arcpro_geo.dsl import parse_program
+    from arcpro_geo.metrics import hausdorff
+    from arcpro_geo.model.surface import hausdorff as program_hausdorff
+
+    a, b = parse_program(PODIUM), parse_program(SLAB)
+    assert program_hausdorff(a, b, n=3000, seed=5) == hausdorff(_compiled(PODIUM), _compiled(SLAB), samples=3000, seed=5)
+
+
+def test_metrics_import_nothing_above_the_core():
+    import subprocess
+    import sys
+
+    code = ("import sys, arcpro_geo.metrics\n"
+            "bad = sorted(m for m in sys.modules if m.split('.')[:2] in (['arcpro_geo', p] for p in "
+            "('model', 'bench', 'tiling', 'processing', 'export', 'synth')) or m == 'torch')\n"
+            "assert not bad, bad\n")
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -1,7 +1,8 @@
 """Dense samples of a program's exposed surface, and the distances built on them.
 
-Used for validation (Hausdorff distance between a decoded and a true program), best-of-K scoring
-(two-sided fit between the input points and a candidate) and the test data generator. No mesh
+Used for best-of-K scoring (two-sided fit between the input points and a candidate) and the test
+data generator; the Hausdorff distance between two programs is the metrics one, on their compiled
+solids (:func:`hausdorff`). No mesh
 boolean is needed: each prism contributes its walls and roof (the roots' floors optionally), and
 samples that fall inside another prism (the part of a roof under a child, a wall buried in a
 neighbour) are rejected, which leaves exactly the union's outer surface.
@@ -116,13 +117,18 @@ def distance_to_surface(program: Program, pts: np.ndarray) -> np.ndarray:
 
 
 def hausdorff(a: Program, b: Program, n: int = 2000, seed: int = 0) -> float:
-    """Symmetric Hausdorff distance: the largest exact distance from dense samples of either
-    program's surface to the other program's surface."""
-    rng = np.random.default_rng(seed)
-    pa, pb = sample_surface(a, n, rng), sample_surface(b, n, rng)
-    if len(pa) == 0 or len(pb) == 0:
+    """Symmetric Hausdorff distance between the two programs' compiled solids, in the programs'
+    units: a thin call to :func:`arcpro_geo.metrics.hausdorff` (the one implementation, ``n``
+    samples per surface), so validation and the benchmarks measure alike. ``inf`` when either
+    program does not compile (there is no surface to measure)."""
+    from arcpro_geo.compiler import CompileError, compile_program
+    from arcpro_geo.metrics import hausdorff as mesh_hausdorff
+
+    try:
+        ma, mb = compile_program(a).to_trimesh(), compile_program(b).to_trimesh()
+    except CompileError:
         return float("inf")
-    return float(max(distance_to_surface(b, pa).max(), distance_to_surface(a, pb).max()))
+    return mesh_hausdorff(ma, mb, samples=n, seed=seed)
 
 
 def fit_error(program: Program, points: np.ndarray, n: int = 1000, seed: int = 0, tree: cKDTree | None = None) -> float:
