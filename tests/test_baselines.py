@@ -5,7 +5,10 @@ import trimesh
 from shapely.geometry import Polygon
 
 from arcpro_geo.metrics import mesh_counts, mesh_distances, success_rate
-from arcpro_geo.bench.baselines import BASELINES, detect_planes, lod1_baseline, obb_baseline, outline, ransac_baseline
+from arcpro_geo.bench.baselines import (BASELINES, detect_planes, footprint_lod1_baseline, hull_extrusion_baseline,
+                                       obb_baseline, outline, ransac_baseline)
+
+FOOTPRINT = Polygon([(-10, -6), (10, -6), (10, 6), (-10, 6)])
 
 
 def _box():
@@ -23,7 +26,7 @@ def noisy_box_points():
 
 @pytest.mark.parametrize("name", sorted(BASELINES))
 def test_baselines_recover_a_noisy_box(name, noisy_box_points):
-    mesh = BASELINES[name](noisy_box_points, ground_z=0.0)
+    mesh = BASELINES[name](noisy_box_points, footprint=FOOTPRINT if name == "footprint-lod1" else None, ground_z=0.0)
     assert mesh is not None and mesh.is_watertight and mesh.volume > 0
     d = mesh_distances(mesh, _box(), samples=2000)
     assert d.hd_m < 0.6  # metres, on a 20 x 12 x 8 m box with 5 cm noise
@@ -39,13 +42,31 @@ def test_obb_of_rotated_box_is_eight_vertices(noisy_box_points):
     assert full is not None and full.is_watertight
 
 
-def test_lod1_uses_footprint_and_percentile(noisy_box_points):
-    fp = Polygon([(-10, -6), (10, -6), (10, 6), (-10, 6)])
-    m = lod1_baseline(noisy_box_points, footprint=fp, ground_z=0.0, roof_percentile=100.0)
+def test_footprint_lod1_uses_footprint_and_percentile(noisy_box_points):
+    m = footprint_lod1_baseline(noisy_box_points, footprint=FOOTPRINT, ground_z=0.0, roof_percentile=100.0)
     assert mesh_counts(m).n_vertices == 8
     assert m.bounds[1, 2] == pytest.approx(noisy_box_points[:, 2].max())
-    low = lod1_baseline(noisy_box_points, footprint=fp, ground_z=0.0, roof_percentile=10.0)
+    default = footprint_lod1_baseline(noisy_box_points, footprint=FOOTPRINT, ground_z=0.0)
+    import shapely
+
+    p = noisy_box_points
+    inside = p[shapely.contains_xy(FOOTPRINT.buffer(1e-6), p[:, 0], p[:, 1]) & (p[:, 2] > 0)]
+    assert default.bounds[1, 2] == pytest.approx(np.percentile(inside[:, 2], 70.0))  # 3dfier's 70th
+    low = footprint_lod1_baseline(noisy_box_points, footprint=FOOTPRINT, ground_z=0.0, roof_percentile=10.0)
     assert low.bounds[1, 2] < m.bounds[1, 2]
+    # an L-shaped footprint stays L-shaped (the hull extrusion of the same points is convex)
+    ell = Polygon([(-10, -6), (10, -6), (10, 0), (0, 0), (0, 6), (-10, 6)])
+    assert footprint_lod1_baseline(noisy_box_points, footprint=ell, ground_z=0.0).volume < 0.8 * default.volume
+    with pytest.raises(ValueError, match="needs the building's footprint"):
+        footprint_lod1_baseline(noisy_box_points, ground_z=0.0)
+
+
+def test_hull_extrusion_ignores_footprints_and_uses_the_hull(noisy_box_points):
+    a = hull_extrusion_baseline(noisy_box_points, ground_z=0.0)
+    b = hull_extrusion_baseline(noisy_box_points, footprint=Polygon([(0, 0), (1, 0), (1, 1)]), ground_z=0.0)
+    assert np.array_equal(a.vertices, b.vertices)
+    inside = noisy_box_points[noisy_box_points[:, 2] > 0]
+    assert a.bounds[1, 2] == pytest.approx(np.percentile(inside[:, 2], 90.0))
 
 
 def test_outline_options():
@@ -59,9 +80,9 @@ def test_outline_options():
 
 def test_failures_are_none():
     few = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 1.0]])
-    assert all(f(few) is None for f in BASELINES.values())
+    assert all(f(few, footprint=FOOTPRINT) is None for f in BASELINES.values())
     flat_line = np.column_stack([np.linspace(0, 10, 50), np.zeros(50), np.zeros(50)])
-    assert obb_baseline(flat_line) is None and lod1_baseline(flat_line) is None
+    assert obb_baseline(flat_line) is None and hull_extrusion_baseline(flat_line) is None
     with pytest.raises(ValueError):
         obb_baseline(np.zeros((10, 2)))
 

@@ -68,10 +68,10 @@ def test_synthetic_is_reproducible_and_sweepable():
 
 
 def test_quality_rows_have_table2_columns(predictor, ckpt):
-    r = run_quality("synthetic", ["arcpro", "arcpro-bestk", "obb", "lod1"], predictor, describe_checkpoint(ckpt),
+    r = run_quality("synthetic", ["arcpro", "arcpro-bestk", "obb", "hull-extrusion"], predictor, describe_checkpoint(ckpt),
                     limit=2, settings=FAST)
     rows = {row["method"]: row for row in r.rows}
-    assert set(rows) == {"arcpro", "arcpro-bestk", "obb", "lod1"}
+    assert set(rows) == {"arcpro", "arcpro-bestk", "obb", "hull-extrusion"}
     for row in rows.values():
         for key, _, _ in COLUMNS:
             assert key in row
@@ -117,14 +117,15 @@ def test_groups_and_all_rows():
 
 @needs_shared("buildings")
 def test_writers_and_ahn3_without_reference(tmp_path, predictor):
-    r = run_quality("ahn3", ["arcpro", "lod1"], predictor, None, limit=2, settings=FAST)
+    r = run_quality("ahn3", ["arcpro", "hull-extrusion", "footprint-lod1"], predictor, None, limit=2, settings=FAST)
     paths = write_quality(r, tmp_path)
     assert set(paths) == {"md", "csv", "json"} and all(p.is_file() for p in paths.values())
     md = paths["md"].read_text()
     assert "| method | group | n | #V | #F | #P | R_s | fit RMSE (m)" in md and "HD (unit)" not in md
     with open(paths["csv"]) as f:
         rows = list(csv.DictReader(f))
-    assert [x["method"] for x in rows] == ["arcpro", "lod1"] and "fit_rmse_m" in rows[0]
+    assert [x["method"] for x in rows] == ["arcpro", "hull-extrusion"] and "fit_rmse_m" in rows[0]
+    assert r.skipped == {"footprint-lod1": "no footprints in this dataset"}
     d = json.loads(paths["json"].read_text())
     assert d["dataset"]["name"] == "ahn3" and len(d["records"]) == 4 and d["rows"][0]["hd_unit"] is None
 
@@ -149,10 +150,26 @@ def test_denhaag_flat_pitched_rows_and_report_page(tmp_path, predictor, ckpt):
 def test_sweep_plot(tmp_path):
     from arcpro_geo.bench.sweeps import run_sweep, sweep_markdown, write_sweep
 
-    r = run_sweep("points", ["obb"], None, n_buildings=2, values=[200, 600], settings=FAST)
-    assert [p["value"] for p in r.points] == [200, 600] and all(p["n"] == 2 for p in r.points)
+    r = run_sweep("points", ["obb"], None, n_buildings=2, values=[200, 600], settings=FAST, seeds=(0, 1))
+    assert [p["value"] for p in r.points] == [200, 600] and all(p["n"] == 4 and p["n_seeds"] == 2 for p in r.points)
+    for p in r.points:  # mean and spread over the seeds' means
+        assert p["hd_unit"] == pytest.approx(np.mean(p["hd_unit_per_seed"]))
+        assert p["hd_unit_sd"] == pytest.approx(np.std(p["hd_unit_per_seed"], ddof=1)) and p["hd_unit_sd"] > 0
     paths = write_sweep(r, tmp_path)
-    assert paths["png"].stat().st_size > 5_000 and "| 600 |" in sweep_markdown(r)
+    assert paths["png"].stat().st_size > 5_000 and "| 600 |" in sweep_markdown(r) and " ± " in sweep_markdown(r)
+
+
+def test_sweep_normalises_by_the_reference_not_the_corrupted_input():
+    """Dropping points shrinks the input's extent, not the reference's: the scale of a case under
+    incompleteness equals that of the same building complete."""
+    full, _ = load_cases("synthetic", limit=2, synth_overrides={"incomplete_ratio": (0.0, 0.0)})
+    half, _ = load_cases("synthetic", limit=2, synth_overrides={"incomplete_ratio": (0.7, 0.7)})
+    assert [c.reference_scale for c in full] == [c.reference_scale for c in half]
+    assert any(h.scale < f.scale for f, h in zip(full, half))
+    from arcpro_geo.bench.sweeps import run_sweep
+
+    r = run_sweep("incompleteness", ["obb"], None, n_buildings=1, values=[0.7], settings=FAST, seeds=(0,))
+    assert r.settings["scale_by"] == "reference"
 
 
 def test_decode_speed_rows(predictor):

@@ -5,9 +5,13 @@ None when it cannot produce one (that None is what the success rate R_s counts).
 - ``obb_baseline``: the cuboid-abstraction end of the spectrum. By default an *upright* oriented
   box (minimum-area rectangle of the outline in xy, ground to the highest point), because
   buildings stand on the ground; ``upright=False`` gives trimesh's full 3D oriented box.
-- ``lod1_baseline``: what 3dfier does for LOD1: the footprint extruded from the ground to a
-  percentile of the roof heights (90th by default). Without a footprint the outline is the
-  points' 2D convex hull (or a concave hull).
+- ``hull_extrusion_baseline`` (``hull-extrusion``): the points' 2D convex hull (or a concave
+  hull) extruded from the ground to the 90th percentile of the heights: an LOD1 block built from
+  the points alone, without any footprint. It is *not* what 3dfier does.
+- ``footprint_lod1_baseline`` (``footprint-lod1``): what 3dfier does for LOD1: the real footprint
+  polygon extruded from the ground to the 70th percentile of the heights of its points (3dfier's
+  default roof percentile for buildings). It needs a footprint: where a dataset has none it is
+  not run (and the tables say so).
 - ``ransac_baseline``: plane detection and assembly, the family of PolyFit/KSR/City3D: planes by
   iterative RANSAC (seeded, with open3d normals) with the paper's detection parameters (1.5 m, 10
   supporting points, 40° normal agreement), roof planes (normal within ~70° of vertical) kept;
@@ -89,15 +93,9 @@ def obb_baseline(points: Any, footprint: Any = None, ground_z: float | None = No
     return _extrude(poly.minimum_rotated_rectangle, _ground(pts, ground_z), float(pts[:, 2].max()))
 
 
-def lod1_baseline(points: Any, footprint: Any = None, ground_z: float | None = None,
-                  roof_percentile: float = 90.0, hull: str = "convex"):
-    """Footprint extruded to the ``roof_percentile`` of the heights of the points inside it."""
+def _percentile_extrusion(pts: np.ndarray, poly, ground_z: float | None, roof_percentile: float):
     import shapely
 
-    pts = _check_points(points)
-    if len(pts) < MIN_POINTS:
-        return None
-    poly = outline(pts, footprint, hull=hull)
     if poly is None:
         return None
     z0 = _ground(pts, ground_z)
@@ -105,6 +103,31 @@ def lod1_baseline(points: Any, footprint: Any = None, ground_z: float | None = N
     if not inside.any():
         return None
     return _extrude(poly, z0, float(np.percentile(pts[inside, 2], roof_percentile)))
+
+
+def hull_extrusion_baseline(points: Any, footprint: Any = None, ground_z: float | None = None,
+                            roof_percentile: float = 90.0, hull: str = "convex"):
+    """The points' 2D hull extruded to the ``roof_percentile`` of their heights. ``footprint`` is
+    accepted for the common signature and not used: a footprint makes it ``footprint-lod1``."""
+    pts = _check_points(points)
+    if len(pts) < MIN_POINTS:
+        return None
+    return _percentile_extrusion(pts, outline(pts, hull=hull), ground_z, roof_percentile)
+
+
+FOOTPRINT_LOD1_PERCENTILE = 70.0
+
+
+def footprint_lod1_baseline(points: Any, footprint: Any = None, ground_z: float | None = None,
+                            roof_percentile: float = FOOTPRINT_LOD1_PERCENTILE):
+    """3dfier-style LOD1: ``footprint`` (shapely polygon or (K, 2) coordinates) extruded from the
+    ground to the ``roof_percentile`` of the heights of the points inside it."""
+    if footprint is None:
+        raise ValueError("footprint-lod1 needs the building's footprint polygon")
+    pts = _check_points(points)
+    if len(pts) < MIN_POINTS:
+        return None
+    return _percentile_extrusion(pts, outline(pts, footprint), ground_z, roof_percentile)
 
 
 def _ransac_plane(pts: np.ndarray, distance_m: float, iterations: int, rng: np.random.Generator):
@@ -248,6 +271,9 @@ def ransac_baseline(points: Any, footprint: Any = None, ground_z: float | None =
 #: Name -> baseline, all with the signature ``f(points, footprint=None, ground_z=None)``.
 BASELINES: dict[str, Callable[..., Any]] = {
     "obb": obb_baseline,
-    "lod1": lod1_baseline,
+    "hull-extrusion": hull_extrusion_baseline,
+    "footprint-lod1": footprint_lod1_baseline,
     "ransac": ransac_baseline,
 }
+#: Baselines that need a footprint (they are not run where a dataset has none).
+NEEDS_FOOTPRINT = ("footprint-lod1",)

@@ -6,7 +6,8 @@ table's separate rows). Loaders:
 
 - ``denhaag`` / ``rotterdam``: real LOD2 references, input points by the sparse-sampling protocol
   (:class:`SparseSampling`), groups ``flat`` / ``pitched`` (the DSL has flat layers only, so the
-  two are reported apart as well as together); ground height = the reference's lowest ground.
+  two are reported apart as well as together); ground height = the reference's lowest ground;
+  footprint = the union of the reference's ground surfaces (for ``footprint-lod1`` only).
 - ``ahn3``: the real single-building AHN3 clouds; no reference mesh (fit RMSE, #F, R_s only);
   ground = lowest point.
 - ``synthetic``: held-out synthetic buildings with the paper's augmentation. Training draws its
@@ -46,6 +47,15 @@ class BenchCase:
     ground_z: float | None = None             # ground prior handed to every method, None = none
     truth: Program | None = None              # true program (synthetic data only)
     info: dict = field(default_factory=dict)
+    footprint: Any = None                     # shapely polygon in the local frame, or None
+
+    @property
+    def reference_scale(self) -> float:
+        """The reference's unit-cube scale (its extent), independent of how the input was
+        corrupted: what the sweeps normalise by. The input scale where there is no reference."""
+        if self.reference is None:
+            return self.scale
+        return float(Normalization.from_points(np.asarray(self.reference.vertices)).scale)
 
     @property
     def scale(self) -> float:
@@ -92,10 +102,11 @@ def _reference_cases(name, limit, seed, data_root):
             continue  # nothing an airborne sensor could see from above
         pts = proto.sample_building(b, seed=seed)
         cases.append(BenchCase(b.id, pts, b.roof_class, b.to_trimesh(), b.ground_z,
-                               info={"n_points": len(pts)}))
+                               info={"n_points": len(pts)}, footprint=b.footprint()))
     skipped = [(b.id, "no roof surface") for b in ds.buildings if b.roof_class == "none"]
     protocol = {"source": str(ds.path), "sampling": _asdict(proto), "sampling_seed": seed,
-                "ground_z": "reference's lowest ground surface", "skipped": list(ds.skipped) + skipped}
+                "ground_z": "reference's lowest ground surface",
+                "footprint": "union of the reference's ground surfaces (footprint-lod1 only)", "skipped": list(ds.skipped) + skipped}
     return cases, DatasetSpec(name, limit, seed, protocol)
 
 

@@ -112,6 +112,17 @@ class ReferenceBuilding:
         used = self.faces[self.face_kind == GROUND] if (self.face_kind == GROUND).any() else self.faces
         return float(self.vertices_m[np.unique(used), 2].min())
 
+    def footprint(self):
+        """The building's footprint as its ground surfaces give it: the union of the GROUND
+        triangles projected on xy (a shapely Polygon or MultiPolygon), None without ground."""
+        import shapely
+
+        tri = self.vertices_m[self.faces[self.face_kind == GROUND]][:, :, :2]
+        if not len(tri):
+            return None
+        fp = shapely.union_all(shapely.polygons(np.concatenate([tri, tri[:, :1]], axis=1)), grid_size=1e-6)
+        return None if fp.is_empty or fp.area <= 0 else fp
+
     def area_by_kind_m2(self) -> dict[int, float]:
         tri = self.vertices_m[self.faces]
         area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)

@@ -4,7 +4,9 @@
 - ``arcpro-bestk``: best-of-K: K candidates per building, each compiled and scored by its fit
   to the input points, the best kept;
 - ``arcpro-refine``: best-of-K followed by the continuous refinement of heights and vertices;
-- ``obb``, ``lod1``, ``ransac``: the baselines of :mod:`arcpro_geo.bench.baselines`.
+- ``obb``, ``hull-extrusion``, ``footprint-lod1``, ``ransac``: the baselines of
+  :mod:`arcpro_geo.bench.baselines`; only ``footprint-lod1`` is given the case's footprint (the
+  model and the other baselines see the points and the ground height alone).
 
 The model is used only through ``arcpro_geo.model``'s ``Predictor`` (``Predictor.load(path)`` and
 ``predict(list_of_points, ground_z=...)``), so this module never imports torch. Each method
@@ -22,7 +24,9 @@ import numpy as np
 
 from arcpro_geo.bench.cases import BenchCase
 
-BASELINE_METHODS = ("obb", "lod1", "ransac")
+BASELINE_METHODS = ("obb", "hull-extrusion", "footprint-lod1", "ransac")
+#: Baselines whose output is one extruded outline (their #n is the outline's vertex count).
+EXTRUSION_METHODS = ("obb", "hull-extrusion", "footprint-lod1")
 #: The model methods: (candidates K, continuous refinement). K > 1 decodes K beams.
 ARCPRO_METHODS: dict[str, tuple[int, bool]] = {
     "arcpro": (1, False),
@@ -81,6 +85,10 @@ def check_method(method: str, predictor, case: BenchCase, best_of: int | None = 
     """Why ``method`` cannot run with this predictor (tried on one case), or None. A missing
     option must not end up as a table row of plain greedy decoding under another name."""
     if method in BASELINE_METHODS:
+        from arcpro_geo.bench.baselines import NEEDS_FOOTPRINT
+
+        if method in NEEDS_FOOTPRINT and case.footprint is None:
+            return "no footprints in this dataset"
         return None
     if predictor is None:
         return "no model"
@@ -110,11 +118,14 @@ def run_method(method: str, cases: Sequence[BenchCase], predictor=None, batch_si
 
 
 def _run_baseline(method: str, case: BenchCase) -> Prediction:
-    from arcpro_geo.bench.baselines import BASELINES
+    from arcpro_geo.bench.baselines import BASELINES, NEEDS_FOOTPRINT
 
     t0 = time.perf_counter()
+    footprint = case.footprint if method in NEEDS_FOOTPRINT else None
+    if method in NEEDS_FOOTPRINT and footprint is None:
+        return Prediction(None, None, 0.0, "no footprint")
     try:
-        mesh = BASELINES[method](case.points_m, ground_z=case.ground_z)
+        mesh = BASELINES[method](case.points_m, footprint=footprint, ground_z=case.ground_z)
         err = None if mesh is not None else f"{method} produced no solid"
     except (ValueError, RuntimeError) as e:  # geometry libraries raise these on degenerate input
         mesh, err = None, f"{type(e).__name__}: {e}"
@@ -169,7 +180,7 @@ def program_stats(program) -> dict:
 
 
 def extrusion_stats(mesh) -> dict:
-    """The program-equivalent structure of an extrusion baseline (OBB, LOD1): one layer whose
+    """The program-equivalent structure of an extrusion baseline: one layer whose
     contour is the set of distinct vertices on the ground plane."""
     if mesh is None:
         return program_stats(None)

@@ -20,8 +20,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from arcpro_geo.bench.cases import BenchCase, DatasetSpec, load_cases
-from arcpro_geo.bench.methods import (ARCPRO_METHODS, Prediction, check_method, extrusion_stats,
-                                              program_stats, run_method)
+from arcpro_geo.bench.methods import (ARCPRO_METHODS, EXTRUSION_METHODS, Prediction, check_method,
+                                     extrusion_stats, program_stats, run_method)
 
 SCORE_FIELDS = ("n_vertices", "n_faces", "n_planes", "hd_m", "hd_unit", "hd_sq_unit", "chamfer_l1_unit",
                 "lfd", "fit_rmse_m", "fit_p90_m")
@@ -35,6 +35,11 @@ class QualitySettings:
     batch_size: int = 32       # buildings per model batch
     best_of: int = 8           # K of the best-of-K methods
     seed: int = 0              # sampling protocol and distance-sampling seed
+    scale_by: str = "input"    # unit-cube scale of HD: the input points' ("input") or the reference's
+
+    def __post_init__(self):
+        if self.scale_by not in ("input", "reference"):
+            raise ValueError(f"scale_by must be 'input' or 'reference', got {self.scale_by!r}")
 
 
 @dataclass(frozen=True)
@@ -48,16 +53,29 @@ class QualityResult:
     skipped: dict = field(default_factory=dict)   # method -> why it could not run
     environment: dict = field(default_factory=dict)
     seconds: float = 0.0
+    command: str | None = None         # the command line that reproduces this result
 
     def to_json(self) -> dict:
-        return {"kind": "quality", "dataset": asdict(self.dataset), "methods": list(self.methods),
+        return {"kind": "quality", "command": self.command, "dataset": asdict(self.dataset), "methods": list(self.methods),
                 "settings": asdict(self.settings), "model": self.model, "environment": self.environment,
                 "seconds": self.seconds, "skipped_methods": dict(self.skipped), "rows": list(self.rows), "records": list(self.records)}
 
 
+VERSIONED = ("arcpro-geo", "numpy", "scipy", "shapely", "trimesh", "manifold3d", "torch", "open3d-cpu")
+
+
 def environment() -> dict:
+    """Machine and package versions (read from the installed metadata: no import, no torch)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    def ver(name):
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return None
+
     return {"python": platform.python_version(), "machine": platform.machine(), "cpus": os.cpu_count(),
-            "omp_num_threads": os.environ.get("OMP_NUM_THREADS")}
+            "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "versions": {n: ver(n) for n in VERSIONED}}
 
 
 def score_case(case: BenchCase, method: str, pred: Prediction, settings: QualitySettings,
@@ -73,7 +91,8 @@ def score_case(case: BenchCase, method: str, pred: Prediction, settings: Quality
     rec.update({f: None for f in SCORE_FIELDS})
     if pred.mesh is not None:
         if case.reference is not None:
-            s = score_building(pred.mesh, case.reference, case.points_m, case.scale,
+            scale = case.reference_scale if settings.scale_by == "reference" else case.scale
+            s = score_building(pred.mesh, case.reference, case.points_m, scale,
                                samples=settings.samples, seed=settings.seed, with_lfd=False)
             rec.update({k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in asdict(s).items()})
             if ref_lfd is not None:
@@ -84,7 +103,7 @@ def score_case(case: BenchCase, method: str, pred: Prediction, settings: Quality
                        fit_rmse_m=fit.rmse_m, fit_p90_m=fit.p90_m)
     if case.truth is not None:
         stats = program_stats(pred.program) if method in ARCPRO_METHODS else (
-            extrusion_stats(pred.mesh) if method in ("obb", "lod1") else program_stats(None))
+            extrusion_stats(pred.mesh) if method in EXTRUSION_METHODS else program_stats(None))
         rec.update(stats)
         truth = program_stats(case.truth)
         rec.update({f"true_{k}": v for k, v in truth.items()})
@@ -136,7 +155,7 @@ def table_rows(records: Sequence[dict], methods: Sequence[str]) -> list[dict]:
 def run_quality(dataset: str, methods: Sequence[str], predictor=None, model_info: dict | None = None,
                 limit: int | None = None, settings: QualitySettings = QualitySettings(),
                 cases: Sequence[BenchCase] | None = None, spec: DatasetSpec | None = None,
-                log: Callable[[str], None] | None = None, data_root=None) -> QualityResult:
+                log: Callable[[str], None] | None = None, data_root=None, command: str | None = None) -> QualityResult:
     """Run and score ``methods`` on ``dataset`` (or on given ``cases`` with their ``spec``)."""
     from arcpro_geo.metrics.lfd import light_field_descriptor
 
@@ -169,5 +188,19 @@ def run_quality(dataset: str, methods: Sequence[str], predictor=None, model_info
     rows = table_rows(records, methods)
     uses_model = any(m in ARCPRO_METHODS for m in methods)
     return QualityResult(spec, tuple(methods), settings, tuple(records), tuple(rows),
-                         model_info if uses_model else None, skipped, environment(), time.perf_counter() - t0)
+                         model_info if uses_model else None, skipped, environment(), time.perf_counter() - t0,
+                         command)
+
+
+def quality_command(dataset: str, methods: Sequence[str], limit: int | None, settings: QualitySettings,
+                    model_path: str | None = None) -> str:
+    """The ``arcpro bench quality`` line that reproduces a result, every setting spelled out."""
+    parts = ["arcpro bench quality", f"--dataset {dataset}"]
+    if limit is not None:
+        parts.append(f"--limit {limit}")
+    parts += [f"--methods {','.join(methods)}", f"--seed {settings.seed}", f"--samples {settings.samples}",
+              f"--lfd-limit {settings.lfd_limit}", f"--best-of {settings.best_of}"]
+    if model_path is not None:
+        parts.append(f"--model {model_path}")
+    return " ".join(parts)
 

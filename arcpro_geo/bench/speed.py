@@ -225,7 +225,12 @@ def run_speed(predictor, model_path: str | None, model_info: dict | None, n_buil
         _ratio(by, "predict + compile, 2 workers", "predict + compile, 1 worker", "2 workers / 1 worker (predict + compile)"),
         _ratio(by, "arcpro run Delft, --workers 2", "arcpro run Delft, --workers 1", "arcpro run: 2 workers / 1"),
     ) if r is not None]
-    settings = {"n_buildings": n_buildings, "repeats": repeats, "dataset": "synthetic held-out, seed 0"}
+    threads = os.environ.get("OMP_NUM_THREADS")
+    command = (f"arcpro bench speed --buildings {n_buildings} --repeats {repeats}"
+               + (f" --threads {threads}" if threads else "") + ("" if with_run else " --no-run")
+               + (f" --model {model_path}" if model_path is not None else ""))
+    settings = {"n_buildings": n_buildings, "repeats": repeats, "dataset": "synthetic held-out, seed 0",
+                "command": command}
     return SpeedResult(tuple(rows), tuple(ratios), model_info, settings, environment())
 
 

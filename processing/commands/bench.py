@@ -14,18 +14,20 @@ from pathlib import Path
 
 _EPILOG = """examples:
   arcpro bench quality --dataset denhaag --limit 100
-  arcpro bench quality --dataset synthetic --limit 500 --methods arcpro,arcpro-bestk,obb,lod1
+  arcpro bench quality --dataset synthetic --limit 200 --methods arcpro,arcpro-bestk,obb,hull-extrusion
   arcpro bench quality --dataset synthetic-4gon --limit 200 --model runs/small/best.safetensors
   arcpro bench speed
-  arcpro bench sweep --name all --buildings 40
-  arcpro bench report --out docs          # regenerates docs/benchmarks.md (long: all datasets)
-  arcpro bench report --out docs --page-only   # re-render the page from docs/bench/*.json
+  arcpro bench sweep --name all --buildings 20 --seeds 0,1,2
+  arcpro bench report --out docs          # reruns everything (long), then docs/benchmarks.md
+  arcpro bench report --out docs --page-only   # docs/benchmarks.md, exactly, from docs/bench/*.json
 
 datasets: denhaag, rotterdam (LOD2 references, sparse sampling, flat / pitched / all rows), ahn3
 (real AHN3 clouds, no reference: fit RMSE, #F, R_s), synthetic (held-out seeds, the paper's
 augmentation), synthetic-4gon, synthetic-6gon (supplement Table 3).
 methods: arcpro, arcpro-bestk, arcpro-refine (the model: greedy, best-of-K, best-of-K + refinement),
-obb, lod1, ransac (baselines).
+obb (upright oriented box), hull-extrusion (convex hull of the points extruded), footprint-lod1
+(3dfier-style: the footprint extruded to the 70th height percentile; datasets with footprints only),
+ransac (plane detection and assembly).
 """
 
 
@@ -45,8 +47,8 @@ def register(subparsers, summary: str) -> None:
     q = sub.add_parser("quality", help="one table row per method on a dataset (md + csv + json)")
     q.add_argument("--dataset", required=True, help="denhaag, rotterdam, ahn3, synthetic, synthetic-4gon, synthetic-6gon")
     q.add_argument("--limit", type=int, default=None, metavar="N", help="first N buildings (synthetic default 500)")
-    q.add_argument("--methods", default="arcpro,arcpro-bestk,arcpro-refine,obb,lod1,ransac",
-                   help="comma-separated methods (default: all six)")
+    q.add_argument("--methods", default="arcpro,arcpro-bestk,arcpro-refine,obb,hull-extrusion,footprint-lod1,ransac",
+                   help="comma-separated methods (default: all seven)")
     q.add_argument("--out", type=Path, default=Path("bench_results"), metavar="DIR", help="output folder (default bench_results)")
     q.add_argument("--seed", type=int, default=0, help="sampling protocol / held-out set seed (default 0)")
     q.add_argument("--lfd-limit", type=int, default=40, metavar="N",
@@ -69,8 +71,9 @@ def register(subparsers, summary: str) -> None:
 
     w = sub.add_parser("sweep", help="HD vs point count / incompleteness / noise on held-out synthetic buildings")
     w.add_argument("--name", default="all", help="points, incompleteness, noise or all (default)")
-    w.add_argument("--buildings", type=int, default=40, help="buildings per value (default 40)")
-    w.add_argument("--methods", default="arcpro,obb,lod1")
+    w.add_argument("--buildings", type=int, default=20, help="buildings per value and seed (default 20)")
+    w.add_argument("--seeds", default="0,1,2", help="comma-separated seeds: independent building sets (default 0,1,2)")
+    w.add_argument("--methods", default="arcpro,obb,hull-extrusion")
     w.add_argument("--out", type=Path, default=Path("bench_results"), metavar="DIR")
     w.add_argument("--images", type=Path, default=None, metavar="DIR", help="PNG folder (default: --out)")
     _model_arg(w)
@@ -79,7 +82,10 @@ def register(subparsers, summary: str) -> None:
     g = sub.add_parser("pictures", help="grid: input points / our mesh / reference / best baseline")
     g.add_argument("--dataset", default="denhaag", help="a dataset with references (default denhaag)")
     g.add_argument("--buildings", type=int, default=4)
-    g.add_argument("-o", "--output", type=Path, default=None, metavar="PNG")
+    g.add_argument("--out", type=Path, default=Path("bench_results"), metavar="DIR",
+                   help="folder of the record pictures_<dataset>.json (default bench_results)")
+    g.add_argument("-o", "--output", type=Path, default=None, metavar="PNG",
+                   help="the grid (default: images/bench_grid_<dataset>.png beside --out)")
     _model_arg(g)
     g.set_defaults(func=_pictures)
 
@@ -132,7 +138,7 @@ def _fatal(fn):
 def _quality(args) -> int:
     from arcpro_geo.bench.cases import DATASETS
     from arcpro_geo.bench.methods import ARCPRO_METHODS, parse_methods
-    from arcpro_geo.bench.quality import QualitySettings, run_quality
+    from arcpro_geo.bench.quality import QualitySettings, quality_command, run_quality
     from arcpro_geo.bench.report import quality_markdown, write_quality
     from arcpro_geo.processing.cli import UsageError
 
@@ -148,7 +154,9 @@ def _quality(args) -> int:
         raise UsageError(str(e)) from e
     predictor, info = _model(args, any(m in ARCPRO_METHODS for m in methods))
     settings = QualitySettings(samples=args.samples, lfd_limit=args.lfd_limit, seed=args.seed, best_of=args.best_of)
-    result = run_quality(args.dataset, methods, predictor, info, limit=args.limit, settings=settings, log=_log)
+    command = quality_command(args.dataset, methods, args.limit, settings, args.model)
+    result = run_quality(args.dataset, methods, predictor, info, limit=args.limit, settings=settings, log=_log,
+                         command=command)
     print(quality_markdown(result))
     paths = write_quality(result, args.out)
     _log("wrote " + ", ".join(str(p) for p in paths.values()))
@@ -176,7 +184,7 @@ def _speed(args) -> int:
 @_fatal
 def _sweep(args) -> int:
     from arcpro_geo.bench.methods import ARCPRO_METHODS, parse_methods
-    from arcpro_geo.bench.sweeps import SWEEPS, run_sweep, sweep_markdown, write_sweep
+    from arcpro_geo.bench.sweeps import SWEEPS, run_sweep, sweep_command, sweep_markdown, write_sweep
     from arcpro_geo.processing.cli import UsageError
 
     names = list(SWEEPS) if args.name == "all" else [args.name]
@@ -184,11 +192,15 @@ def _sweep(args) -> int:
         raise UsageError(f"unknown --name {args.name!r}; known: {', '.join(SWEEPS)}, all")
     try:
         methods = parse_methods(args.methods)
+        seeds = tuple(dict.fromkeys(int(x) for x in args.seeds.split(",") if x.strip()))
     except ValueError as e:
-        raise UsageError(str(e)) from e
-    predictor, _ = _model(args, any(m in ARCPRO_METHODS for m in methods))
+        raise UsageError(f"--methods / --seeds: {e}") from e
+    if not seeds or args.buildings < 1:
+        raise UsageError("need --seeds with at least one seed and --buildings >= 1")
+    predictor, info = _model(args, any(m in ARCPRO_METHODS for m in methods))
     for n in names:
-        r = run_sweep(n, methods, predictor, args.buildings, log=_log)
+        r = run_sweep(n, methods, predictor, args.buildings, seeds=seeds, log=_log, model_info=info,
+                      command=sweep_command(n, methods, args.buildings, seeds, args.model))
         print(f"## HD vs {n}\n\n{sweep_markdown(r)}\n")
         write_sweep(r, args.out, args.images)
     return 0
@@ -196,19 +208,15 @@ def _sweep(args) -> int:
 
 @_fatal
 def _pictures(args) -> int:
-    from arcpro_geo.bench.cases import load_cases
-    from arcpro_geo.bench.pictures import picture_rows, render_grid
+    from arcpro_geo.bench.cases import DATASETS
+    from arcpro_geo.bench.page import make_pictures
     from arcpro_geo.processing.cli import UsageError
 
-    if args.dataset in ("ahn3",) or args.buildings < 1:
+    if args.dataset not in DATASETS or args.dataset == "ahn3" or args.buildings < 1:
         raise UsageError("pictures need a dataset with reference meshes and --buildings >= 1")
     predictor, _ = _model(args, True)
-    try:
-        cases, _ = load_cases(args.dataset, limit=args.buildings)
-    except ValueError as e:
-        raise UsageError(str(e)) from e
-    out = args.output or Path(f"bench_grid_{args.dataset}.png")
-    print(render_grid(picture_rows(cases, predictor), out))
+    images = args.output.parent if args.output else args.out.parent / "images"
+    print(make_pictures(args.dataset, args.buildings, predictor, args.model, args.out, images))
     return 0
 
 
