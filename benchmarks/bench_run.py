@@ -5,6 +5,7 @@ loopback LocalCluster. Prints the ratios against the in-process run.
     .venv/bin/python benchmarks/bench_run.py                      # ~300 buildings
     .venv/bin/python benchmarks/bench_run.py --buildings 1090     # the paper's example city size
     .venv/bin/python benchmarks/bench_run.py --model PATH         # default: a tiny random model
+    .venv/bin/python benchmarks/bench_run.py -o docs/bench/run_engines_300.json   # keep the result
 
 Times include tiling, the model pass, compiling, the fit and writing programs.jsonl + CityJSON,
 not the city synthesis; each engine starts from an empty run directory. The paper reports 1,090
@@ -36,6 +37,8 @@ def main() -> None:
     ap.add_argument("--model", default=None, help="checkpoint (default: a tiny random model)")
     ap.add_argument("--work", type=Path, default=None, help="working folder (default: a temporary one)")
     ap.add_argument("--engines", default="inprocess,pool2,dask2")
+    ap.add_argument("--formats", default="cityjson", help="output formats of every run (default cityjson)")
+    ap.add_argument("-o", "--out", type=Path, default=None, help="write the result (with its command) as JSON")
     args = ap.parse_args()
 
     from arcpro_geo.processing.options import RunOptions
@@ -49,7 +52,7 @@ def main() -> None:
     model = args.model or make_tiny_checkpoint(work / "tiny.safetensors")
     base = RunOptions(points=tuple(map(str, city.laz_paths)), footprints=str(city.footprints_path),
                       footprint_layer=city.footprints_layer, out=str(work / "run"), model=model,
-                      formats=("cityjson",), quiet=True)
+                      formats=tuple(args.formats.split(",")), quiet=True)
     rows = []
     for engine in args.engines.split(","):
         if engine == "inprocess":
@@ -68,6 +71,21 @@ def main() -> None:
     for name, dt, counts in rows:
         n = sum(counts.values())
         print(f"{name:32s} {dt:8.1f} {n / dt:8.1f} {ref / dt:8.2f}x  {counts}")
+    if args.out:
+        import json
+        import sys
+
+        from arcpro_geo.bench.quality import environment
+        from arcpro_geo.bench.report import describe_checkpoint
+
+        result = {"kind": "run_engines", "command": "python benchmarks/bench_run.py " + " ".join(sys.argv[1:]),
+                  "city": {"footprints": city.n_buildings, "points": city.n_points, "seed": args.seed},
+                  "model": describe_checkpoint(args.model) if args.model else "tiny random (made by the script)",
+                  "environment": environment(),
+                  "rows": [{"engine": name, "seconds": dt, "buildings_per_s": sum(c.values()) / dt,
+                            "speed_up": ref / dt, "verdicts": dict(c)} for name, dt, c in rows]}
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(result, indent=1) + "\n")
     if args.work is None:
         shutil.rmtree(work, ignore_errors=True)
 

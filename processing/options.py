@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 DECODINGS = ("greedy", "beam", "sample")
-DEFAULT_FORMATS = ("cityjson", "gpkg")
+DEFAULT_FORMATS = ("cityjson", "usd", "gpkg")
 
 
 class RunConfigError(ValueError):

@@ -195,3 +195,49 @@ def test_cli_quality_and_errors(tmp_path, ckpt):
     assert main(["bench", "quality", "--dataset", "synthetic", "--methods", "arcpro,magic"]) == 2
     assert main(["bench", "quality", "--dataset", "synthetic", "--limit", "1", "--methods", "arcpro",
                  "--model", str(tmp_path / "missing.safetensors")]) == 3
+
+
+# ---------------------------------------------------------------- the committed page and its result files
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs" / "bench"
+
+
+def test_committed_page_is_exactly_the_report_of_the_committed_results(tmp_path):
+    """docs/benchmarks.md is `arcpro bench report --page-only` of docs/bench/*.json, byte for byte."""
+    from arcpro_geo.bench.page import write_page
+
+    page = write_page(tmp_path, results=RESULTS)
+    assert page.read_text() == (ROOT / "docs" / "benchmarks.md").read_text()
+
+
+def _command(d: dict) -> str | None:
+    return d.get("command") or (d.get("settings") or {}).get("command")
+
+
+@pytest.mark.parametrize("path", sorted(RESULTS.glob("*.json")), ids=lambda p: p.name)
+def test_every_result_file_records_a_command_that_reproduces_it(path):
+    import shlex
+
+    from arcpro_geo.processing.cli import build_parser
+
+    d = json.loads(path.read_text())
+    cmd = _command(d)
+    assert cmd, f"{path.name} does not record the command that produced it"
+    env = d.get("environment") or (d.get("provenance") or {}).get("environment") or {}
+    assert env.get("versions", {}).get("arcpro-geo"), f"{path.name} does not record the package versions"
+    words = shlex.split(cmd)
+    if words[0] == "python":
+        assert (ROOT / words[1]).is_file(), f"{path.name}: {words[1]} is not a committed script"
+        return
+    assert words[:2] == ["arcpro", "bench"]
+    args = build_parser().parse_args(words[1:])
+    if d["kind"] == "quality":
+        s = d["settings"]
+        assert (args.dataset, args.seed, args.samples, args.lfd_limit, args.best_of) == (
+            d["dataset"]["name"], s["seed"], s["samples"], s["lfd_limit"], s["best_of"])
+        assert args.limit == d["dataset"]["limit"] and set(args.methods.split(",")) == set(d["methods"]) | set(d["skipped_methods"])
+        assert len(d["model"]["sha256"]) == 64 if d["model"] else True
+    elif d["kind"] == "sweep":
+        assert (args.name, args.buildings) == (d["name"], d["n_buildings"])
+        assert [int(x) for x in args.seeds.split(",")] == d["seeds"] and args.methods.split(",") == d["methods"]

@@ -106,6 +106,7 @@ def make_pictures(dataset: str, n: int, predictor, model_path: str | None, res_d
     shows, its HDs and the command): the page links a grid only when its record exists."""
     from arcpro_geo.bench.cases import load_cases
     from arcpro_geo.bench.pictures import picture_rows, render_grid
+    from arcpro_geo.bench.quality import environment
     from arcpro_geo.bench.report import _atomic_write
 
     cases, _ = load_cases(dataset, limit=n)
@@ -113,7 +114,8 @@ def make_pictures(dataset: str, n: int, predictor, model_path: str | None, res_d
     png = render_grid(rows, Path(img_dir) / f"bench_grid_{dataset}.png")
     record = {"kind": "pictures", "dataset": dataset, "image": f"images/{png.name}",
               "command": f"arcpro bench pictures --dataset {dataset} --buildings {n}"
-                         + (f" --model {model_path}" if model_path else "") + f" -o {png}",
+                         + (f" --model {model_path}" if model_path else "") + f" --out {res_dir} -o {png}",
+              "environment": environment(),
               "rows": [{"id": r["case"].id, "ours_hd_unit": r["ours_hd"], "best_baseline": r["baseline"],
                         "best_baseline_hd_unit": r["baseline_hd"]} for r in rows]}
     path = Path(res_dir) / f"pictures_{dataset}.json"
