@@ -30,11 +30,12 @@ def main() -> None:
     code = arcpro(["demo", "--out", str(work), "--quiet", *args.demo_args])
     if code not in (0, 1):
         raise SystemExit(f"arcpro demo failed with exit code {code}")
-    report = json.loads((work / "report.json").read_text())
+    run = work / "run"  # arcpro demo writes the city to WORK/city and the run to WORK/run
+    report = json.loads((run / "report.json").read_text())
     model = next((b for a, b in zip(args.demo_args, args.demo_args[1:]) if a == "--model"), None)
     record = {"kind": "demo", "command": "python benchmarks/demo_record.py " + " ".join(sys.argv[1:]),
               "arcpro_command": "arcpro demo " + " ".join(args.demo_args), "exit_code": code,
-              "counts": report.get("counts"), "accuracy": json.loads((work / "demo_accuracy.json").read_text()),
+              "counts": report.get("counts"), "accuracy": json.loads((run / "demo_accuracy.json").read_text()),
               "model": describe_checkpoint(model), "environment": environment()}
     shutil.rmtree(work.parent, ignore_errors=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)

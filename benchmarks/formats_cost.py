@@ -42,7 +42,7 @@ def main() -> None:
             best = wall if best is None or wall["export"] < best["export"] else best
         run = work / "run"
         files = [p for p in run.rglob("*") if p.is_file() and p.suffix in (".json", ".gpkg", ".usda", ".usdc")
-                 and (p.name.startswith("city") or p.parent.name == "tiles")]
+                 and (p.name.startswith(("city", "index")) or p.parent.name == "tiles")]
         sizes = {str(p.relative_to(run)): p.stat().st_size for p in sorted(files)}
         rows.append({"formats": ",".join(formats), "export_s": best["export"], "total_resumed_s": best["total"],
                      "outputs_bytes": sizes})

@@ -47,7 +47,7 @@ class ReportPlan:
     ahn3: int = 100
     synthetic: int = 200
     ngon: int = 100
-    sweep_buildings: int = 20
+    sweep_buildings: int = 12
     sweep_seeds: tuple[int, ...] = (0, 1, 2)
     picture_buildings: int = 4
     speed_buildings: int = 32
@@ -282,7 +282,10 @@ def write_page(out_docs: str | Path, results: str | Path | None = None) -> Path:
     parts += ["The paper's Table 2 in full (Q. Huang, R. Zhang, K. Liu, M. Gong, H. Zhang, H. Huang, *ArcPro: Architectural Programs for Structured 3D Abstraction of Sparse Points*, CVPR 2025, Table 2; their LFD is on the "
               "original LightField scale, ours is not comparable in absolute value, see docs/metrics.md):", "",
               paper_table2_markdown(), ""]
-    parts += ["## Quality tables", ""]
+    parts += ["## Quality tables", "",
+              "Sample sizes are those of the result files (the n column). The held-out synthetic set has "
+              "200 buildings here; earlier versions of this page used 500 (the ranking of the methods was "
+              "the same), reduced to keep a full rerun within a shared 2-core machine's budget.", ""]
     for name, _ in QUALITY_RUNS:
         if q[name]:
             parts += [quality_markdown(q[name]), ""]

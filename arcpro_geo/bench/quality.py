@@ -75,7 +75,8 @@ def environment() -> dict:
             return None
 
     return {"python": platform.python_version(), "machine": platform.machine(), "cpus": os.cpu_count(),
-            "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "versions": {n: ver(n) for n in VERSIONED}}
+            "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "versions": {n: ver(n) for n in VERSIONED},
+            "load_average_1m": round(os.getloadavg()[0], 2)}  # timings depend on what else ran
 
 
 def score_case(case: BenchCase, method: str, pred: Prediction, settings: QualitySettings,

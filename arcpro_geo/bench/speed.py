@@ -239,7 +239,11 @@ def speed_markdown(result) -> str:
     from arcpro_geo.bench.report import describe_model_line
 
     env = d.get("environment", {})
-    lines = [f"### Speed ({env.get('cpus')} CPUs visible, OMP_NUM_THREADS={env.get('omp_num_threads')})", ""]
+    load = f", load average {env['load_average_1m']:.1f} when it ended" if env.get("load_average_1m") is not None else ""
+    lines = [f"### Speed ({env.get('cpus')} CPUs visible, OMP_NUM_THREADS={env.get('omp_num_threads')}{load})", ""]
+    if env.get("load_average_1m") is not None and env.get("cpus") and env["load_average_1m"] > env["cpus"]:
+        lines += ["Measured while the machine was shared (load above its CPU count): absolute rates are low; "
+                  "the ratios, measured side by side in one run, are what to compare.", ""]
     if d.get("model"):
         lines += ["Model: " + describe_model_line(d["model"]), ""]
     lines += ["| measurement | value | unit | note |", "|---|---|---|---|"]

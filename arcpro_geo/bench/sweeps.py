@@ -70,7 +70,7 @@ def _spread(per_seed: list) -> tuple[float | None, float | None]:
     return float(np.mean(v)), (float(np.std(v, ddof=1)) if len(v) > 1 else 0.0)
 
 
-def run_sweep(name: str, methods: Sequence[str], predictor=None, n_buildings: int = 20,
+def run_sweep(name: str, methods: Sequence[str], predictor=None, n_buildings: int = 12,
               values: Sequence[float] | None = None, settings: QualitySettings = QualitySettings(lfd_limit=0),
               seeds: Sequence[int] = DEFAULT_SEEDS, log: Callable[[str], None] | None = None,
               model_info: dict | None = None, command: str | None = None) -> SweepResult:

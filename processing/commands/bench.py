@@ -17,7 +17,7 @@ _EPILOG = """examples:
   arcpro bench quality --dataset synthetic --limit 200 --methods arcpro,arcpro-bestk,obb,hull-extrusion
   arcpro bench quality --dataset synthetic-4gon --limit 200 --model runs/small/best.safetensors
   arcpro bench speed
-  arcpro bench sweep --name all --buildings 20 --seeds 0,1,2
+  arcpro bench sweep --name all --buildings 12 --seeds 0,1,2
   arcpro bench report --out docs          # reruns everything (long), then docs/benchmarks.md
   arcpro bench report --out docs --page-only   # docs/benchmarks.md, exactly, from docs/bench/*.json
 
@@ -71,7 +71,7 @@ def register(subparsers, summary: str) -> None:
 
     w = sub.add_parser("sweep", help="HD vs point count / incompleteness / noise on held-out synthetic buildings")
     w.add_argument("--name", default="all", help="points, incompleteness, noise or all (default)")
-    w.add_argument("--buildings", type=int, default=20, help="buildings per value and seed (default 20)")
+    w.add_argument("--buildings", type=int, default=12, help="buildings per value and seed (default 12)")
     w.add_argument("--seeds", default="0,1,2", help="comma-separated seeds: independent building sets (default 0,1,2)")
     w.add_argument("--methods", default="arcpro,obb,hull-extrusion")
     w.add_argument("--out", type=Path, default=Path("bench_results"), metavar="DIR")
