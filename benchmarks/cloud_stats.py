@@ -64,7 +64,7 @@ def main() -> None:
     import shapely
     from shapely.geometry import Polygon
 
-    from arcpro_geo.metrics.datasets import shared_data_root
+    from arcpro_geo.bench.datasets import shared_data_root
     from arcpro_geo.synth import make_sample
     from arcpro_geo.synth.airborne import make_airborne_sample
     from arcpro_geo.tiling import TilingOptions, TilingPlan

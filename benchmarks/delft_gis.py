@@ -140,7 +140,7 @@ def main() -> None:
     from arcpro_geo.compiler import compile_program
     from arcpro_geo.dsl import program_from_json
     from arcpro_geo.metrics import point_fit
-    from arcpro_geo.metrics.datasets import read_reference_buildings, shared_data_root
+    from arcpro_geo.bench.datasets import read_reference_buildings, shared_data_root
     from arcpro_geo.tiling import TilingOptions, TilingPlan
 
     data = shared_data_root()

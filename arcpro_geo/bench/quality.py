@@ -200,7 +200,7 @@ def quality_command(dataset: str, methods: Sequence[str], limit: int | None, set
     if limit is not None:
         parts.append(f"--limit {limit}")
     parts += [f"--methods {','.join(methods)}", f"--seed {settings.seed}", f"--samples {settings.samples}",
-              f"--lfd-limit {settings.lfd_limit}", f"--best-of {settings.best_of}"]
+              f"--lfd-limit {settings.lfd_limit}", f"--candidates {settings.best_of}"]
     if model_path is not None:
         parts.append(f"--model {model_path}")
     return " ".join(parts)
