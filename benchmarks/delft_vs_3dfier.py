@@ -62,7 +62,7 @@ def main() -> None:
         flod1 = footprint_lod1_baseline(local, footprint=fp, ground_z=tile.ground_z - centre[2])
         fc = point_fit(local, flod1) if flod1 is not None else None
         hd = mesh_distances(model, ref_mesh, samples=3000)
-        rows.append({"id": bid, "verdict": ours[bid]["verdict"], "n_points": len(pts),
+        rows.append({"id": bid, "verdict": ours[bid]["verdict"], "source": ours[bid].get("source"), "n_points": len(pts),
                      "ours_rmse_m": fa.rmse_m, "ours_p90_m": fa.p90_m, "lod1_rmse_m": fb.rmse_m, "lod1_p90_m": fb.p90_m,
                      "footprint_lod1_rmse_m": fc.rmse_m if fc else None, "footprint_lod1_p90_m": fc.p90_m if fc else None,
                      "footprint_lod1_triangles": len(flod1.faces) if flod1 is not None else None,
@@ -85,7 +85,12 @@ def main() -> None:
                "hd_ours_vs_lod1_m": {"mean": mean("hd_ours_vs_lod1_m"), "median": med("hd_ours_vs_lod1_m")},
                "triangles": {"ours_mean": mean("ours_triangles"), "lod1_mean": mean("lod1_triangles"),
                              "footprint_lod1_mean": mean("footprint_lod1_triangles")},
-               "model": report.get("model_id")}
+               "model": report.get("model_id"),
+               # where each kept model came from (the run keeps the better-fitting of the model's
+               # program, a fitted roof candidate and the footprint LOD1): count and mean RMSE per source
+               "by_source": {src: {"buildings": sum(r["source"] == src for r in rows),
+                                   "ours_rmse_m_mean": float(np.mean([r["ours_rmse_m"] for r in rows if r["source"] == src]))}
+                             for src in sorted({str(r["source"]) for r in rows}) if any(str(r["source"]) == src for r in rows)}}
     print(f"{len(rows)} Delft buildings with both models (model {summary['model']})")
     print(f"{'':24s} {'ours (LOD2 program)':>20s} {'3dfier LOD1':>14s} {'ratio':>7s} {'footprint-lod1':>15s} {'ratio':>7s}")
     for k, label in (("rmse_m", "fit RMSE mean (m)"), ("p90_m", "fit p90 mean (m)")):
