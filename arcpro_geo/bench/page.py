@@ -188,7 +188,7 @@ LOD2 references sampled with the same sparse protocol, so the comparison is of m
 SUMMARY_METRIC = {"ahn3": ("fit_rmse_m", "fit RMSE (m)", ".2f")}
 
 
-def summary_markdown(q: dict, delft: dict | None) -> str:
+def summary_markdown(q: dict, delft: dict | None, prior: dict | None = None) -> str:
     """Every dataset, every method: the mean (HD in the unit cube, or the fit RMSE where there is no
     reference) with R_s beside it; the best mean of a row in bold."""
     from arcpro_geo.bench.report import fmt
@@ -214,9 +214,13 @@ def summary_markdown(q: dict, delft: dict | None) -> str:
         lines.append(f"| {name} | {n} | {label} | " + " | ".join(cells) + " |")
     if delft:
         sm = delft["summary"]
-        cell = {"arcpro": f"{sm['ours_rmse_m']['mean']:.2f} (ours, `arcpro run`)",
-                "footprint-lod1": (f"{sm['footprint_lod1_rmse_m']['mean']:.2f}" if "footprint_lod1_rmse_m" in sm else "–")}
-        lines.append(f"| delft (`arcpro run`; 3dfier's own LOD1: {sm['lod1_rmse_m']['mean']:.2f}) | {sm['buildings']} | fit RMSE (m) | "
+        raw = next((r for r in (prior or {}).get("rows", []) if r["data"] == "delft" and r["prior"]), None)
+        ours = f"{sm['ours_rmse_m']['mean']:.2f} (run output)" + (
+            f"; programs alone {raw['mean_fit_rmse_m']:.2f}" if raw else "")
+        cell = {"arcpro": ours, "footprint-lod1": (f"{sm['footprint_lod1_rmse_m']['mean']:.2f}"
+                                                   if "footprint_lod1_rmse_m" in sm else "–")}
+        lines.append(f"| delft (`arcpro run`: the better of program, fitted roof and footprint LOD1 per building; "
+                     f"3dfier's own LOD1: {sm['lod1_rmse_m']['mean']:.2f}) | {sm['buildings']} | fit RMSE (m) | "
                      + " | ".join(cell.get(m, "–") for m in methods) + " |")
     return "\n".join(lines)
 
@@ -265,7 +269,7 @@ def write_page(out_docs: str | Path, results: str | Path | None = None) -> Path:
               "without a solid); the best mean of each row in bold. HD in the unit cube (lower is better); "
               "AHN3 and Delft have no reference mesh, so their measure is the fit RMSE of the building's own "
               "points to the surface (m). `n/a`: the method needs footprints and the data set has none.", "",
-              summary_markdown(q, delft), "",
+              summary_markdown(q, delft, _load(res, "footprint_prior.json")), "",
               "## Methods", "",
               "`arcpro`: greedy grammar-masked decoding; `arcpro-bestk`: best-of-K (K = 8 beams, each "
               "compiled and scored by its two-sided fit to the input points); `arcpro-refine`: best-of-K "
