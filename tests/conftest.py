@@ -12,7 +12,7 @@ import pytest
 
 from needs import DATA_ENV, NEEDS_PREFIX, REQUIRE_ENV, SHARED_DATA
 
-# the library (arcpro_geo.metrics.datasets.shared_data_root) looks where tests/needs.py looks
+# the library (arcpro_geo.bench.datasets.shared_data_root) looks where tests/needs.py looks
 os.environ[DATA_ENV] = str(SHARED_DATA)
 
 

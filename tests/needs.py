@@ -9,7 +9,7 @@ Use ``data = shared_data("delft")`` inside a test (or a fixture), or the markers
 
 Where it lives: ``$ARCPRO_SHARED`` (the folder holding ``data/``, ``validators/``, ``notes/``;
 default ``../shared`` beside the checkout) and ``$ARCPRO_SHARED_DATA`` (the data folder, the
-variable the library's ``arcpro_geo.metrics.datasets.shared_data_root`` reads; default
+variable the library's ``arcpro_geo.bench.datasets.shared_data_root`` reads; default
 ``$ARCPRO_SHARED/data``). ``conftest.py`` exports the resolved data folder as
 ``ARCPRO_SHARED_DATA``, so the library and these helpers always look at the same place:
 ``ARCPRO_SHARED=/nonexistent pytest`` is a run without shared data.
