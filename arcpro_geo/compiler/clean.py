@@ -87,8 +87,13 @@ def adopt_parent_corners(program: Program, length: float, tol: Tolerance) -> Pro
     by_name = {l.name: l for l in program.layers}
     kids = program.children_map()
     out = {}
+    roofs = {}
     for layer in program.layers:
         c = list(layer.contour)
+        roofs[layer.name] = layer.roof
+        if layer.pitched and layer.roof.type not in ("shed", "gable"):
+            out[layer.name] = tuple(c)  # hip/pyramid planes come from every edge: no collinear corners
+            continue
         donors = [] if layer.parent is None else list(by_name[layer.parent].contour)
         donors += [p for n in kids.get(layer.parent, []) if n != layer.name for p in by_name[n].contour]
         for v in donors:
@@ -105,8 +110,12 @@ def adopt_parent_corners(program: Program, length: float, tol: Tolerance) -> Pro
                 check_contour(c, tol)
             except ProgramError:
                 c = list(layer.contour)
+        if layer.pitched and len(c) != len(layer.contour):
+            # the roof's edge k keeps naming the same wall: the new index of its start vertex
+            roofs[layer.name] = dataclasses.replace(layer.roof, edge=c.index(tuple(layer.contour[layer.roof.edge])))
         out[layer.name] = tuple(c)
-    return Program(program.ground_z, tuple(dataclasses.replace(l, contour=out[l.name]) for l in program.layers))
+    return Program(program.ground_z, tuple(dataclasses.replace(l, contour=out[l.name], roof=roofs[l.name])
+                                           for l in program.layers))
 
 
 def _inward(c: list, k: int, length: float, poly: Polygon):
