@@ -16,7 +16,7 @@ import pytest
 
 from arcpro_geo.compiler import ROOF, compile_program
 from arcpro_geo.dsl import Layer, Program, Roof, load_program
-from arcpro_geo.metrics.datasets import read_reference_buildings
+from arcpro_geo.bench.datasets import read_reference_buildings
 from arcpro_geo.metrics.mesh import hausdorff
 from needs import shared_data
 
