@@ -31,7 +31,10 @@ class Normalization:
     angle: float = 0.0
 
     @classmethod
-    def from_points(cls, points: np.ndarray, canonical_frame: bool = False) -> "Normalization":
+    def from_points(cls, points: np.ndarray, canonical_frame: bool = False,
+                    ground_z: float | None = None) -> "Normalization":
+        """The frame of the points' box; with ``ground_z`` the box reaches down (or up) to that
+        known ground height, so a roof-only airborne cloud's ground lies inside the unit cube."""
         pts = np.asarray(points, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
             raise ValueError(f"expected an (N, 3) point array with N > 0, got shape {pts.shape}")
@@ -42,6 +45,8 @@ class Normalization:
         xy = pts[:, :2] @ np.array([[c, s], [-s, c]])  # rotate by -angle
         rot = np.column_stack([xy, pts[:, 2]])
         lo, hi = rot.min(axis=0), rot.max(axis=0)
+        if ground_z is not None and np.isfinite(ground_z):
+            lo[2], hi[2] = min(lo[2], float(ground_z)), max(hi[2], float(ground_z))
         mid_rot = (lo + hi) / 2
         scale = float(max((hi - lo).max(), 1e-9))
         # centre in world coordinates: rotate the rotated-frame midpoint back by +angle

@@ -32,6 +32,7 @@ class ModelConfig:
     max_points: int = 4096                 # larger clouds are subsampled deterministically
     canonical_frame: bool = False          # rotate clouds onto their min-area-rectangle axes
     footprint_tokens: bool = False         # read a building's footprint as memory tokens (arcpro_geo.model.footprint)
+    ground_in_frame: bool = False          # the unit frame reaches down to the known ground (training: the program's)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "encoder_channels", tuple(int(c) for c in self.encoder_channels))

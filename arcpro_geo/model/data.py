@@ -46,10 +46,13 @@ def subsample(points: np.ndarray, max_points: int) -> np.ndarray:
     return points[np.sort(idx)]
 
 
-def prepare_points(points: np.ndarray, cfg: ModelConfig) -> tuple[Normalization, np.ndarray, np.ndarray]:
-    """World points -> (normalisation, voxel coords, voxel features)."""
+def prepare_points(points: np.ndarray, cfg: ModelConfig, ground_z: float | None = None
+                   ) -> tuple[Normalization, np.ndarray, np.ndarray]:
+    """World points -> (normalisation, voxel coords, voxel features). With ``cfg.ground_in_frame``
+    a known ``ground_z`` is inside the frame (airborne clouds hold roofs, not the ground)."""
     pts = subsample(np.asarray(points, dtype=np.float64), cfg.max_points)
-    norm = Normalization.from_points(pts, canonical_frame=cfg.canonical_frame)
+    norm = Normalization.from_points(pts, canonical_frame=cfg.canonical_frame,
+                                     ground_z=ground_z if cfg.ground_in_frame else None)
     coords, feats = voxelize(norm.points_to_unit(pts), cfg.voxel_resolution)
     return norm, coords, feats
 
@@ -66,7 +69,7 @@ def make_example(program: Program, points: np.ndarray, cfg: ModelConfig, grammar
     ``footprint`` (a world-frame ring) is kept only for models with ``footprint_tokens``."""
     if len(program.layers) > grammar.max_layers or any(len(l.contour) > grammar.max_vertices for l in program.layers):
         return None
-    norm, coords, feats = prepare_points(points, cfg)
+    norm, coords, feats = prepare_points(points, cfg, program.ground_z)
     unit = canonicalize(norm.program_to_unit(program))
     try:
         tokens = np.asarray(encode(unit, grammar), dtype=np.int64)

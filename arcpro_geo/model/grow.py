@@ -40,6 +40,8 @@ def compatibility_problem(old: Grammar, new: Grammar) -> str | None:
 #: Config fields a warm start may switch on, and the weights that then start from the new model's
 #: own initialisation (a footprint-reading model grown from a points-only one).
 ADDABLE = {"footprint_tokens": "footprint."}
+#: Config fields that change only how inputs are prepared, not the weights: free in a warm start.
+FREE = ("ground_in_frame",)
 
 
 def config_growth(old_cfg, new_cfg) -> tuple[str, ...] | None:
@@ -48,7 +50,8 @@ def config_growth(old_cfg, new_cfg) -> tuple[str, ...] | None:
     import dataclasses
 
     added = tuple(k for k in ADDABLE if getattr(new_cfg, k) and not getattr(old_cfg, k))
-    if dataclasses.replace(old_cfg, **{k: getattr(new_cfg, k) for k in added}) != new_cfg:
+    same = {k: getattr(new_cfg, k) for k in (*added, *FREE)}
+    if dataclasses.replace(old_cfg, **same) != new_cfg:
         return None
     return added
 

@@ -145,7 +145,7 @@ class Predictor:
 
     def _batch(self, clouds, grounds, strategy: Strategy, refine: bool, rings=None) -> list[Prediction]:
         g = self.grammar
-        prepared = [prepare_points(c, self.cfg) for c in clouds]
+        prepared = [prepare_points(c, self.cfg, z) for c, z in zip(clouds, grounds)]
         coords, feats = collate_voxels([(c, f) for _, c, f in prepared])
         batch = {"coords": coords.to(self.device), "feats": feats.to(self.device), "batch_size": len(clouds)}
         if self.uses_footprints and rings is not None:
