@@ -158,3 +158,19 @@ def test_arcpro_predict_footprint(tmp_path, capsys):
     bad.write_text("LINESTRING (0 0, 1 1)")
     assert main(["predict", str(pts), "--model", str(ck), "--footprint", str(bad)]) == 2
     assert "exactly one polygon" in capsys.readouterr().err
+
+
+def test_ground_in_frame_puts_a_roof_only_clouds_ground_inside_the_unit_cube():
+    from arcpro_geo.dsl import Normalization
+
+    rng = np.random.default_rng(0)
+    roof = np.column_stack([rng.uniform(0, 10, 300), rng.uniform(0, 8, 300), rng.uniform(6.0, 9.0, 300)])
+    plain = Normalization.from_points(roof)
+    grounded = Normalization.from_points(roof, ground_z=0.0)
+    assert (0.0 - plain.center[2]) / plain.scale < -0.5  # the ground falls out of the z bins
+    assert -0.5 <= (0.0 - grounded.center[2]) / grounded.scale <= 0.5
+    assert grounded.scale == pytest.approx(10.0, rel=0.02)  # xy still sets the scale
+    cfg = dataclasses.replace(TINY_FP, ground_in_frame=True)
+    s = make_airborne_sample(2)
+    e = make_example(s.program, s.points, cfg)
+    assert -0.5 <= e.program_unit.ground_z <= 0.5
