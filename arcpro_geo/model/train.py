@@ -109,7 +109,9 @@ def evaluate(model: ArcProModel, examples, batch_size: int, n_decode: int, devic
                 p = tokens_to_program(toks, g)
                 layers_ok += len(p.layers) == len(e.program_unit.layers)
                 hds.append(hausdorff(p, e.program_unit, n=1000))
-        out.update(validity=valid_n / len(ex), hd_mean=float(np.mean(hds)), hd_median=float(np.median(hds)),
+        finite = [h for h in hds if np.isfinite(h)]  # inf: the decoded program does not compile
+        out.update(validity=valid_n / len(ex), hd_mean=float(np.mean(finite)) if finite else float("inf"),
+                   hd_median=float(np.median(hds)), hd_not_compiled=len(hds) - len(finite),
                    layer_count_acc=layers_ok / len(ex))
     model.train(was_training)
     return out
