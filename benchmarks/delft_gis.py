@@ -137,6 +137,7 @@ def main() -> None:
         variants.append((name.strip(), opts.split()))
     keeps = args.keep or [1.0, 0.12, 0.036]
 
+    from arcpro_geo.bench.quality import environment
     from arcpro_geo.compiler import compile_program
     from arcpro_geo.dsl import program_from_json
     from arcpro_geo.metrics import point_fit
@@ -165,7 +166,8 @@ def main() -> None:
                            "model_sha256_16": [sha(m) for m in models], "keep": keeps,
                            "variants": {n: o for n, o in variants},
                            "lod1_percentile": LOD1_PERCENTILE, "thinning_seed": 0,
-                           "python": platform.python_version()}, "densities": []}
+                           "python": platform.python_version()}, "environment": environment(),
+              "densities": []}
     for keep in keeps:
         with tempfile.TemporaryDirectory() as tmp:
             tmp = Path(tmp)

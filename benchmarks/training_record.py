@@ -52,6 +52,8 @@ def main() -> None:
     ap.add_argument("checkpoint", type=Path)
     ap.add_argument("--title", default=None)
     ap.add_argument("--eval", type=Path, default=None)
+    ap.add_argument("--earlier-log", type=Path, action="append", default=[],
+                    help="log.jsonl of an earlier stage of the lineage (repeatable, oldest first)")
     ap.add_argument("-o", "--out", type=Path, required=True)
     args = ap.parse_args()
 
@@ -72,8 +74,9 @@ def main() -> None:
              f"| versions | `{json.dumps(meta.get('versions'), sort_keys=True)}` |", "",
              "## Lineage", "", "| checkpoint | step | seed | samples seen | vocabulary | grown |", "|---|---|---|---|---|---|"]
     for r in meta.get("lineage", []):
-        grown = ", ".join(x for x in ([f"grammar {r['grammar_version']} -> {r['grown_to']}"] if r.get("grown_to") else [])
-                          + [f"added {', '.join(r['added'])}"] * bool(r.get("added")))
+        grown = [f"grammar {r['grammar_version']} -> {r['grown_to']}"] if r.get("grown_to") else []
+        grown += [f"added {', '.join(r['added'])}"] if r.get("added") else []
+        grown = ", ".join(grown)
         lines.append(f"| {r.get('checkpoint')} | {r.get('step')} | {r.get('seed')} | {_cell(r.get('samples_seen_total'))} | "
                      f"`{r.get('vocab_hash')}` | {grown or '–'} |")
     lines += ["", "## Schedule events", ""]
@@ -83,6 +86,12 @@ def main() -> None:
     lines += ["", "## Validation", "", "A fixed synthetic set of the run's own generator (seeds 2^31 + k); "
               "teacher-forced loss and accuracies, greedy decoding for validity, layer count and Hausdorff "
               "distance in the unit cube.", "", validation_table(events), ""]
+    for k, path in enumerate(args.earlier_log, 1):
+        earlier = [json.loads(l) for l in path.read_text().splitlines() if l.strip()]
+        lines += [f"### Earlier stage {k} (`{path.name}`)", ""]
+        lines += [f"- {e['event']} at step {e['step']} ({_cell(e['samples_seen'])} samples seen)"
+                  for e in earlier if e.get("event") in ("init", "resume")]
+        lines += ["", validation_table(earlier), ""]
     if args.eval:
         result = json.loads(args.eval.read_text())
         lines += ["## Delft through `arcpro run`", "", f"`{result['settings']['command']}`", "",
