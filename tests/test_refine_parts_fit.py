@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from arcpro_geo.refine.parts_fit import fit_parts
-from arcpro_geo.refine.roof_fit import unit_shape
+from arcpro_geo.dsl.roofgeom import unit_shape
 
 RECT = ((0.0, 0.0), (24.0, 0.0), (24.0, 9.0), (0.0, 9.0))
 LEFT = ((0.0, 0.0), (12.0, 0.0), (12.0, 9.0), (0.0, 9.0))

@@ -2,7 +2,9 @@
 import numpy as np
 import pytest
 
-from arcpro_geo.refine.roof_fit import fit_roofs, inradius, is_convex, orienting_edges, unit_shape
+from arcpro_geo.dsl.roofcheck import is_convex
+from arcpro_geo.dsl.roofgeom import inradius, unit_shape
+from arcpro_geo.refine.roof_fit import fit_roofs, orienting_edges
 
 RECT = [(0.0, 0.0), (12.0, 0.0), (12.0, 8.0), (0.0, 8.0)]
 ELL = [(0.0, 0.0), (10.0, 0.0), (10.0, 4.0), (4.0, 4.0), (4.0, 9.0), (0.0, 9.0)]
@@ -77,7 +79,7 @@ def test_shared_columns_equal_the_unit_shapes():
 def test_inradius_matches_a_linear_programme():
     from scipy.optimize import linprog
 
-    from arcpro_geo.refine.roof_fit import _edge_frames
+    from arcpro_geo.dsl.roofgeom import edge_frames
 
     rng = np.random.default_rng(3)
     for _ in range(20):
@@ -90,7 +92,7 @@ def test_inradius_matches_a_linear_programme():
         from shapely.geometry import Polygon
         if Polygon(c).exterior.is_ccw is False:
             c = c[::-1]
-        a, _, n = _edge_frames(c)
+        a, n = edge_frames(c)
         res = linprog([0, 0, -1], A_ub=np.column_stack([-n, np.ones(len(n))]), b_ub=-np.einsum("ek,ek->e", n, a),
                       bounds=[(None, None), (None, None), (0, None)], method="highs")
         assert inradius(c) == pytest.approx(res.x[2], rel=1e-7, abs=1e-9)

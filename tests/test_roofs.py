@@ -214,7 +214,7 @@ def test_snapping_merging_and_canonical_order_keep_roofs():
 
 def test_the_compiler_and_the_roof_fitter_share_one_definition():
     """``refine.roof_fit`` fits ``eave + rise * f``: its unit shapes are the compiler's roofs."""
-    from arcpro_geo.refine.roof_fit import unit_shape
+    from arcpro_geo.dsl.roofgeom import unit_shape
 
     rng = np.random.default_rng(5)
     for i in range(60):

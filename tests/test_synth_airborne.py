@@ -6,7 +6,7 @@ from shapely.geometry import Polygon
 from arcpro_geo.compiler import compile_program
 from arcpro_geo.dsl import Layer, Program, Roof
 from arcpro_geo.metrics.mesh import point_to_surface
-from arcpro_geo.refine.roof_fit import unit_shape
+from arcpro_geo.dsl.roofgeom import unit_shape
 from arcpro_geo.synth import make_sample
 from arcpro_geo.synth.airborne import BUILDING, VEGETATION, AirborneConfig, scan_building
 

@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from .program import Layer, Program
+from .roofgeom import area_centroid, edge_distances, edge_frames, inradius
 
 GRID_SAMPLES = 4096
 #: A roof type counts towards a building's roof-type code when it covers this share of the roof.
@@ -32,59 +33,6 @@ MIN_ROOF_SHARE = 0.05
 #: CityGML roof type codes (SIG3D code list ``_AbstractBuilding_roofType``).
 ROOF_TYPE_CODES = {"flat": 1000, "shed": 1010, "gable": 1030, "hip": 1040, "pyramid": 1070}
 COMBINATION_CODE = 1130
-
-
-def _frames(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Edge start points (E, 2) and inward unit normals (E, 2) of a CCW contour."""
-    d = np.roll(c, -1, axis=0) - c
-    u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
-    return c, np.column_stack([-u[:, 1], u[:, 0]])
-
-
-def _dist(c: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    a, n = _frames(c)
-    return np.einsum("pek,ek->pe", xy[:, None, :] - a[None], n)
-
-
-def _inradius(c: np.ndarray) -> float:
-    """Largest ``min_i d_i`` over a convex contour: the LP optimum sits where three edge lines are
-    equally far, so small contours try every triple; larger ones ask scipy's HiGHS."""
-    a, n = _frames(c)
-    E = len(c)
-    if E <= 24:
-        i, j, k = np.array([t for t in _triples(E)]).T
-        A = np.stack([np.column_stack([n[q], -np.ones(len(q))]) for q in (i, j, k)], axis=1)   # (T, 3, 3)
-        rhs = np.stack([np.einsum("tk,tk->t", n[q], a[q]) for q in (i, j, k)], axis=1)         # (T, 3)
-        ok = np.abs(np.linalg.det(A)) > 1e-12
-        sol = np.linalg.solve(A[ok], rhs[ok][..., None])[..., 0]                               # (T', 3): x, y, r
-        d = np.einsum("tek,ek->te", sol[:, None, :2] - a[None], n)
-        feasible = (d >= sol[:, 2:3] - 1e-9 * max(float(np.ptp(c, axis=0).max()), 1e-300)).all(axis=1)
-        r = sol[feasible, 2]
-        r = r[r >= 0]
-        if len(r):
-            return float(r.max())
-    from scipy.optimize import linprog
-
-    res = linprog([0, 0, -1], A_ub=np.column_stack([-n, np.ones(len(n))]), b_ub=-np.einsum("ek,ek->e", n, a),
-                  bounds=[(None, None), (None, None), (0, None)], method="highs")
-    return float(res.x[2]) if res.success else 0.0
-
-
-def _triples(E: int):
-    for i in range(E):
-        for j in range(i + 1, E):
-            for k in range(j + 1, E):
-                yield i, j, k
-
-
-def _centroid(c: np.ndarray) -> np.ndarray:
-    x, y = c[:, 0], c[:, 1]
-    x1, y1 = np.roll(x, -1), np.roll(y, -1)
-    cross = x * y1 - x1 * y
-    area = cross.sum() / 2
-    if abs(area) < 1e-300:
-        return c.mean(axis=0)
-    return np.array([((x + x1) * cross).sum(), ((y + y1) * cross).sum()]) / (6 * area)
 
 
 class LayerRoof:
@@ -98,17 +46,17 @@ class LayerRoof:
         self.type = "flat" if roof is None else roof.type
         self.rise = 0.0 if roof is None or self.type == "flat" else float(roof.rise)
         self.edge = 0 if roof is None else int(roof.edge)
-        a, n = _frames(self.c)
+        a, n = edge_frames(self.c)
         self.normals = n
         if self.type in ("shed", "gable"):
-            dv = _dist(self.c, self.c)[:, self.edge]
+            dv = edge_distances(self.c, self.c)[:, self.edge]
             self.a, self.b = float(dv.min()), float(dv.max())
             width = max(self.b - self.a, 1e-300)
             self.run = width if self.type == "shed" else width / 2
         elif self.type == "hip":
-            self.run = self.r = max(_inradius(self.c), 1e-300)
+            self.run = self.r = max(inradius(self.c), 1e-300)
         elif self.type == "pyramid":
-            self.dc = np.maximum(_dist(self.c, _centroid(self.c)[None])[0], 1e-300)
+            self.dc = np.maximum(edge_distances(self.c, area_centroid(self.c)[None])[0], 1e-300)
             self.run = float(self.dc.min())
         else:
             self.run = math.inf
@@ -127,14 +75,14 @@ class LayerRoof:
         if self.type == "flat":
             return np.zeros(N), np.zeros(N, dtype=np.int64)
         if self.type in ("shed", "gable"):
-            dk = _dist(self.c, xy)[:, self.edge]
+            dk = edge_distances(self.c, xy)[:, self.edge]
             if self.type == "shed":
                 f = (dk - self.a) / max(self.b - self.a, 1e-300)
                 return self.rise * np.clip(f, 0, 1), np.zeros(N, dtype=np.int64)
             m = 0.5 * (self.a + self.b)
             f = 1.0 - np.abs(dk - m) / max(m - self.a, 1e-300)
             return self.rise * np.clip(f, 0, 1), (dk > m).astype(np.int64)
-        d = _dist(self.c, xy)
+        d = edge_distances(self.c, xy)
         scaled = d / self.r if self.type == "hip" else d / self.dc[None]
         i = scaled.argmin(axis=1)
         return self.rise * np.clip(scaled[np.arange(N), i], 0, 1), i

@@ -16,13 +16,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import shapely
-from shapely.geometry import Polygon, box
+from shapely.geometry import Polygon
 
 from arcpro_geo.dsl import Layer, Program
+from arcpro_geo.dsl.roofgeom import unit_shape
 
 from .outline import simplify_outline
-from .roof_fit import fit_roofs, unit_shape
+from .roof_fit import fit_roofs
 
 TAU_M = 0.6  # residuals beyond this count as outliers (chimneys, trees, neighbours)
 CUTS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)  # positions along each axis, as shares of its span

@@ -7,9 +7,9 @@ the outline, so eave height and rise follow from a linear least-squares fit to t
 heights. The fit is trimmed (a few rounds that drop the worst residuals: chimneys, trees,
 neighbours' overhangs) and every candidate is ranked by the trimmed RMSE of its height residuals.
 
-The unit shapes are those of the compiler's constructions (docs/compiler.md), with edge ``k`` the
-contour edge from vertex k to k+1 and ``d_k(p)`` the distance of ``p`` from that edge's line
-(positive inside a counter-clockwise contour):
+The unit shapes are those of the compiler's constructions (:mod:`arcpro_geo.dsl.roofgeom`,
+docs/compiler.md), with edge ``k`` the contour edge from vertex k to k+1 and ``d_k(p)`` the
+distance of ``p`` from that edge's line (positive inside a counter-clockwise contour):
 
 * ``flat``: ``f = 0``;
 * ``shed`` on edge k: with ``[a, b]`` the range of ``d_k`` over the contour's vertices,
@@ -32,6 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from arcpro_geo.dsl import Layer, Program, Roof
+from arcpro_geo.dsl.roofcheck import is_convex
+from arcpro_geo.dsl.roofgeom import edge_distances, shape_from_distances
 
 #: Trimming: rounds of refitting, each on the points whose residual is within this quantile.
 TRIM_ROUNDS = 3
@@ -50,100 +52,6 @@ class RoofFit:
     kind: str  # "flat", "shed@3", "gable@0", ...
 
 
-def _edge_frames(contour: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per edge: start points (E, 2), unit directions (E, 2), inward unit normals (E, 2)."""
-    a = contour
-    b = np.roll(contour, -1, axis=0)
-    d = b - a
-    length = np.linalg.norm(d, axis=1, keepdims=True)
-    u = d / np.maximum(length, 1e-12)
-    n = np.column_stack([-u[:, 1], u[:, 0]])  # left normal: inward for a CCW ring
-    return a, u, n
-
-
-def edge_distances(contour, xy: np.ndarray) -> np.ndarray:
-    """(N, E) distances of the points from each edge's line, positive inside a CCW contour."""
-    c = np.asarray(contour, dtype=np.float64)
-    a, _, n = _edge_frames(c)
-    return np.einsum("pek,ek->pe", np.asarray(xy, dtype=np.float64)[:, None, :] - a[None], n)
-
-
-def is_convex(contour) -> bool:
-    c = np.asarray(contour, dtype=np.float64)
-    d = np.roll(c, -1, axis=0) - c
-    cross = d[:, 0] * np.roll(d, -1, axis=0)[:, 1] - d[:, 1] * np.roll(d, -1, axis=0)[:, 0]
-    return bool((cross >= -1e-9 * np.abs(cross).max()).all())
-
-
-def unit_shape(contour, roof_type: str, edge: int, xy: np.ndarray) -> np.ndarray:
-    """``f(x, y)`` in [0, 1] of the roof type on the contour (see the module docstring)."""
-    c = np.asarray(contour, dtype=np.float64)
-    if roof_type == "flat":
-        return np.zeros(len(xy))
-    if roof_type in ("shed", "gable"):
-        return np.clip(unbounded_shape(c, roof_type, edge, xy), 0.0, 1.0)
-    if roof_type == "hip":
-        d = edge_distances(c, xy).min(axis=1)
-        r = inradius(c)
-        return np.clip(d / max(r, 1e-12), 0.0, 1.0)
-    if roof_type == "pyramid":
-        return np.clip(unbounded_shape(c, roof_type, edge, xy), 0.0, 1.0)
-    raise ValueError(f"unknown roof type {roof_type!r}")
-
-
-def unbounded_shape(contour, roof_type: str, edge: int, xy: np.ndarray) -> np.ndarray:
-    """The same roof planes continued beyond the contour (an overhang: values below 0 outside the
-    eaves); inside the contour it equals :func:`unit_shape`."""
-    from shapely.geometry import Polygon
-
-    c = np.asarray(contour, dtype=np.float64)
-    if roof_type == "flat":
-        return np.zeros(len(xy))
-    if roof_type in ("shed", "gable"):
-        dk = edge_distances(c, xy)[:, edge]
-        dv = edge_distances(c, c)[:, edge]
-        a, b = float(dv.min()), float(dv.max())
-        if b - a <= 0:
-            return np.zeros(len(xy))
-        if roof_type == "shed":
-            return (dk - a) / (b - a)
-        m = 0.5 * (a + b)
-        return 1.0 - np.abs(dk - m) / (m - a)
-    if roof_type == "hip":
-        return edge_distances(c, xy).min(axis=1) / max(inradius(c), 1e-12)
-    if roof_type == "pyramid":
-        apex = np.asarray(Polygon(c).centroid.coords[0])
-        a, _, n = _edge_frames(c)
-        # distance of the apex from each edge line; for p, t = max_i (d_i(apex) - d_i(p)) / d_i(apex)
-        da = np.einsum("ek,ek->e", apex[None] - a, n)
-        dp = edge_distances(c, xy)
-        return 1.0 - ((da[None] - dp) / np.maximum(da[None], 1e-12)).max(axis=1)
-    raise ValueError(f"unknown roof type {roof_type!r}")
-
-
-def inradius(contour) -> float:
-    """max over the (convex) contour of the smallest distance to an edge line: the Chebyshev
-    centre is equidistant from three edge lines, so every triple of edges is solved at once (a 3x3
-    system each) and the largest feasible radius kept."""
-    from itertools import combinations
-
-    c = np.asarray(contour, dtype=np.float64)
-    a, _, n = _edge_frames(c)
-    off = np.einsum("ek,ek->e", n, a)  # d_i(p) = n_i . p - off_i
-    tri = np.array(list(combinations(range(len(c)), 3)))
-    # n_i . p - r = off_i for the three edges of each triple
-    A = np.concatenate([n[tri], -np.ones(tri.shape + (1,))], axis=2)  # (T, 3, 3)
-    b = off[tri]
-    det = np.linalg.det(A)
-    good = np.abs(det) > 1e-12
-    if not good.any():
-        return 0.0
-    sol = np.linalg.solve(A[good], b[good][..., None])[..., 0]  # (G, 3): x, y, r
-    d = sol[:, :2] @ n.T - off[None]  # (G, E)
-    feasible = (d >= sol[:, 2:3] - 1e-9 * max(1.0, float(np.abs(c).max()))).all(axis=1) & (sol[:, 2] > 0)
-    return float(sol[feasible, 2].max()) if feasible.any() else 0.0
-
-
 def orienting_edges(contour) -> list[int]:
     """Edge indices that orient roofs: the longest edge along each direction of the outline's
     two main axes (the minimum-area rectangle's), and the longest antiparallel one (for sheds)."""
@@ -153,9 +61,9 @@ def orienting_edges(contour) -> list[int]:
     rect = np.asarray(Polygon(c).minimum_rotated_rectangle.exterior.coords)[:4]
     ax = rect[1] - rect[0]
     base = math.atan2(ax[1], ax[0])
-    a, u, _ = _edge_frames(c)
-    length = np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1)
-    ang = np.arctan2(u[:, 1], u[:, 0])
+    d = np.roll(c, -1, axis=0) - c
+    length = np.linalg.norm(d, axis=1)
+    ang = np.arctan2(d[:, 1], d[:, 0])
     out = []
     for k in range(4):  # the four directions base + k * 90 degrees
         target = base + k * math.pi / 2
@@ -189,33 +97,10 @@ def _trimmed_lsq(z: np.ndarray, F: np.ndarray, pitched: np.ndarray):
 
 
 def _shape_columns(c: np.ndarray, kinds, xy: np.ndarray) -> np.ndarray:
-    """(N, K) unit shapes of every kind, sharing the point-to-edge distances (same values as
-    :func:`unit_shape`)."""
-    from shapely.geometry import Polygon
-
-    D = edge_distances(c, xy)
-    DV = edge_distances(c, c)
-    cols = []
-    for t, k in kinds:
-        if t == "flat":
-            cols.append(np.zeros(len(xy)))
-        elif t in ("shed", "gable"):
-            a, b = float(DV[:, k].min()), float(DV[:, k].max())
-            if b - a <= 0:
-                cols.append(np.zeros(len(xy)))
-            elif t == "shed":
-                cols.append(np.clip((D[:, k] - a) / (b - a), 0.0, 1.0))
-            else:
-                m = 0.5 * (a + b)
-                cols.append(np.clip(1.0 - np.abs(D[:, k] - m) / (m - a), 0.0, 1.0))
-        elif t == "hip":
-            cols.append(np.clip(D.min(axis=1) / max(inradius(c), 1e-12), 0.0, 1.0))
-        else:  # pyramid
-            apex = np.asarray(Polygon(c).centroid.coords[0])
-            da = edge_distances(c, apex[None])[0]
-            t_ = ((da[None] - D) / np.maximum(da[None], 1e-12)).max(axis=1)
-            cols.append(np.clip(1.0 - t_, 0.0, 1.0))
-    return np.column_stack(cols)
+    """(N, K) unit shapes of every kind, sharing the point-to-edge distances (the values of
+    :func:`arcpro_geo.dsl.roofgeom.unit_shape`)."""
+    D, DV = edge_distances(c, xy), edge_distances(c, c)
+    return np.column_stack([np.clip(shape_from_distances(c, t, k, D, DV), 0.0, 1.0) for t, k in kinds])
 
 
 def fit_roofs(outline, pts_local: np.ndarray, name: str = "L1") -> list[RoofFit]:

@@ -33,7 +33,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from arcpro_geo.dsl.program import Program
-from arcpro_geo.refine.roof_fit import unbounded_shape
+from arcpro_geo.dsl.roofgeom import unbounded_shape
 
 from .cadastre import cadastral_footprint
 from .config import DEFAULT_CONFIG, SynthConfig
