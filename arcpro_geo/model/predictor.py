@@ -17,8 +17,8 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from arcpro_geo.dsl import (DEFAULT_TOLERANCE, GRAMMAR, Layer, Normalization, Program, ProgramError, Repair, check_program,
-                            decode, repair_program_report)
+from arcpro_geo.dsl import (DEFAULT_TOLERANCE, Layer, Normalization, Program, ProgramError, Repair, check_program,
+                            decode, polygon_area, repair_program_report)
 from arcpro_geo.resources import default_weights
 
 from .checkpoint import CheckpointError, load_model
@@ -74,9 +74,7 @@ def _ccw(ring) -> np.ndarray:
     r = np.asarray(ring, dtype=np.float64)
     if len(r) > 3 and np.allclose(r[0], r[-1]):
         r = r[:-1]
-    x, y = r[:, 0], r[:, 1]
-    area = 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
-    return r if area >= 0 else r[::-1]
+    return r if polygon_area(r) >= 0 else r[::-1]
 
 
 class Predictor:
