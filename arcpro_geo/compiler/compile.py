@@ -12,6 +12,7 @@ from .errors import CompileError
 from .merge import MergedMesh, merge_coplanar
 from .parts import join_parts, part_programs
 from .postcheck import check_solid
+from .stitch import plan_groups, stitch_groups
 from .types import BuildingModel
 
 log = logging.getLogger(__name__)
@@ -59,10 +60,21 @@ def weld_program(program: Program, tol: Tolerance) -> Program:
     return welded
 
 
-def _compile_part(program: Program) -> MergedMesh:
+def _compile_part(program: Program, tol: Tolerance) -> MergedMesh:
     """The checked surfaces of one part (:mod:`.parts`): the minimal merge, or the union's own
-    triangles where the minimal re-triangulation fails on near-degenerate input."""
-    raw = union_prisms(program)
+    triangles where the minimal re-triangulation fails on near-degenerate input. Roots standing
+    side by side are joined along their shared walls (:mod:`.stitch`); the boolean union of all
+    prisms is the fallback should that fail."""
+    groups = plan_groups(program, tol)
+    if len(groups) > 1:
+        try:
+            return _merged(program, stitch_groups(program, groups, tol))
+        except CompileError as e:
+            log.debug("stitching the side-by-side roots failed (%s); taking the boolean union", e)
+    return _merged(program, union_prisms(program))
+
+
+def _merged(program: Program, raw) -> MergedMesh:
     try:
         merged = merge_coplanar(raw)
         check_solid(program, merged.vertices, merged.faces, merged.face_kind, raw.scale_m)
@@ -94,7 +106,7 @@ def compile_program(program: Program, id: str = "") -> BuildingModel:
     except ProgramError as e:
         raise CompileError("invalid_program", str(e)) from e
     program = weld_program(program, tol)
-    merged = join_parts(program, [(part, _compile_part(part)) for part in part_programs(program, tol)])
+    merged = join_parts(program, [(part, _compile_part(part, tol)) for part in part_programs(program, tol)])
     return BuildingModel(
         id=str(id),
         program=program,

@@ -1,0 +1,244 @@
+"""The union of solids that stand side by side: plan-disjoint groups of roots joined along shared walls.
+
+Roots whose footprints only share stretches of boundary (a terrace split along its party walls, a
+house with an annex) meet in vertical planes. A boolean kernel sees the two solids' wall triangles
+there as coplanar only up to float rounding once the wall is not axis-aligned, and where the walls'
+triangulations differ (a pitched roof's side wall against its neighbour's lower wall) it keeps a
+zero-thickness fold of both walls: closed and manifold, but self-intersecting (val3dity 306) or
+non-manifold once the faces are merged (303).
+
+Such a union needs no 3D boolean at all. Each group (roots that overlap in plan, with their
+subtrees) is built on its own (:func:`~.build.union_prisms`); in every vertical plane that two
+groups share, the walls of either that face the other are cut against each other in the plane's own
+2D frame (position along the wall, height): what both cover is inside the building and goes, what
+only one covers is the exposed part of its wall (the gable end above a lower neighbour's eaves) and
+stays. The pieces are re-triangulated, their vertices snapped to the solids' own, and every vertex
+that lies inside another triangle's edge is inserted there, so the result is closed without
+T-junctions. Nothing but the shared walls changes, so the union is exact.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+from shapely.geometry import LineString, MultiLineString, Polygon
+from shapely.geometry.polygon import orient
+from shapely.ops import linemerge, unary_union
+
+from arcpro_geo.dsl import Program, Tolerance
+
+from .build import RawMesh, _closed, program_scale, union_prisms
+from .errors import CompileError
+
+
+def plan_groups(program: Program, tol: Tolerance) -> list[Program]:
+    """``program`` split into groups of roots that overlap in plan (with their subtrees)."""
+    roots = program.roots()
+    polys = [Polygon(r.contour) for r in roots]
+    group = list(range(len(roots)))
+
+    def find(a: int) -> int:
+        while group[a] != a:
+            a = group[a]
+        return a
+
+    for i in range(len(roots)):
+        for j in range(i + 1, len(roots)):
+            if polys[i].intersection(polys[j]).area > tol.area:
+                group[find(j)] = find(i)
+    return _split(program, {r.name: find(i) for i, r in enumerate(roots)})
+
+
+def _split(program: Program, group_of_root: dict[str, int]) -> list[Program]:
+    root_of: dict[str, str] = {}
+    for layer in program.bfs():
+        root_of[layer.name] = layer.name if layer.parent is None else root_of[layer.parent]
+    parts: dict[int, list] = {}
+    for layer in program.layers:
+        parts.setdefault(group_of_root[root_of[layer.name]], []).append(layer)
+    return [Program(program.ground_z, tuple(layers)) for _, layers in sorted(parts.items())]
+
+
+def _shared_lines(a: Polygon, b: Polygon, min_length: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Lines (point, unit direction) along which the plan outlines ``a`` and ``b`` share boundary."""
+    common = a.boundary.intersection(b.boundary)
+    pieces = []
+    for g in getattr(common, "geoms", [common]):
+        if isinstance(g, (LineString, MultiLineString)) and g.length > 0:
+            merged = linemerge(g) if isinstance(g, MultiLineString) else g
+            pieces += list(getattr(merged, "geoms", [merged]))
+    lines: list[tuple[np.ndarray, np.ndarray]] = []
+    for piece in pieces:
+        xy = np.asarray(piece.coords, dtype=np.float64)
+        for p, q in zip(xy[:-1], xy[1:]):
+            d = q - p
+            length = float(np.hypot(*d))
+            if length <= min_length:
+                continue
+            u = d / length
+            if u[0] < 0 or (u[0] == 0 and u[1] < 0):
+                u = -u
+            normal = np.array([u[1], -u[0]])
+            if not any(abs(float(normal @ (p - p0))) <= min_length and abs(abs(float(u @ u0)) - 1) < 1e-9 for p0, u0 in lines):
+                lines.append((p, u))
+    return lines
+
+
+class _Assembly:
+    """The stitched union in the making: vertices, and triangles with their layer and group."""
+
+    def __init__(self, raws: list[RawMesh], layer_maps: list[np.ndarray], snap: float):
+        self.snap = snap
+        v = np.concatenate([raw.vertices for raw in raws])
+        # the groups' shared corners are the program's exact coordinates: weld them into one vertex
+        rep = np.arange(len(v))
+
+        def find(k: int) -> int:
+            while rep[k] != k:
+                rep[k] = rep[rep[k]]
+                k = int(rep[k])
+            return k
+
+        for a, b in cKDTree(v - v.min(axis=0)).query_pairs(snap, output_type="ndarray").tolist():
+            ra, rb = find(a), find(b)
+            rep[max(ra, rb)] = min(ra, rb)
+        rep = np.array([find(k) for k in range(len(v))])
+        self.vertices = v.copy()
+        self.tris: list[tuple[int, int, int, int, int]] = []  # a, b, c, layer, group
+        n = 0
+        for g, (raw, to_full) in enumerate(zip(raws, layer_maps)):
+            for (a, b, c), layer in zip((raw.faces + n).tolist(), to_full[raw.tri_layer].tolist()):
+                self.tris.append((int(rep[a]), int(rep[b]), int(rep[c]), int(layer), g))
+            n += len(raw.vertices)
+
+    def vertex(self, p: np.ndarray) -> int:
+        """The id of the vertex at ``p`` (within the snap distance), added when there is none."""
+        d = np.linalg.norm(self.vertices - p, axis=1)
+        k = int(np.argmin(d))
+        if d[k] <= self.snap:
+            return k
+        self.vertices = np.vstack([self.vertices, p[None, :]])
+        return len(self.vertices) - 1
+
+    def faces(self) -> np.ndarray:
+        return np.asarray([t[:3] for t in self.tris], dtype=np.int64).reshape(-1, 3)
+
+
+def _normal2(u: np.ndarray) -> np.ndarray:
+    return np.array([u[1], -u[0]])
+
+
+def _cut_plane(asm: _Assembly, gi: int, gj: int, p: np.ndarray, u: np.ndarray, eps: float, min_area: float) -> None:
+    """Cut group ``gi``'s and group ``gj``'s walls in one shared vertical plane against each other."""
+    from .merge import _triangulate
+
+    v, f = asm.vertices, asm.faces()
+    normal = _normal2(u)
+    on = (np.abs((v[:, :2] - p) @ normal) <= eps)[f].all(axis=1)
+    side = np.sign(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])[:, :2] @ normal)
+    group = np.array([t[4] for t in asm.tris])
+    mine = np.flatnonzero(on & (group == gi) & (side != 0))
+    theirs = np.flatnonzero(on & (group == gj) & (side != 0))
+    if not len(mine) or not len(theirs):
+        return
+    if len(set(side[mine])) != 1 or len(set(side[theirs])) != 1 or side[mine[0]] == side[theirs[0]]:
+        raise CompileError("stitch_failed", "walls in a shared plane do not face each other")
+    t_of = (v[:, :2] - p) @ u
+
+    def area2d(tris: np.ndarray):
+        return unary_union([Polygon(np.column_stack([t_of[t], v[t, 2]])) for t in f[tris]])
+
+    area_i, area_j = area2d(mine), area2d(theirs)
+    if area_i.intersection(area_j).area <= min_area:
+        return
+    new = []
+    for g, keep_area, src in ((gi, area_i.difference(area_j), mine), (gj, area_j.difference(area_i), theirs)):
+        sign = side[src[0]]
+        layer = asm.tris[int(max(src, key=lambda k: _area(v, f[k])))][3]
+        for poly in getattr(keep_area, "geoms", [keep_area]):
+            if not isinstance(poly, Polygon) or poly.area <= min_area:
+                continue
+            poly = orient(poly, 1.0)  # exterior counter-clockwise, holes clockwise, as _triangulate expects
+            rings = []
+            for ring in [poly.exterior, *poly.interiors]:
+                r: list[int] = []
+                for tt, z in np.asarray(ring.coords)[:-1]:
+                    k = asm.vertex(np.array([p[0] + tt * u[0], p[1] + tt * u[1], z]))
+                    if not r or r[-1] != k:
+                        r.append(k)
+                while len(r) > 1 and r[0] == r[-1]:
+                    r.pop()
+                if len(r) >= 3:
+                    rings.append(r)
+            if not rings:
+                continue
+            local = sorted({k for r in rings for k in r})
+            pos = {k: n for n, k in enumerate(local)}
+            lv = asm.vertices[local]
+            p2 = np.column_stack([(lv[:, :2] - p) @ u, lv[:, 2]])
+            for tri in _triangulate(p2, [[pos[k] for k in r] for r in rings], eps).tolist():
+                a, b, c = (local[x] for x in tri)
+                w = asm.vertices
+                if np.sign(np.cross(w[b] - w[a], w[c] - w[a])[:2] @ normal) != sign:
+                    b, c = c, b
+                new.append((a, b, c, layer, g))
+    dead = set(mine.tolist()) | set(theirs.tolist())
+    asm.tris = [t for k, t in enumerate(asm.tris) if k not in dead] + new
+
+
+def _area(v: np.ndarray, tri: np.ndarray) -> float:
+    return float(np.linalg.norm(np.cross(v[tri[1]] - v[tri[0]], v[tri[2]] - v[tri[0]])))
+
+
+def _split_t_junctions(asm: _Assembly, eps: float) -> None:
+    """Insert every vertex that lies inside a triangle's edge into that edge (splitting the
+    triangle), until no edge has a vertex in its interior."""
+    v = asm.vertices
+    work, out = list(asm.tris), []
+    while work:
+        a, b, c, layer, g = work.pop()
+        for x, y, z in ((a, b, c), (b, c, a), (c, a, b)):
+            d = v[y] - v[x]
+            length2 = float(d @ d)
+            if length2 <= eps * eps:
+                raise CompileError("stitch_failed", "a stitched triangle has an edge of no length")
+            s = (v - v[x]) @ d / length2
+            dist = np.linalg.norm(v - v[x] - s[:, None] * d, axis=1)
+            inner = np.flatnonzero((dist <= eps) & (s * np.sqrt(length2) > eps) & ((1 - s) * np.sqrt(length2) > eps))
+            if len(inner):
+                m = int(inner[np.argmin(np.abs(s[inner] - 0.5))])
+                work += [(x, m, z, layer, g), (m, y, z, layer, g)]
+                break
+        else:
+            out.append((a, b, c, layer, g))
+    asm.tris = out
+
+
+def stitch_groups(program: Program, groups: list[Program], tol: Tolerance) -> RawMesh:
+    """The union of ``groups`` (plan-disjoint parts of ``program``), their shared walls cut against
+    each other in their planes instead of by a 3D boolean. Raises :class:`CompileError`
+    (``stitch_failed``) where the result would not be closed."""
+    scale = program_scale(program)
+    eps = 1e-8 * scale
+    index = {l.name: i for i, l in enumerate(program.layers)}
+    raws = [union_prisms(g) for g in groups]
+    maps = [np.array([index[l.name] for l in g.layers], dtype=np.int32) for g in groups]
+    asm = _Assembly(raws, maps, eps)
+    outlines = [unary_union([Polygon(r.contour) for r in g.roots()]) for g in groups]
+    for i in range(len(groups)):
+        for j in range(i + 1, len(groups)):
+            if outlines[i].distance(outlines[j]) > tol.length:
+                continue
+            for p, u in _shared_lines(outlines[i], outlines[j], tol.length):
+                _cut_plane(asm, i, j, p, u, eps, (eps * scale))
+    _split_t_junctions(asm, eps)
+    faces = asm.faces()
+    a, b, c = (asm.vertices[faces[:, k]] for k in range(3))
+    keep = np.linalg.norm(np.cross(b - a, c - a), axis=1) > eps * eps
+    faces = faces[keep]
+    if not _closed(faces):
+        raise CompileError("stitch_failed", "the stitched shared walls leave the solid open")
+    used = np.zeros(len(asm.vertices), dtype=bool)
+    used[faces.ravel()] = True
+    remap = np.cumsum(used) - 1
+    layers = np.asarray([t[3] for t in asm.tris], dtype=np.int32)[keep]
+    return RawMesh(asm.vertices[used], remap[faces], layers, scale)

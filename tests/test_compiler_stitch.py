@@ -1,0 +1,177 @@
+"""Roots standing side by side (a terrace split along its party walls, a house with a lower annex)
+are joined along their shared walls in the walls' own plane (arcpro_geo.compiler.stitch), not by a
+3D boolean: rotated off the axes, the boolean kept a zero-thickness fold of both walls wherever a
+pitched roof's side wall met a lower neighbour (val3dity 306/303), and a 4 mm jog in a real Delft
+footprint gave a wall ring that ran up and back down through the same corner (104)."""
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+import pytest
+from shapely.geometry import LinearRing, Polygon
+
+from arcpro_geo.compiler import WALL, compile_program, expected_volume
+from arcpro_geo.dsl import Layer, Program, Roof, check_program
+
+from validators import invalid_features, run_val3dity
+
+X0, Y0 = 85_000.0, 447_000.0
+
+
+def _rotated(layers, angle: float, ox: float = X0, oy: float = Y0):
+    ca, sa = math.cos(angle), math.sin(angle)
+    return tuple(Layer(l.name, l.parent, l.h, tuple((ox + x * ca - y * sa, oy + x * sa + y * ca) for x, y in l.contour), l.roof)
+                 for l in layers)
+
+
+def _surface_polygon_2d(model, s):
+    """The surface's exterior in its plane's 2D frame, with the plane (unit normal, offset)."""
+    pts = model.vertices[list(s.exterior)]
+    o = pts.mean(axis=0)
+    n = np.zeros(3)
+    for a, b in zip(pts, np.roll(pts, -1, axis=0)):  # Newell's normal
+        n += np.cross(a - o, b - o)
+    n /= np.linalg.norm(n)
+    e1 = np.cross(n, [0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.cross(n, [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    return n, float(n @ o), e1, e2
+
+
+def assert_no_folds(model) -> None:
+    """No two surfaces lie in the same plane facing opposite ways over a common area (a fold of
+    zero thickness: closed and manifold, but no valid solid)."""
+    planes = [_surface_polygon_2d(model, s) for s in model.surfaces]
+    for i, (ni, di, e1, e2) in enumerate(planes):
+        for j in range(i + 1, len(planes)):
+            nj, dj = planes[j][:2]
+            if ni @ nj > -1 + 1e-6 or abs(di + dj) > 1e-6:
+                continue
+            o = model.vertices[list(model.surfaces[i].exterior)].mean(axis=0)
+            poly = [Polygon((model.vertices[list(model.surfaces[k].exterior)] - o) @ np.column_stack([e1, e2]))
+                    for k in (i, j)]
+            overlap = poly[0].buffer(0).intersection(poly[1].buffer(0)).area
+            assert overlap < 1e-6, f"surfaces {i} and {j} fold onto each other over {overlap:.3f} m2"
+
+
+def assert_rings_simple(model) -> None:
+    """No ring passes the same point twice (by coordinates) or crosses itself in its plane."""
+    for s in model.surfaces:
+        n, _, e1, e2 = _surface_polygon_2d(model, s)
+        for ring in (s.exterior, *s.holes):
+            pts = model.vertices[list(ring)]
+            assert len({tuple(np.round(q, 6)) for q in pts}) == len(ring), f"ring {ring} passes a point twice"
+            assert LinearRing((pts - pts[0]) @ np.column_stack([e1, e2])).is_simple, f"ring {ring} crosses itself"
+
+
+def _shared_wall_area(model, a, b) -> float:
+    """Total area of the wall surfaces lying in the vertical plane through plan points ``a``, ``b``."""
+    a, b = np.asarray(a), np.asarray(b)
+    u = (b - a) / np.linalg.norm(b - a)
+    n = np.array([u[1], -u[0]])
+    total = 0.0
+    for s in model.surfaces:
+        pts = model.vertices[list(s.exterior)]
+        if s.kind != WALL or np.abs((pts[:, :2] - a) @ n).max() > 1e-6:
+            continue
+        total += Polygon(np.column_stack([(pts[:, :2] - a) @ u, pts[:, 2]])).area
+    return total
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.1, 1.0, 2.3])
+def test_shed_root_beside_a_lower_flat_root_keeps_only_its_exposed_side_wall(angle, caplog):
+    # L1 flat, 6.79 m; L2 beside it, a shed rising from 9.79 m at its eaves (edge 0, y = 0) to
+    # 11.54 m at y = depth: along the shared wall, L2's side wall above L1's roof is all that stays.
+    depth, h1, h2, rise = 13.85, 6.78858798883204, 9.789477892512927, 1.7460104182041687
+    l1 = Layer("L1", None, h1, ((0.0, 0.0), (14.5, 0.0), (14.5, depth), (0.0, depth)))
+    l2 = Layer("L2", None, h2, ((-4.16, 0.0), (0.0, 0.0), (0.0, depth), (-4.16, depth)), Roof("shed", rise, 0))
+    p = Program(3.0, _rotated((l1, l2), angle))
+    check_program(p)
+    with caplog.at_level(logging.DEBUG, logger="arcpro_geo.compiler.compile"):
+        m = compile_program(p)
+    assert not [r for r in caplog.records if "stitching" in r.getMessage()], "the stitched union fell back"
+    assert m.volume == pytest.approx(expected_volume(m.program), rel=1e-9)
+    assert_rings_simple(m)
+    assert_no_folds(m)
+    a, b = p.layers[0].contour[0], p.layers[0].contour[3]
+    exposed = depth * (h2 + 0.5 * rise - h1)  # L2's roof line rises linearly along the shared wall
+    assert _shared_wall_area(m, a, b) == pytest.approx(exposed, rel=1e-9)
+
+
+def test_a_gable_end_above_a_lower_gable_neighbour_with_crossing_roof_lines():
+    # L2's gable runs across the shared wall, so its roof line there is a triangle that crosses
+    # L1's (higher) eaves twice: both walls keep parts, cut where the roof lines cross.
+    l1 = Layer("L1", None, 6.0, ((0.0, 0.0), (10.0, 0.0), (10.0, 9.0), (0.0, 9.0)), Roof("shed", 1.0, 0))
+    l2 = Layer("L2", None, 5.0, ((10.0, 0.0), (18.0, 0.0), (18.0, 9.0), (10.0, 9.0)), Roof("gable", 4.0, 0))
+    p = Program(0.0, _rotated((l1, l2), 0.7))
+    check_program(p)
+    m = compile_program(p)
+    assert m.volume == pytest.approx(expected_volume(m.program), rel=1e-9)
+    assert_rings_simple(m)
+    assert_no_folds(m)
+    # L1's wall on the shared line: 6 m at y=0 rising to 7 m at y=9; L2's roof line there: 5 m at
+    # the eaves up to 9 m at the ridge (y=4.5). What sticks out of either is the exposed area.
+    y = np.linspace(0.0, 9.0, 90_001)
+    t1 = 6.0 + y / 9.0
+    t2 = 5.0 + 4.0 * (1 - np.abs(y - 4.5) / 4.5)
+    exposed = float(np.trapezoid(np.abs(t1 - t2), y))
+    a, b = p.layers[1].contour[0], p.layers[1].contour[3]
+    assert _shared_wall_area(m, a, b) == pytest.approx(exposed, rel=1e-4)
+
+
+def test_a_millimetre_jog_in_a_real_footprint_where_two_roofed_parts_meet():
+    # a Delft building (BGT) split into a gable house and a shed annex; its outline has a 4 mm jog
+    # where the parts meet, which once gave a wall ring passing the same corner twice (val3dity 104)
+    p = Program(0.37, (
+        Layer("L1", None, 5.345353977866364, ((84899.605, 447604.759), (84904.193, 447598.301), (84904.263, 447598.351),
+                                               (84904.26546357671, 447598.3475228948), (84907.273, 447600.483),
+                                               (84902.702, 447606.958)), Roof("gable", 3.1224934145445427, 5)),
+        Layer("L2", None, 2.1184338856093294, ((84904.26546357671, 447598.3475228948), (84906.227, 447595.579),
+                                                (84909.232, 447597.708), (84907.273, 447600.483)), Roof("shed", 1.6962459504205538, 0)),
+    ))
+    m = compile_program(p)
+    assert_rings_simple(m)
+    assert_no_folds(m)
+    assert m.volume == pytest.approx(expected_volume(m.program), rel=1e-9)
+
+
+def _terraces(seed: int, n: int):
+    """``n`` rotated rows of 2-3 side-by-side roots, each flat or with a random roof."""
+    rng = np.random.default_rng(seed)
+    kinds = ("flat", "gable", "hip", "shed", "pyramid")
+    out = []
+    while len(out) < n:
+        w, d, k = rng.uniform(8, 30), rng.uniform(6, 14), int(rng.integers(2, 4))
+        xs = [0.0, *np.sort(rng.uniform(0.2, 0.8, k - 1)) * w, w]
+        layers = []
+        for i in range(k):
+            kind = kinds[rng.integers(0, len(kinds))]
+            roof = None if kind == "flat" else Roof(kind, float(rng.uniform(0.5, 5)), int(rng.integers(0, 4)) if kind in ("shed", "gable") else 0)
+            c = ((xs[i], 0.0), (xs[i + 1], 0.0), (xs[i + 1], d), (xs[i], d))
+            layers.append(Layer(f"L{i + 1}", None, float(rng.uniform(3, 10)), tuple((float(a), float(b)) for a, b in c), roof))
+        p = Program(3.0, _rotated(layers, rng.uniform(0, 2 * np.pi), X0 + rng.uniform(0, 100), Y0 + rng.uniform(0, 100)))
+        try:
+            check_program(p)
+        except ValueError:
+            continue
+        out.append(p)
+    return out
+
+
+def test_rotated_terraces_are_valid_solids_for_val3dity(val3dity, tmp_path, caplog):
+    from arcpro_geo.export.cityjson import write_cityjson
+    from arcpro_geo.export.records import BuildingRecord, CityMeta
+
+    programs = _terraces(1, 80)  # before stitching, 4 of these 80 were invalid (306, 303)
+    with caplog.at_level(logging.DEBUG, logger="arcpro_geo.compiler.compile"):
+        records = [BuildingRecord(id=f"b{i}", program=p, model=compile_program(p, f"b{i}")) for i, p in enumerate(programs)]
+    assert not [r for r in caplog.records if "stitching" in r.getMessage()], "the stitched union fell back"
+    for r in records:
+        assert r.model.volume == pytest.approx(expected_volume(r.model.program), rel=1e-9)
+        assert_rings_simple(r.model)
+        assert_no_folds(r.model)
+    path = tmp_path / "terraces.city.json"
+    write_cityjson(records, CityMeta(crs="EPSG:7415"), path)
+    assert invalid_features(run_val3dity(val3dity, path, tmp_path)) == {}
