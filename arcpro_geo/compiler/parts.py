@@ -17,8 +17,10 @@ from .merge import MergedMesh
 from .types import Surface
 
 
-def part_programs(program: Program, tol: Tolerance) -> list[Program]:
-    """``program`` split into the programs of its parts (statement order kept); one for most."""
+def group_roots(program: Program, joined) -> list[Program]:
+    """``program`` split into the programs of groups of roots (with their subtrees, statement order
+    kept): roots ``a`` and ``b`` are in one group when ``joined(polygon_a, polygon_b)`` holds, or
+    through a chain of such roots. One program for most buildings."""
     roots = program.roots()
     if len(roots) == 1:
         return [program]
@@ -32,8 +34,7 @@ def part_programs(program: Program, tol: Tolerance) -> list[Program]:
 
     for i in range(len(roots)):
         for j in range(i + 1, len(roots)):
-            common = polys[i].intersection(polys[j])
-            if common.area > tol.area or common.length > tol.length:
+            if joined(polys[i], polys[j]):
                 group[find(j)] = find(i)
     if len({find(i) for i in range(len(roots))}) == 1:
         return [program]
@@ -45,6 +46,16 @@ def part_programs(program: Program, tol: Tolerance) -> list[Program]:
     for layer in program.layers:
         parts.setdefault(index[root_of[layer.name]], []).append(layer)
     return [Program(program.ground_z, tuple(layers)) for _, layers in sorted(parts.items())]
+
+
+def part_programs(program: Program, tol: Tolerance) -> list[Program]:
+    """``program`` split into the programs of its parts: roots that overlap or share a stretch of
+    wall are one part."""
+    def joined(a: Polygon, b: Polygon) -> bool:
+        common = a.intersection(b)
+        return common.area > tol.area or common.length > tol.length
+
+    return group_roots(program, joined)
 
 
 def join_parts(program: Program, parts: list[tuple[Program, MergedMesh]]) -> MergedMesh:

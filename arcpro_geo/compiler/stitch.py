@@ -28,34 +28,12 @@ from arcpro_geo.dsl import Program, Tolerance
 
 from .build import RawMesh, _closed, program_scale, union_prisms
 from .errors import CompileError
+from .parts import group_roots
 
 
 def plan_groups(program: Program, tol: Tolerance) -> list[Program]:
     """``program`` split into groups of roots that overlap in plan (with their subtrees)."""
-    roots = program.roots()
-    polys = [Polygon(r.contour) for r in roots]
-    group = list(range(len(roots)))
-
-    def find(a: int) -> int:
-        while group[a] != a:
-            a = group[a]
-        return a
-
-    for i in range(len(roots)):
-        for j in range(i + 1, len(roots)):
-            if polys[i].intersection(polys[j]).area > tol.area:
-                group[find(j)] = find(i)
-    return _split(program, {r.name: find(i) for i, r in enumerate(roots)})
-
-
-def _split(program: Program, group_of_root: dict[str, int]) -> list[Program]:
-    root_of: dict[str, str] = {}
-    for layer in program.bfs():
-        root_of[layer.name] = layer.name if layer.parent is None else root_of[layer.parent]
-    parts: dict[int, list] = {}
-    for layer in program.layers:
-        parts.setdefault(group_of_root[root_of[layer.name]], []).append(layer)
-    return [Program(program.ground_z, tuple(layers)) for _, layers in sorted(parts.items())]
+    return group_roots(program, lambda a, b: a.intersection(b).area > tol.area)
 
 
 def _shared_lines(a: Polygon, b: Polygon, min_length: float) -> list[tuple[np.ndarray, np.ndarray]]:
