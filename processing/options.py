@@ -72,7 +72,8 @@ class RunOptions:
                              "this many points (part of the configuration: batching changes floating-point sums)",
                              group="model")
     # --- the per-building pass ------------------------------------------------------------------
-    min_points: int = _opt(20, "buildings with fewer selected points are skipped (too_few_points)",
+    min_points: int = _opt(3, "buildings with fewer selected points are skipped (too_few_points); the footprint "
+                           "carries the outline, so a few points give a height (the roof fit needs 10)",
                            group="building")
     footprint_prior: bool = _opt(True, "use the footprint: snap or replace the predicted root outline by the "
                                  "simplified footprint where they agree (see docs/run.md)", kind="flag",
@@ -94,9 +95,9 @@ class RunOptions:
                           "up to roof_fit_parts parts, each with the roof primitive that fits its points best; "
                           "the better-fitting of it and the model's program is kept", kind="flag",
                           group="building")
-    roof_fit_parts: int = _opt(1, "most parts of the fitted candidate: 1 = one roof on the whole footprint; more "
-                               "splits the footprint where the roof changes (much better fit, but touching roofed "
-                               "parts are not yet always val3dity-valid: docs/run.md)", group="building")
+    roof_fit_parts: int = _opt(4, "most parts of the fitted candidate: 1 = one roof on the whole footprint; more "
+                               "splits the footprint by straight cuts where the roof changes (terraces, annexes, "
+                               "eave steps; each part needs 25 points)", group="building")
     # --- tiling ---------------------------------------------------------------------------------
     buffer_m: float = _opt(0.0, "points this far outside a footprint still belong to it", group="tiling")
     classes: tuple[int, ...] | None = _opt(None, "LAS building classes, e.g. 6 (default auto: class 6 if "

@@ -7,6 +7,7 @@ from pathlib import Path
 
 SUFFIXES = (".ply", ".las", ".laz", ".xyz", ".txt", ".npy")
 GIS_SUFFIXES = (".ply", ".las", ".laz")  # read with laspy / open3d: the 'gis' extra
+PREDICT_MIN_POINTS = 20  # a single cloud without its footprint: the model needs enough points to see an outline
 
 
 def register(subparsers, summary: str) -> None:
@@ -43,8 +44,9 @@ def register(subparsers, summary: str) -> None:
     p.add_argument("--footprint", type=Path, default=None, metavar="FILE",
                    help="the building's footprint (a GeoPackage/GeoJSON/shapefile with one polygon, or a .wkt file), "
                    "in the points' coordinates; read by footprint-conditioned models (a single input only)"),
-    p.add_argument("--min-points", type=int, default=defaults["min_points"].default,
-                   help="clouds with fewer points are rejected (default: %(default)s, as arcpro run)")
+    p.add_argument("--min-points", type=int, default=PREDICT_MIN_POINTS,
+                   help="clouds with fewer points are rejected (default: %(default)s; arcpro run, which knows "
+                   "each footprint, takes fewer)")
     p.add_argument("--batch-size", type=int, default=32, help="buildings decoded together")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
