@@ -175,3 +175,19 @@ def test_rotated_terraces_are_valid_solids_for_val3dity(val3dity, tmp_path, capl
     path = tmp_path / "terraces.city.json"
     write_cityjson(records, CityMeta(crs="EPSG:7415"), path)
     assert invalid_features(run_val3dity(val3dity, path, tmp_path)) == {}
+
+
+def test_a_stitch_that_fails_falls_back_to_the_boolean_union(monkeypatch):
+    import arcpro_geo.compiler.compile as compile_module
+    from arcpro_geo.compiler import CompileError
+
+    def fail(*args):
+        raise CompileError("stitch_failed", "forced")
+
+    monkeypatch.setattr(compile_module, "stitch_groups", fail)
+    l1 = Layer("L1", None, 6.0, ((0.0, 0.0), (10.0, 0.0), (10.0, 9.0), (0.0, 9.0)))
+    l2 = Layer("L2", None, 4.0, ((10.0, 0.0), (18.0, 0.0), (18.0, 9.0), (10.0, 9.0)))
+    p = Program(0.0, (l1, l2))  # axis-aligned flat roots: the boolean union is valid here
+    m = compile_program(p)
+    assert m.volume == pytest.approx(6.0 * 90 + 4.0 * 72, rel=1e-9)
+    assert_no_folds(m)

@@ -13,6 +13,7 @@ REASONS = (
     "footprint_mismatch",  # the ground surface differs from the union of root contours
     "height_mismatch",  # the mesh's top is not the program's highest eave + rise
     "roof_failed",  # a pitched roof's solid could not be built (a degenerate subdivision)
+    "stitch_failed",  # side-by-side roots could not be joined along their walls (the boolean union is the fallback)
 )
 
 

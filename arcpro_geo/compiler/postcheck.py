@@ -16,6 +16,7 @@ from arcpro_geo.dsl import Program
 
 from .errors import CompileError
 from .types import GROUND, mesh_volume
+from .volume import GRID_M
 
 _REL_TOL = 1e-7
 
@@ -40,7 +41,7 @@ def expected_volume(program: Program) -> float:
     for z0, z1 in zip(levels[:-1], levels[1:]):
         active = [polys[n] for n in polys if base[n] <= z0 and top[n] >= z1]
         if active:
-            total += shapely.union_all(active).area * (z1 - z0)
+            total += shapely.union_all(active, grid_size=GRID_M).area * (z1 - z0)
     return total
 
 
@@ -50,7 +51,7 @@ def sum_of_layer_volumes(program: Program) -> float:
 
 def footprint_area(program: Program) -> float:
     """Area of the union of the root contours: what the ground surface must cover."""
-    return float(shapely.union_all(_local_polygons(program, program.roots())).area)
+    return float(shapely.union_all(_local_polygons(program, program.roots()), grid_size=GRID_M).area)
 
 
 def _tri_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

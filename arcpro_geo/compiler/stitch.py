@@ -19,16 +19,18 @@ T-junctions. Nothing but the shared walls changes, so the union is exact.
 from __future__ import annotations
 
 import numpy as np
+import shapely
 from scipy.spatial import cKDTree
 from shapely.geometry import LineString, MultiLineString, Polygon
 from shapely.geometry.polygon import orient
-from shapely.ops import linemerge, unary_union
+from shapely.ops import linemerge
 
 from arcpro_geo.dsl import Program, Tolerance
 
 from .build import RawMesh, _closed, program_scale, union_prisms
 from .errors import CompileError
 from .parts import group_roots
+from .volume import GRID_M
 
 
 def plan_groups(program: Program, tol: Tolerance) -> list[Program]:
@@ -123,13 +125,14 @@ def _cut_plane(asm: _Assembly, gi: int, gj: int, p: np.ndarray, u: np.ndarray, e
     t_of = (v[:, :2] - p) @ u
 
     def area2d(tris: np.ndarray):
-        return unary_union([Polygon(np.column_stack([t_of[t], v[t, 2]])) for t in f[tris]])
+        return shapely.union_all([Polygon(np.column_stack([t_of[t], v[t, 2]])) for t in f[tris]], grid_size=GRID_M)
 
     area_i, area_j = area2d(mine), area2d(theirs)
-    if area_i.intersection(area_j).area <= min_area:
+    if shapely.intersection(area_i, area_j, grid_size=GRID_M).area <= min_area:
         return
     new = []
-    for g, keep_area, src in ((gi, area_i.difference(area_j), mine), (gj, area_j.difference(area_i), theirs)):
+    for g, keep_area, src in ((gi, shapely.difference(area_i, area_j, grid_size=GRID_M), mine),
+                              (gj, shapely.difference(area_j, area_i, grid_size=GRID_M), theirs)):
         sign = side[src[0]]
         layer = asm.tris[int(max(src, key=lambda k: _area(v, f[k])))][3]
         for poly in getattr(keep_area, "geoms", [keep_area]):
@@ -201,7 +204,7 @@ def stitch_groups(program: Program, groups: list[Program], tol: Tolerance) -> Ra
     raws = [union_prisms(g) for g in groups]
     maps = [np.array([index[l.name] for l in g.layers], dtype=np.int32) for g in groups]
     asm = _Assembly(raws, maps, eps)
-    outlines = [unary_union([Polygon(r.contour) for r in g.roots()]) for g in groups]
+    outlines = [shapely.union_all([Polygon(r.contour) for r in g.roots()]) for g in groups]
     for i in range(len(groups)):
         for j in range(i + 1, len(groups)):
             if outlines[i].distance(outlines[j]) > tol.length:

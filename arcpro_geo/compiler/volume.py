@@ -21,6 +21,11 @@ from arcpro_geo.dsl import Program
 
 from .roofs import RoofShape, iso_section, roof_shape
 
+#: Precision grid (m, local frame) of the planar unions. GEOS's floating overlay can lose a whole
+#: polygon where two sections touch along nearly collinear edges (a Delft terrace: 28 m3 of 568
+#: vanished); snap-rounding to a fixed grid is robust, and 1e-9 m changes no area measurably.
+GRID_M = 1e-9
+
 
 @dataclass(frozen=True)
 class _Solid:
@@ -150,7 +155,7 @@ def _area(solids: list[_Solid], active: list[int], z: float) -> float:
     parts = [p for p in parts if not p.is_empty]
     if not parts:
         return 0.0
-    return float(parts[0].area if len(parts) == 1 else shapely.union_all(parts).area)
+    return float(parts[0].area if len(parts) == 1 else shapely.union_all(parts, grid_size=GRID_M).area)
 
 
 def roofed_volume(program: Program) -> float:
