@@ -20,6 +20,7 @@ FORMATS = {
     "parquet": ("index", "write_parquet", "index.parquet"),
     "glb": ("mesh", "write_glb", "city.glb"),
     "obj": ("mesh", "write_obj", "city.obj"),
+    "3dtiles": ("tiles3d", "write_3dtiles", "3dtiles/tileset.json"),
 }
 
 

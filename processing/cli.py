@@ -54,6 +54,7 @@ COMMANDS = [
     ("train", "train the point-cloud-to-program model"),
     ("export", "re-export a finished run to other formats"),
     ("filter", "select buildings by program attributes"),
+    ("view", "show a run's 3D Tiles in CesiumJS, served from this machine"),
     ("bench", "quality and speed benchmarks"),
 ]
 

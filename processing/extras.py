@@ -24,7 +24,7 @@ EXTRAS: dict[str, tuple[str, ...]] = {
 _MODULE_EXTRA = {m: extra for extra, modules in EXTRAS.items() for m in modules}
 
 #: export format -> the extra its writer (and reader) needs; formats not listed need none
-FORMAT_EXTRAS = {"usd": "usd", "gpkg": "gis", "parquet": "gis"}
+FORMAT_EXTRAS = {"usd": "usd", "gpkg": "gis", "parquet": "gis", "3dtiles": "gis"}
 
 
 class MissingExtraError(UsageError):

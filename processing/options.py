@@ -54,7 +54,7 @@ class RunOptions:
     footprint_layer: str | None = _opt(None, "layer of a multi-layer footprint file", group="input",
                                        metavar="NAME")
     formats: tuple[str, ...] = _opt(DEFAULT_FORMATS, "output formats, comma-separated: cityjson, cityjsonseq, "
-                                    "citygml, usd, gpkg, parquet, glb, obj, or all", kind="csv", group="input",
+                                    "citygml, usd, gpkg, parquet, glb, obj, 3dtiles, or all", kind="csv", group="input",
                                     hashed=False, metavar="LIST")
     # --- model ----------------------------------------------------------------------------------
     model: str | None = _opt(None, "model checkpoint (.safetensors); default: the shipped model", group="model",

@@ -3,7 +3,9 @@ machine, and the city runs they check (made once per test session).
 
 * val3dity 2.6.0 and the official CityJSON 2.0 / CityGML 3.0 schemas: ``../shared/validators``
   (its ``build-val3dity.sh`` builds val3dity once per machine; ``validate.py`` checks the schemas);
-* the Khronos glTF validator (npm ``gltf-validator``) and Blender as a Python module (PyPI ``bpy``
+* the Khronos glTF validator (npm ``gltf-validator``), loaders.gl (npm ``@loaders.gl/3d-tiles``),
+  CesiumJS (npm ``cesium``, also what ``arcpro view`` serves; :mod:`arcpro_geo.processing.clients`
+  installs the npm packages), Debian's Chromium (``scripts/setup.sh``) and Blender as a Python module (PyPI ``bpy``
   5.0.1): installed on first use under ``$ARCPRO_CLIENTS`` (default ``~/.cache/arcpro-geo/clients``).
   bpy pins numpy < 2, which the project cannot use, so it lives in a virtual environment of its own
   and the tests run Blender in a subprocess.
@@ -28,8 +30,9 @@ from needs import NEEDS_PREFIX, shared_path
 VALIDATORS = shared_path("validators/README.md").parent
 CLIENTS = Path(os.environ.get("ARCPRO_CLIENTS", Path.home() / ".cache" / "arcpro-geo" / "clients"))
 GLTF_VALIDATOR = "gltf-validator@2.0.0-dev.3.10"
+LOADERS_GL = ("@loaders.gl/core@4.5.4", "@loaders.gl/3d-tiles@4.5.4")
 BPY = "bpy==5.0.1"
-DELFT_FORMATS = "cityjson,cityjsonseq,citygml,usd,glb"
+DELFT_FORMATS = "cityjson,cityjsonseq,citygml,usd,glb,3dtiles"
 
 
 def _skip(what: str) -> None:
@@ -122,20 +125,49 @@ def delft_run(tmp_path_factory) -> Path:
     return out
 
 
+def _npm(*specs: str) -> Path:
+    """``node_modules`` with the pinned npm packages ``specs`` (installed under ``CLIENTS`` on first
+    use by :func:`arcpro_geo.processing.clients.npm_package`), or a skip saying why not."""
+    from arcpro_geo.processing.clients import ClientError, npm_package
+
+    try:
+        return npm_package(*specs)
+    except ClientError as e:
+        _skip(str(e))
+
+
 @pytest.fixture(scope="session")
 def gltf_validator() -> Path:
-    """The ``gltf-validator`` npm package folder (installed under ``CLIENTS`` on first use)."""
-    home = CLIENTS / "gltf-validator"
-    pkg = home / "node_modules" / "gltf-validator"
-    if not (pkg / "package.json").is_file():
-        if shutil.which("npm") is None or shutil.which("node") is None:
-            _skip("node and npm are needed for the Khronos glTF validator")
-        home.mkdir(parents=True, exist_ok=True)
-        proc = subprocess.run(["npm", "install", "--prefix", str(home), "--no-audit", "--no-fund", GLTF_VALIDATOR],
-                              capture_output=True, text=True, timeout=900)
-        if proc.returncode != 0:
-            _skip(f"npm could not install {GLTF_VALIDATOR}: {proc.stderr[-2000:]}")
-    return pkg
+    """The ``gltf-validator`` npm package folder."""
+    return _npm(GLTF_VALIDATOR) / "gltf-validator"
+
+
+@pytest.fixture(scope="session")
+def loaders_gl() -> Path:
+    """``node_modules`` holding ``@loaders.gl/core`` and ``@loaders.gl/3d-tiles``."""
+    return _npm(*LOADERS_GL)
+
+
+@pytest.fixture(scope="session")
+def cesium() -> Path:
+    """CesiumJS's build folder from the npm package ``cesium`` (what ``arcpro view`` serves)."""
+    from arcpro_geo.processing.clients import ClientError, cesium_build
+
+    try:
+        return cesium_build()
+    except ClientError as e:
+        _skip(str(e))
+
+
+@pytest.fixture(scope="session")
+def chromium() -> str:
+    """Debian's Chromium (``scripts/setup.sh`` installs it)."""
+    from arcpro_geo.processing.browser import BrowserError, find_chromium
+
+    try:
+        return find_chromium()
+    except BrowserError as e:
+        _skip(str(e))
 
 
 _GLTF_SCRIPT = """

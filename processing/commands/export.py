@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-_EPILOG = """formats: cityjson, cityjsonseq, citygml, usd, gpkg, parquet, glb, obj (or all)
+_EPILOG = """formats: cityjson, cityjsonseq, citygml, usd, gpkg, parquet, glb, obj, 3dtiles (or all)
 
 examples:
   arcpro export runs/delft --formats cityjson,usd,gpkg
@@ -56,7 +56,12 @@ def _export(args) -> int:
     out_dir = args.out or (args.run_dir / "export")
     if out_dir.exists() and not out_dir.is_dir():
         raise UsageError(f"--out {out_dir}: exists and is not a directory")
-    written = write_outputs(records, meta, out_dir, formats)
+    from arcpro_geo.export.ecef import PlacementError
+
+    try:
+        written = write_outputs(records, meta, out_dir, formats)
+    except PlacementError as e:
+        raise UsageError(str(e)) from None
     for name, path in written.items():
         print(f"{name:12s} {path}")
     failed = sum(r.verdict == "failed" for r in records)
