@@ -52,13 +52,14 @@ window.arcproReady = (async () => {
     });
     tileset.tileFailed.addEventListener((e) => state.failed.push(`${e.url}: ${e.message}`));
     const style = q.get("style") || "kind";
+    if (style !== "kind") tileset.colorBlendMode = Cesium.Cesium3DTileColorBlendMode.REPLACE;  // not tinted
     if (style === "flat") {
       tileset.style = new Cesium.Cesium3DTileStyle({color: `color("${q.get("color") || "#ff00ff"}")`});
     } else if (style === "height") {
-      tileset.style = new Cesium.Cesium3DTileStyle({color: {conditions: [
-        ["${max_height} >= 30", "color('#b2182b')"], ["${max_height} >= 20", "color('#ef8a62')"],
-        ["${max_height} >= 12", "color('#fddbc7')"], ["${max_height} >= 6", "color('#d1e5f0')"],
-        ["true", "color('#67a9cf')"]]}});
+      tileset.style = new Cesium.Cesium3DTileStyle({color: {conditions: [  // viridis, 4 m steps
+        ["${max_height} >= 20", "color('#fde725')"], ["${max_height} >= 16", "color('#5ec962')"],
+        ["${max_height} >= 12", "color('#21918c')"], ["${max_height} >= 8", "color('#3b528b')"],
+        ["true", "color('#440154')"]]}});
     }
     scene.primitives.add(tileset);
     const bs = tileset.boundingSphere;
