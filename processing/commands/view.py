@@ -32,6 +32,8 @@ def register(subparsers, summary: str) -> None:
                    help="colours: kind (roof, wall, ground; default), height (by max_height), flat")
     p.add_argument("--pitch", type=float, default=-40.0, help="camera pitch in degrees (default: -40; -90 looks down)")
     p.add_argument("--heading", type=float, default=20.0, help="camera heading in degrees (default: 20)")
+    p.add_argument("--range", type=float, default=2.2, dest="distance",
+                   help="camera distance in tileset bounding radii (default: 2.2)")
     p.add_argument("--size", default="1280x800", metavar="WxH", help="screenshot size (default: 1280x800)")
     p.add_argument("--browser", default=None, metavar="PATH", help="Chromium executable (default: chromium on PATH)")
     p.set_defaults(func=_view)
@@ -72,7 +74,9 @@ def _view(args) -> int:
         server = TilesetServer(folder, cesium, args.host, args.port)
     except OSError as e:
         raise UsageError(f"cannot listen on {args.host}:{args.port}: {e.strerror or e}") from None
-    query = urlencode({"style": args.style, "pitch": args.pitch, "heading": args.heading})
+    if not args.distance > 0:
+        raise UsageError(f"--range must be > 0, got {args.distance}")
+    query = urlencode({"style": args.style, "pitch": args.pitch, "heading": args.heading, "range": args.distance})
     if args.screenshot:
         from arcpro_geo.processing.browser import BrowserError, render_page
 
