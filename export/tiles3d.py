@@ -126,8 +126,9 @@ def write_3dtiles(records: list[BuildingRecord], meta: CityMeta, path) -> Path:
     no usable CRS."""
     path = Path(path)
     modelled = [r for r in records if r.has_geometry]
-    extras = {"arcpro_crs": meta.crs, "title": meta.title, "model_id": meta.model_id,
+    extras = {"arcpro_crs": meta.crs, "model_id": meta.model_id,  # not the title: the folder's name
               "buildings": len(modelled), "buildings_without_geometry": len(records) - len(modelled)}
+    extras = {k: v for k, v in extras.items() if v is not None}
     placement = None
     if modelled:
         placement = EcefPlacement.at(meta.crs, city_origin_crs(modelled))

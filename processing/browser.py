@@ -74,8 +74,8 @@ class _Spawned:
 
 
 class _Pipe:
-    def __init__(self, proc: _Spawned, write_fd: int, read_fd: int, deadline: float):
-        self.proc, self.wfd, self.rfd, self.deadline = proc, write_fd, read_fd, deadline
+    def __init__(self, proc: _Spawned, write_fd: int, read_fd: int, deadline: float, log_path: str):
+        self.proc, self.wfd, self.rfd, self.deadline, self.log_path = proc, write_fd, read_fd, deadline, log_path
         self.buf, self.next_id, self.events, self.console = b"", 0, [], []
 
     def _read_message(self) -> dict:
@@ -103,14 +103,27 @@ class _Pipe:
         return msg
 
     def _tail(self) -> str:
-        return ("; page console: " + " | ".join(self.console[-15:])) if self.console else ""
+        out = ("; page console: " + " | ".join(self.console[-15:])) if self.console else ""
+        if self.proc.poll() is not None:  # the browser's own last words (its log is mostly D-Bus noise)
+            try:
+                with open(self.log_path, "rb") as f:
+                    lines = [l for l in f.read().decode("utf-8", "replace").splitlines() if "dbus" not in l]
+                out += "; chromium: " + " | ".join(lines[-8:])
+            except OSError:
+                pass
+        return out
 
     def call(self, method: str, params: dict | None = None, session: str | None = None) -> dict:
         self.next_id += 1
         msg = {"id": self.next_id, "method": method, "params": params or {}}
         if session:
             msg["sessionId"] = session
-        os.write(self.wfd, json.dumps(msg).encode() + b"\0")
+        data = json.dumps(msg).encode() + b"\0"
+        try:
+            while data:
+                data = data[os.write(self.wfd, data):]
+        except BrokenPipeError:
+            raise BrowserError(f"chromium is gone (exit {self.proc.poll()})" + self._tail()) from None
         while True:
             reply = self._read_message()
             if reply.get("id") == self.next_id:
@@ -155,7 +168,7 @@ def render_page(url: str, ready_expression: str, *, width: int = 1280, height: i
         (os.POSIX_SPAWN_DUP2, 1, 2), (os.POSIX_SPAWN_DUP2, cmd_r, 3), (os.POSIX_SPAWN_DUP2, cmd_w, 4)]))
     os.close(to_browser_r)
     os.close(from_browser_w)
-    pipe = _Pipe(proc, to_browser_w, from_browser_r, time.monotonic() + timeout_s)
+    pipe = _Pipe(proc, to_browser_w, from_browser_r, time.monotonic() + timeout_s, log_path)
     try:
         target = pipe.call("Target.createTarget", {"url": "about:blank"})["targetId"]
         session = pipe.call("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]

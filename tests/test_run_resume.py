@@ -22,7 +22,7 @@ from arcpro_geo.processing.faults import FAULT_ENV, FaultInjected
 from test_run_common import REPO, base_args, inputs, manifest_count, read_lines, report  # noqa: F401
 
 pytestmark = pytest.mark.timeout(400)
-ARGS = ("--formats", "cityjson", "--batch-points", "2500")  # a few buildings per batch
+ARGS = ("--formats", "cityjson,3dtiles", "--batch-points", "2500")  # a few buildings per batch
 AFTER = 3  # the sliver (rejected before the model pass) and two predicted buildings
 
 
@@ -51,11 +51,18 @@ def _manifest_seqs(run_dir) -> list[int]:
         return sorted(r[0] for r in c.execute("SELECT seq FROM results"))
 
 
+def _tree_bytes(folder) -> dict:
+    files = {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+    assert "tileset.json" in files and any(k.endswith(".glb") for k in files), sorted(files)
+    return files
+
+
 def _resume_equals_reference(inputs, reference, out, *extra):
     """The same command again: it finishes, records every building exactly once, and its output
     is the uninterrupted run's."""
     assert main(base_args(inputs, out, *ARGS, *extra)) == 0
     assert (out / "programs.jsonl").read_text() == (reference / "programs.jsonl").read_text()
+    assert _tree_bytes(out / "3dtiles") == _tree_bytes(reference / "3dtiles")  # every tile and the tileset
     assert report(out)["counts"] == report(reference)["counts"]
     assert report(out)["resumed"] is True
     assert [l["id"] for l in read_lines(out)] == inputs["ids"]  # no building lost
@@ -155,5 +162,6 @@ def test_process_pool_equals_in_process(inputs, reference, tmp_path):
     out = tmp_path / "pool"
     assert main(base_args(inputs, out, *ARGS, "--workers", "2")) == 0
     assert (out / "programs.jsonl").read_text() == (reference / "programs.jsonl").read_text()
+    assert _tree_bytes(out / "3dtiles") == _tree_bytes(reference / "3dtiles")  # every tile and the tileset
     assert report(out)["counts"] == report(reference)["counts"]
     assert [l["id"] for l in read_lines(out)] == inputs["ids"]

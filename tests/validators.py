@@ -125,15 +125,20 @@ def delft_run(tmp_path_factory) -> Path:
     return out
 
 
+def _or_skip(find, error: type):
+    """``find()``, or a ``needs external:`` skip with the ``error`` it raised."""
+    try:
+        return find()
+    except error as e:
+        _skip(str(e))
+
+
 def _npm(*specs: str) -> Path:
     """``node_modules`` with the pinned npm packages ``specs`` (installed under ``CLIENTS`` on first
     use by :func:`arcpro_geo.processing.clients.npm_package`), or a skip saying why not."""
     from arcpro_geo.processing.clients import ClientError, npm_package
 
-    try:
-        return npm_package(*specs)
-    except ClientError as e:
-        _skip(str(e))
+    return _or_skip(lambda: npm_package(*specs), ClientError)
 
 
 @pytest.fixture(scope="session")
@@ -153,10 +158,7 @@ def cesium() -> Path:
     """CesiumJS's build folder from the npm package ``cesium`` (what ``arcpro view`` serves)."""
     from arcpro_geo.processing.clients import ClientError, cesium_build
 
-    try:
-        return cesium_build()
-    except ClientError as e:
-        _skip(str(e))
+    return _or_skip(cesium_build, ClientError)
 
 
 @pytest.fixture(scope="session")
@@ -164,10 +166,7 @@ def chromium() -> str:
     """Debian's Chromium (``scripts/setup.sh`` installs it)."""
     from arcpro_geo.processing.browser import BrowserError, find_chromium
 
-    try:
-        return find_chromium()
-    except BrowserError as e:
-        _skip(str(e))
+    return _or_skip(find_chromium, BrowserError)
 
 
 _GLTF_SCRIPT = """
