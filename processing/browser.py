@@ -43,6 +43,7 @@ class PageResult:
     value: object  # what the page's promise resolved to (JSON)
     png: bytes
     console: list[str] = field(default_factory=list)
+    requests: list[str] = field(default_factory=list)  # every URL the page asked for
 
 
 class _Spawned:
@@ -76,7 +77,7 @@ class _Spawned:
 class _Pipe:
     def __init__(self, proc: _Spawned, write_fd: int, read_fd: int, deadline: float, log_path: str):
         self.proc, self.wfd, self.rfd, self.deadline, self.log_path = proc, write_fd, read_fd, deadline, log_path
-        self.buf, self.next_id, self.events, self.console = b"", 0, [], []
+        self.buf, self.next_id, self.events, self.console, self.requests = b"", 0, [], [], []
 
     def _read_message(self) -> dict:
         while b"\0" not in self.buf:
@@ -94,7 +95,9 @@ class _Pipe:
             self.buf += chunk
         raw, self.buf = self.buf.split(b"\0", 1)
         msg = json.loads(raw)
-        if msg.get("method") == "Runtime.consoleAPICalled":
+        if msg.get("method") == "Network.requestWillBeSent":
+            self.requests.append(msg["params"]["request"]["url"])
+        elif msg.get("method") == "Runtime.consoleAPICalled":
             args = msg["params"].get("args", [])
             self.console.append(" ".join(str(a.get("value", a.get("description", ""))) for a in args))
         elif msg.get("method") == "Runtime.exceptionThrown":
@@ -172,7 +175,7 @@ def render_page(url: str, ready_expression: str, *, width: int = 1280, height: i
     try:
         target = pipe.call("Target.createTarget", {"url": "about:blank"})["targetId"]
         session = pipe.call("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
-        for method in ("Page.enable", "Runtime.enable"):
+        for method in ("Page.enable", "Runtime.enable", "Network.enable"):
             pipe.call(method, session=session)
         pipe.call("Emulation.setDeviceMetricsOverride",
                   {"width": width, "height": height, "deviceScaleFactor": 1, "mobile": False}, session)
@@ -186,7 +189,7 @@ def render_page(url: str, ready_expression: str, *, width: int = 1280, height: i
                                + pipe._tail())
         value = res.get("result", {}).get("value")
         shot = pipe.call("Page.captureScreenshot", {"format": "png"}, session)
-        result = PageResult(value, base64.b64decode(shot["data"]), list(pipe.console))
+        result = PageResult(value, base64.b64decode(shot["data"]), list(pipe.console), list(pipe.requests))
         try:
             pipe.call("Browser.close")
         except BrowserError:

@@ -126,6 +126,9 @@ def _render(tileset_dir: Path, cesium: Path, chromium: str, query: str, size=(96
     with TilesetServer(tileset_dir, cesium) as server:
         result = render_page(f"{server.url}?{query}", "window.arcproReady", width=size[0], height=size[1],
                              browser=chromium, timeout_s=600)
+    # nothing but this machine's server: no imagery, terrain or Cesium ion request
+    assert result.requests and all(u.startswith((server.url, "data:", "blob:")) for u in result.requests), \
+        [u for u in result.requests if not u.startswith((server.url, "data:", "blob:"))][:5]
     from PIL import Image
     import io
 
@@ -207,6 +210,19 @@ def test_arcpro_view_serves_the_page_and_the_tileset_and_stops_on_ctrl_c(fixture
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "stopped" in err and "Traceback" not in err, err
+
+
+def test_arcpro_view_screenshot(fixture_tileset, cesium, chromium, tmp_path):
+    from PIL import Image
+
+    exe = Path(sys.executable).with_name("arcpro")
+    png = tmp_path / "shot.png"
+    proc = subprocess.run([str(exe), "view", str(fixture_tileset.parent), "--screenshot", str(png), "--size", "400x300",
+                           "--style", "flat", "--pitch", "-90", "--browser", chromium], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0 and "7 buildings in 2 tiles" in proc.stdout, proc.stdout + proc.stderr
+    img = np.asarray(Image.open(png).convert("RGB")).astype(int)
+    assert img.shape == (300, 400, 3) and _magenta(img).mean() > 0.03
 
 
 def test_arcpro_view_without_a_tileset_says_how_to_make_one(tmp_path):
