@@ -180,7 +180,11 @@ def render_page(url: str, ready_expression: str, *, width: int = 1280, height: i
         pipe.call("Emulation.setDeviceMetricsOverride",
                   {"width": width, "height": height, "deviceScaleFactor": 1, "mobile": False}, session)
         pipe.call("Page.navigate", {"url": url}, session)
-        pipe.wait_event("Page.loadEventFired", session)
+        while True:  # the first load event may still be the blank tab's
+            pipe.wait_event("Page.loadEventFired", session)
+            href = pipe.call("Runtime.evaluate", {"expression": "location.href", "returnByValue": True}, session)
+            if href.get("result", {}).get("value") != "about:blank":
+                break
         res = pipe.call("Runtime.evaluate", {"expression": ready_expression, "awaitPromise": True,
                                              "returnByValue": True}, session)
         if "exceptionDetails" in res:
