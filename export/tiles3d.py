@@ -76,8 +76,8 @@ def _tree(nodes: list[_Node]) -> _Node:
     centres = np.array([(n.lo + n.hi)[:2] / 2 for n in nodes])
     axis = int(np.argmax(np.ptp(centres, axis=0)))
     order = np.argsort(centres[:, axis], kind="stable")
-    parts = np.array_split(order, FANOUT)
-    return _tree([_tree([nodes[i] for i in part]) for part in parts if len(part)])
+    parts = [part for part in np.array_split(order, FANOUT) if len(part)]
+    return _tree([nodes[part[0]] if len(part) == 1 else _tree([nodes[i] for i in part]) for part in parts])
 
 
 def _file_name(tile: str | None, taken: set[str]) -> str:
