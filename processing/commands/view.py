@@ -56,7 +56,7 @@ def _view(args) -> int:
     from urllib.parse import urlencode
 
     from arcpro_geo.processing.cli import EXIT_INTERRUPTED, EXIT_OK, FatalError, UsageError, terminated
-    from arcpro_geo.processing.clients import ClientError, cesium_build
+    from arcpro_geo.processing.clients import CESIUM, ClientError, cesium_build, clients_dir
     from arcpro_geo.processing.viewer import TilesetServer, ViewError, find_tileset
 
     if not 0 <= args.port <= 65535:
@@ -67,7 +67,11 @@ def _view(args) -> int:
     except ViewError as e:
         raise UsageError(str(e)) from None
     try:
-        cesium = cesium_build()
+        try:
+            cesium = cesium_build(install=False)
+        except ClientError:
+            print(f"arcpro view: installing {CESIUM} with npm under {clients_dir()} (once)", file=sys.stderr, flush=True)
+            cesium = cesium_build()
     except ClientError as e:
         raise UsageError(f"CesiumJS is needed: {e}") from None
     try:
