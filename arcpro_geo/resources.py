@@ -1,4 +1,4 @@
-"""Files shipped inside the installed package: the default model and the USD schema.
+"""Files shipped inside the installed package: the default model, the USD schema and the QGIS plugin.
 
 Every path to package data goes through here, found with :mod:`importlib.resources` from the
 installed package, so that a normal install (``pip install arcpro-geo``), an editable one and a
@@ -15,6 +15,8 @@ from pathlib import Path
 DEFAULT_WEIGHTS_RESOURCE = ("arcpro_geo", "model/weights/default.safetensors")
 #: The ``ArcProProgramAPI`` USD schema folder (plugInfo.json, generatedSchema.usda).
 USD_SCHEMA_RESOURCE = ("arcpro_geo.export", "usd_schema")
+#: The QGIS plugin's folder (``arcpro qgis-plugin`` zips it).
+QGIS_PLUGIN_RESOURCE = ("arcpro_geo", "qgis_plugin")
 
 
 class ResourceError(RuntimeError):
@@ -43,3 +45,8 @@ def default_weights() -> Path:
 def usd_schema_dir() -> Path:
     """The folder of the ``ArcProProgramAPI`` USD schema plugin."""
     return package_path(*USD_SCHEMA_RESOURCE)
+
+
+def qgis_plugin_dir() -> Path:
+    """The folder of the QGIS plugin's sources (metadata.txt, the provider, the algorithms)."""
+    return package_path(*QGIS_PLUGIN_RESOURCE)

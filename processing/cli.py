@@ -55,6 +55,7 @@ COMMANDS = [
     ("export", "re-export a finished run to other formats"),
     ("filter", "select buildings by program attributes"),
     ("bench", "quality and speed benchmarks"),
+    ("qgis-plugin", "build the QGIS plugin zip (a Processing provider that drives this arcpro)"),
 ]
 
 
@@ -113,9 +114,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, summary in COMMANDS:
         try:
-            mod = importlib.import_module(f"arcpro_geo.processing.commands.{name}")
+            mod = importlib.import_module(f"arcpro_geo.processing.commands.{name.replace('-', '_')}")
         except ModuleNotFoundError as e:
-            if e.name and e.name.endswith(f"commands.{name}"):
+            if e.name and e.name.endswith(f"commands.{name.replace('-', '_')}"):
                 continue  # command not installed in this build
             raise
         mod.register(sub, summary)

@@ -6,7 +6,10 @@ interrupts a real run at an exact point instead of racing it with a timer:
 
 * ``kill-after:N``: the process sends itself SIGKILL (what ``kill -9`` or a power cut does);
 * ``sigint-after:N``: the process sends itself SIGINT (what Ctrl-C does);
-* ``raise-after:N``: :class:`FaultInjected` is raised (an unexpected crash of the driver).
+* ``raise-after:N``: :class:`FaultInjected` is raised (an unexpected crash of the driver);
+* ``wait-after:N``: the process waits for a signal (at most :data:`WAIT_LIMIT_S`, then
+  :class:`FaultInjected`), so that a program driving ``arcpro`` (the QGIS plugin's cancel) is
+  sure to interrupt the run in the middle, whatever the speed of the machine.
 
 An unparsable value is a configuration error (:class:`FaultSpecError`), never ignored.
 """
@@ -15,10 +18,12 @@ from __future__ import annotations
 import os
 import re
 import signal
+import time
 from dataclasses import dataclass
 
 FAULT_ENV = "ARCPRO_FAULT"
-ACTIONS = ("kill", "sigint", "raise")
+ACTIONS = ("kill", "sigint", "raise", "wait")
+WAIT_LIMIT_S = 300.0
 _SPEC = re.compile(r"^(?P<action>[a-z]+)-after:(?P<n>[0-9]+)$")
 
 
@@ -40,6 +45,11 @@ class Fault:
             os.kill(os.getpid(), signal.SIGKILL)
         elif self.action == "sigint":
             os.kill(os.getpid(), signal.SIGINT)  # KeyboardInterrupt in the main thread, as Ctrl-C
+        elif self.action == "wait":  # a signal's handler raises (KeyboardInterrupt, Terminated) out of the sleep
+            deadline = time.monotonic() + WAIT_LIMIT_S
+            while time.monotonic() < deadline:
+                time.sleep(0.1)
+            raise FaultInjected(f"{FAULT_ENV}=wait-after:{self.after}: no signal came within {WAIT_LIMIT_S:.0f} s")
         else:
             raise FaultInjected(f"{FAULT_ENV}={self.action}-after:{self.after}: injected crash after "
                                 f"{self.after} recorded buildings")

@@ -113,6 +113,9 @@ class RunOptions:
     scheduler: str | None = _opt(None, "Dask scheduler address tcp://HOST:PORT: run on that cluster",
                                  group="engine", hashed=False, metavar="ADDR")
     quiet: bool = _opt(False, "no progress bars and no summary", kind="flag", group="engine", hashed=False)
+    progress: str = _opt("bar", "progress on stderr: bar (bars with ETA), json (one JSON event a line, for programs "
+                         "that drive arcpro such as the QGIS plugin; written even with --quiet) or none",
+                         group="engine", hashed=False)
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -144,6 +147,10 @@ class RunOptions:
             _fail("roof_fit_parts", f"must be in 1..8, got {self.roof_fit_parts}")
         if not 0.0 <= self.lod1_percentile <= 100.0:
             _fail("lod1_percentile", f"must be in [0, 100], got {self.lod1_percentile}")
+        from .progress import PROGRESS_MODES
+
+        if self.progress not in PROGRESS_MODES:
+            _fail("progress", f"must be one of {', '.join(PROGRESS_MODES)}, got {self.progress!r}")
         if self.scheduler is not None and not self.scheduler.startswith(("tcp://", "tls://", "inproc://")):
             _fail("scheduler", f"must be an address like tcp://HOST:PORT, got {self.scheduler!r}")
         from arcpro_geo.export.write import parse_formats

@@ -107,22 +107,27 @@ def run_job(opts: RunOptions, *, show_progress: bool | None = None, prepared: "P
     out = Path(opts.out)
     order = _footprint_order(plan)
     manifest = RunManifest.open(out, opts.config_hash(spec.model_hash), order)
-    progress = Progress(enabled=not opts.quiet if show_progress is None else show_progress)
+    progress = Progress(enabled=not opts.quiet if show_progress is None else show_progress, mode=opts.progress)
     try:
         done = manifest.done_ids()
         resumed = bool(done)
+        progress.event("start", run_dir=str(out), footprints=len(order), recorded=len(done),
+                       pending=sum(1 for f in plan.footprints if f.id not in done))
+        recorded = set(done)  # the tiling summary lists the rejected footprints again: record them once
         for r in plan.footprint_set.rejected:
             if r.id not in done:
                 from arcpro_geo.tiling import FootprintStats
 
                 manifest.record(_skipped_from_tiling(FootprintStats(r.id, r.index, None, "rejected", r.reason,
                                                                     r.message, None)))
+                recorded.add(r.id)
         pending = [f.id for f in plan.footprints if f.id not in done]
         t0 = time.perf_counter()
         if pending:
-            interrupted = _model_pass(opts, spec, plan, manifest, set(done), pending, progress)
+            interrupted = _model_pass(opts, spec, plan, manifest, recorded, pending, progress)
             if interrupted:
                 counts = manifest.counts()
+                progress.event("interrupted", recorded=sum(counts.values()), footprints=len(order))
                 print(f"interrupted: {sum(counts.values())} of {len(order)} buildings recorded in {manifest.path}; "
                       "rerun the same command to resume", file=sys.stderr)
                 return RunOutcome(out, counts, None, interrupted=True)
@@ -132,6 +137,7 @@ def run_job(opts: RunOptions, *, show_progress: bool | None = None, prepared: "P
         manifest.close()
         progress.close()
     report = _finish(opts, spec, plan, out, results, wall, t_start, started_at, resumed)
+    progress.event("finished", counts=report["counts"], outputs=report["outputs"], report=str(out / REPORT))
     return RunOutcome(out, report["counts"], report)
 
 
@@ -143,10 +149,10 @@ def _model_pass(opts, spec: PredictorSpec, plan, manifest, done: set[str], pendi
     try:
         tiles = plan.iter_building_tiles(progress=points_bar.absolute)
         for _, results in engine.map(_batches(tiles, opts.batch_points, done)):
-            fresh = [r for r in results if r.id not in done]
-            for r in fresh:
-                manifest.record(r)
-            bar.update(len(fresh))
+            for r in results:
+                if r.id not in done:
+                    manifest.record(r)
+                    bar.update(1)  # per building: a reader of the JSON stream sees each one recorded
         summary = plan.summary
         for s in summary.footprints:
             if s.status != "ok" and s.id not in done:
