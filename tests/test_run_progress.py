@@ -111,10 +111,16 @@ def test_find_arcpro_order_setting_env_record_path(tmp_path, monkeypatch):
     assert arcpro_cli.find_arcpro("", {"PATH": env["PATH"]}) == a  # then the install that built the zip
     monkeypatch.setattr(arcpro_cli, "recorded_arcpro", lambda: str(tmp_path / "gone" / "arcpro"))
     assert arcpro_cli.find_arcpro("", {"PATH": env["PATH"]}) == c  # then PATH
+    with pytest.raises(arcpro_cli.ArcproNotFound) as e:  # a configured path that is wrong is an error
+        arcpro_cli.find_arcpro("", {"PATH": env["PATH"], arcpro_cli.ENV_VAR: str(tmp_path / "typo")})
+    assert "$ARCPRO_EXECUTABLE is " in str(e.value) and "typo" in str(e.value)
     with pytest.raises(arcpro_cli.ArcproNotFound) as e:
-        arcpro_cli.find_arcpro(str(tmp_path / "nothing"), {"PATH": str(tmp_path)})
+        arcpro_cli.find_arcpro(str(tmp_path / "nothing"), env)
+    assert "'arcpro executable' is " in str(e.value) and "nothing" in str(e.value)
+    with pytest.raises(arcpro_cli.ArcproNotFound) as e:
+        arcpro_cli.find_arcpro("", {"PATH": str(tmp_path)})
     msg = str(e.value)
-    assert "nothing" in msg and "gone" in msg and "PATH" in msg and "ARCPRO_EXECUTABLE" in msg
+    assert "gone" in msg and "PATH" in msg and "ARCPRO_EXECUTABLE" in msg and "pip install" in msg
 
 
 def test_child_environment_drops_qgis_python_paths():

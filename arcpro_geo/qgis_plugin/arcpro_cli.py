@@ -5,7 +5,7 @@ Where ``arcpro`` is looked for, first found wins (:func:`find_arcpro`):
 1. the Processing setting "arcpro executable" (Settings > Options > Processing > Providers);
 2. the environment variable ``ARCPRO_EXECUTABLE``;
 3. the install that built the plugin zip (``arcpro qgis-plugin`` records its own executable in
-   ``arcpro_install.txt`` next to this file);
+   ``arcpro_install.txt`` next to this file), when it is still there;
 4. ``arcpro`` on ``PATH``.
 
 Each may name the executable itself or a folder holding it (``DIR/arcpro``, ``DIR/bin/arcpro``:
@@ -57,22 +57,31 @@ def recorded_arcpro() -> str:
 
 
 def find_arcpro(setting: str = "", environ=None) -> str:
-    """The ``arcpro`` executable to run (see the module docstring for the order), or ArcproNotFound."""
+    """The ``arcpro`` executable to run (see the module docstring for the order), or ArcproNotFound.
+
+    A value the user configured (the setting, the variable) that names no executable is an error,
+    not skipped: running another arcpro than the one asked for would hide the mistake."""
     environ = os.environ if environ is None else environ
-    tried = []
     for where, value in (("the Processing setting 'arcpro executable'", setting),
-                         (f"${ENV_VAR}", environ.get(ENV_VAR, "")),
-                         (f"the install that built the plugin ({RECORD_FILE})", recorded_arcpro())):
+                         (f"${ENV_VAR}", environ.get(ENV_VAR, ""))):
         if value and value.strip():
             found = _executable_in(value.strip())
-            if found:
-                return found
-            tried.append(f"{where}: {value.strip()} (no executable arcpro there)")
+            if not found:
+                raise ArcproNotFound(f"{where} is {value.strip()}, which is no arcpro executable (nor a folder "
+                                     "holding arcpro or bin/arcpro): correct or clear it")
+            return found
+    tried = []
+    recorded = recorded_arcpro()
+    if recorded:
+        found = _executable_in(recorded)
+        if found:
+            return found
+        tried.append(f"the install that built the plugin ({recorded}: gone)")
     on_path = shutil.which("arcpro", path=environ.get("PATH"))
     if on_path:
         return on_path
-    tried.append("PATH: no arcpro")
-    raise ArcproNotFound("the arcpro command of arcpro-geo was not found; looked at " + "; ".join(tried)
+    tried.append("PATH (no arcpro)")
+    raise ArcproNotFound("the arcpro command of arcpro-geo was not found; looked at " + " and ".join(tried)
                          + ". Install arcpro-geo (pip install 'arcpro-geo[all]') and set the Processing "
                          f"setting 'arcpro executable' (or ${ENV_VAR}) to its arcpro")
 
