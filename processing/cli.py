@@ -143,6 +143,16 @@ def _install_sigterm() -> object:
         return None
 
 
+def _install_sigint() -> object:
+    """Ctrl-C (SIGINT) raises KeyboardInterrupt even when the parent started us with SIGINT ignored
+    (a background job of a shell, some GUI launchers): a program that drives a run (the QGIS
+    plugin's Cancel) stops it with SIGINT, and the run checkpoints on it."""
+    try:
+        return signal.signal(signal.SIGINT, signal.default_int_handler)
+    except ValueError:  # not the main thread
+        return None
+
+
 def _quiet_stdout() -> None:
     """After a broken pipe: send what is left of stdout to /dev/null, so that flushing at exit
     cannot raise again."""
@@ -172,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_CONFIG
     command = " ".join(x for x in (args.command, getattr(args, "program_command", None),
                                    getattr(args, "bench_command", None)) if x)
-    previous = _install_sigterm()
+    previous, previous_int = _install_sigterm(), _install_sigint()
     _TERMINATED.clear()
     resumable = args.command in ("run", "demo")
 
@@ -219,6 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        if previous_int is not None:
+            signal.signal(signal.SIGINT, previous_int)
 
 
 if __name__ == "__main__":

@@ -57,6 +57,26 @@ code=0
 "$WORK/venv/bin/arcpro" demo --out demo --quiet || code=$?
 [ "$code" = 0 ] || fail "arcpro demo exited with $code"
 
+echo "[wheel] arcpro qgis-plugin --out plugin (the plugin's sources from the installed package)"
+code=0
+"$WORK/venv/bin/arcpro" qgis-plugin --out plugin >/dev/null || code=$?
+[ "$code" = 0 ] || fail "arcpro qgis-plugin exited with $code"
+"$VPY" - "$RUN/plugin/arcpro_qgis.zip" "$WORK/venv" <<'EOF'
+import sys, zipfile
+from pathlib import Path
+
+z = zipfile.ZipFile(sys.argv[1])
+names = set(z.namelist())
+want = {f"arcpro_qgis/{n}" for n in ("__init__.py", "metadata.txt", "icon.svg", "provider.py", "algorithms.py",
+                                     "arcpro_cli.py", "plugin.py", "arcpro_install.txt")}
+if want - names:
+    sys.exit(f"[wheel] FAILED: the plugin zip lacks {sorted(want - names)}")
+recorded = Path(z.read("arcpro_qgis/arcpro_install.txt").decode().strip())
+if Path(sys.argv[2]).resolve() not in recorded.resolve().parents:
+    sys.exit(f"[wheel] FAILED: the plugin records {recorded}, not the wheel's arcpro")
+print(f"[wheel] plugin zip ok: {len(names)} files, runs {recorded}")
+EOF
+
 # 3. Every output the run reports, and the shipped model from the installed package.
 "$VPY" - "$RUN/demo/run" "$WORK/venv" <<'EOF'
 import json, sys

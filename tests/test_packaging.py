@@ -75,6 +75,9 @@ def test_wheel_holds_every_package_the_weights_and_the_usd_schema(tmp_path):
     assert not any(n.split("/")[0] in ("processing", "export", "tiling", "tests") for n in names), \
         "a generic top-level package would land in site-packages"
     # the shipped model, byte for byte in size, and the USD schema plugin, where resources.py looks
+    # the QGIS plugin's data files (arcpro qgis-plugin zips them from the installed package)
+    for data in ("metadata.txt", "icon.svg"):
+        assert f"arcpro_geo/qgis_plugin/{data}" in names, f"qgis_plugin/{data} missing from the wheel"
     pkg, rel = DEFAULT_WEIGHTS_RESOURCE
     weights = f"{pkg.replace('.', '/')}/{rel}"
     assert names.get(weights) == (ROOT / "arcpro_geo/model/weights/default.safetensors").stat().st_size > 0

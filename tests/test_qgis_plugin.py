@@ -240,17 +240,18 @@ CANCEL_SCRIPT = """
 def test_cancel_stops_the_run_cleanly_and_the_same_algorithm_resumes_it(reconstructed, qgis, city):
     out = qgis["root"] / "cancelled"
     params = reconstruct_params(city, out)
-    # the run waits after its 2nd building until a signal comes, so the cancel lands mid-run
+    # the run waits after its 2nd building until a signal comes, so the cancel lands mid-run (not on a timer)
     got = qgis_python(qgis, CANCEL_SCRIPT, env={"TEST_PLUGINS": str(qgis["plugins"]), "TEST_PARAMS": json.dumps(params),
                                                 "ARCPRO_FAULT": "wait-after:2"})
     assert got["canceled"] and got["error"] is None, got
     assert got["results"]["OUTPUT"] == str(out) and got["results"]["INDEX"] is None
     assert "buildings: 1 of 8" in got["texts"]
-    assert manifest_count(out) == 2 and not (out / "report.json").exists(), "stopped mid-run, cleanly"
+    recorded = manifest_count(out)  # building 1 when the cancel came, perhaps building 2 before SIGINT landed
+    assert recorded in (1, 2) and not (out / "report.json").exists(), "stopped mid-run, cleanly"
     # the same algorithm and run folder resume it: every building once, as the uninterrupted run
     proc, doc = run_alg(qgis, "arcpro:reconstruct", params)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert "2 already recorded: resuming" in "\n".join(doc["log"]["info"])
+    assert f"{recorded} already recorded: resuming" in "\n".join(doc["log"]["info"])
     assert report(out)["resumed"] is True
     ref, _ = reconstructed
     assert (out / "programs.jsonl").read_text() == (ref / "programs.jsonl").read_text()

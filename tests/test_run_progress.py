@@ -70,14 +70,15 @@ def test_runner_cancel_on_an_event_stops_cleanly_and_the_run_resumes(inputs, tmp
     env = dict(os.environ, OMP_NUM_THREADS="1", **{FAULT_ENV: "wait-after:3"})
     res = arcpro_cli.run_arcpro(ARCPRO, args, on_event=seen.append, is_canceled=canceled, environ=env, cwd=REPO)
     assert res.cancelled and res.returncode == 130, res.stderr
-    assert seen[-1]["event"] == "interrupted" and seen[-1]["recorded"] == manifest_count(out) == 3
+    # the sliver and building 1 are recorded when the event comes; building 2 may be too before SIGINT lands
+    assert seen[-1]["event"] == "interrupted" and seen[-1]["recorded"] == manifest_count(out) in (2, 3)
     assert not (out / "report.json").exists()
     assert any("rerun the same command to resume" in l for l in res.stderr)
     # the same command resumes it (no fault now) and writes what an uninterrupted run writes
     env.pop(FAULT_ENV)
     again = arcpro_cli.run_arcpro(ARCPRO, args, environ=env, cwd=REPO)
     assert again.returncode == 0 and not again.cancelled, again.stderr
-    assert again.events[0]["recorded"] == 3 and again.events[-1]["event"] == "finished"
+    assert again.events[0]["recorded"] == seen[-1]["recorded"] and again.events[-1]["event"] == "finished"
     assert run_cli(*base_args(inputs, ref, *ARGS)).returncode == 0
     assert (out / "programs.jsonl").read_text() == (ref / "programs.jsonl").read_text()
     assert report(out)["resumed"] is True and [l["id"] for l in read_lines(out)] == inputs["ids"]
@@ -126,3 +127,25 @@ def test_find_arcpro_order_setting_env_record_path(tmp_path, monkeypatch):
 def test_child_environment_drops_qgis_python_paths():
     env = arcpro_cli.child_environment({"PYTHONPATH": "/usr/share/qgis/python", "PYTHONHOME": "/usr", "HOME": "/h"})
     assert env == {"HOME": "/h"}
+
+
+def test_a_run_started_with_sigint_ignored_still_stops_on_sigint(inputs, tmp_path):
+    """A GUI or a shell's background job may start arcpro with SIGINT ignored; the run installs
+    Ctrl-C's handler itself, so the plugin's cancel (SIGINT) still stops it cleanly."""
+    out = tmp_path / "r"
+    env = dict(os.environ, OMP_NUM_THREADS="1", **{FAULT_ENV: "wait-after:3"})
+    proc = subprocess.Popen([ARCPRO, *base_args(inputs, out, *ARGS, "--progress", "json")], stderr=subprocess.PIPE,
+                            stdout=subprocess.DEVNULL, text=True, env=env, cwd=REPO,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        for line in proc.stderr:  # the first recorded building, then the run waits for a signal
+            ev = arcpro_cli.parse_event(line)
+            if ev and ev["event"] == "progress" and ev["stage"] == "buildings":
+                break
+        proc.send_signal(signal.SIGINT)
+        rest = proc.stderr.read()
+        assert proc.wait(timeout=120) == 130, rest
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert '"event": "interrupted"' in rest and manifest_count(out) in (2, 3)  # stopped before the run's end

@@ -89,7 +89,7 @@ def build_plugin_zip(out_dir, arcpro: str | None) -> Path:
 
 
 def _build(args) -> int:
-    from arcpro_geo.processing.cli import UsageError
+    from arcpro_geo.processing.cli import EXIT_OK, UsageError
 
     if args.out.exists() and not args.out.is_dir():
         raise UsageError(f"--out {args.out}: exists and is not a directory")
@@ -103,4 +103,4 @@ def _build(args) -> int:
     print(f"{target}")
     print(f"QGIS: Plugins > Manage and Install Plugins > Install from ZIP; the plugin runs "
           f"{arcpro or 'the arcpro of its setting, $ARCPRO_EXECUTABLE or PATH'} (docs/qgis.md)")
-    return 0
+    return EXIT_OK
