@@ -264,3 +264,40 @@ def test_a_wrong_arcpro_executable_is_a_clear_error(qgis, city, tmp_path):
     text = proc.stdout + proc.stderr
     assert proc.returncode != 0 and "$ARCPRO_EXECUTABLE is " in text and "no-such-arcpro" in text
     assert not (tmp_path / "r" / "manifest.sqlite").exists()
+
+
+SETTING_SCRIPT = """
+    import os
+    sys.path.append("/usr/share/qgis/python/plugins")
+    from processing.core.Processing import Processing
+    Processing.initialize()
+    import processing
+    from processing.core.ProcessingConfig import ProcessingConfig
+    sys.path.insert(0, os.environ["TEST_PLUGINS"])
+    import arcpro_qgis
+    plugin = arcpro_qgis.classFactory(None)
+    plugin.initProcessing()
+    registered = ProcessingConfig.getSetting("ARCPRO_EXECUTABLE")
+    ProcessingConfig.setSettingValue("ARCPRO_EXECUTABLE", os.environ["TEST_BAD"])
+    try:
+        processing.run("arcpro:reconstruct", json.loads(os.environ["TEST_PARAMS"]))
+        error = None
+    except Exception as e:
+        error = str(e)
+    print(json.dumps({"registered": registered, "error": error}))
+"""
+
+
+@needs_qgis
+def test_the_processing_setting_names_the_executable(qgis, city, tmp_path):
+    """The provider's setting 'arcpro executable' (Options > Processing > Providers) is read first;
+    a profile of its own, so the setting does not reach the other tests."""
+    (tmp_path / "profile").mkdir()
+    (tmp_path / "not-arcpro").write_text("a file, not an executable\n")  # the setting's own check wants a path
+    got = qgis_python(qgis, SETTING_SCRIPT, env={
+        "TEST_PLUGINS": str(qgis["plugins"]), "TEST_BAD": str(tmp_path / "not-arcpro"),
+        "TEST_PARAMS": json.dumps(reconstruct_params(city, tmp_path / "r")),
+        "QGIS_CUSTOM_CONFIG_PATH": str(tmp_path / "profile")})
+    assert got["registered"] == "", got  # declared, empty by default
+    assert got["error"] and "the Processing setting 'arcpro executable' is " in got["error"], got
+    assert "not-arcpro" in got["error"] and not (tmp_path / "r" / "manifest.sqlite").exists()
