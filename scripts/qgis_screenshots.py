@@ -43,7 +43,11 @@ def main() -> int:
     with zipfile.ZipFile(work / "arcpro_qgis.zip") as z:
         z.extractall(plugins)
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTHON", "VIRTUAL_ENV"))}
-    env.update(QGIS_CUSTOM_CONFIG_PATH=str(profile), QGIS_PLUGINPATH=str(plugins), XDG_RUNTIME_DIR=str(runtime))
+    # QGIS embeds the system Python, which finds its home from the first python3 on PATH (a venv's
+    # or pyenv's would hide the qgis module); the plugin drops PYTHONHOME again for arcpro
+    home = subprocess.run(["/usr/bin/python3", "-c", "import sys; print(sys.prefix)"], capture_output=True,
+                          text=True, check=True).stdout.strip()
+    env.update(PYTHONHOME=home, QGIS_CUSTOM_CONFIG_PATH=str(profile), QGIS_PLUGINPATH=str(plugins), XDG_RUNTIME_DIR=str(runtime))
     subprocess.run(["qgis_process.bin", "plugins", "enable", "arcpro_qgis"], check=True, capture_output=True,
                    env={**env, "QT_QPA_PLATFORM": "offscreen"})
     ini = profile / "profiles" / "default" / "QGIS" / "QGIS3.ini"

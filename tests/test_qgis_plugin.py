@@ -73,12 +73,19 @@ def qgis(tmp_path_factory):
     with zipfile.ZipFile(build_plugin(root / "dist")) as z:
         z.extractall(plugins)
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTHON", "ARCPRO_", "VIRTUAL_ENV"))}
-    env.update(QT_QPA_PLATFORM="offscreen", QGIS_CUSTOM_CONFIG_PATH=str(profile), QGIS_PLUGINPATH=str(plugins),
+    # QGIS embeds the system Python, which finds its home from the first python3 on PATH: with a
+    # pyenv or venv python3 first it would miss the qgis module. The plugin drops PYTHONHOME for arcpro.
+    env.update(PYTHONHOME=qgis_python_home(), QT_QPA_PLATFORM="offscreen", QGIS_CUSTOM_CONFIG_PATH=str(profile), QGIS_PLUGINPATH=str(plugins),
                XDG_RUNTIME_DIR=str(runtime), OMP_NUM_THREADS="1")
     q = {"root": root, "plugins": plugins, "env": env}
     proc = qgis_process(q, "plugins", "enable", "arcpro_qgis")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return q
+
+
+def qgis_python_home() -> str:
+    return subprocess.run([QGIS_PYTHON, "-c", "import sys; print(sys.prefix)"], capture_output=True, text=True,
+                          check=True).stdout.strip()
 
 
 def qgis_process(q, *args, env=None, timeout=300) -> subprocess.CompletedProcess:
