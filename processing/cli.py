@@ -56,6 +56,7 @@ COMMANDS = [
     ("filter", "select buildings by program attributes"),
     ("view", "show a run's 3D Tiles in CesiumJS, served from this machine"),
     ("bench", "quality and speed benchmarks"),
+    ("qgis-plugin", "build the QGIS plugin zip (a Processing provider that drives this arcpro)"),
 ]
 
 
@@ -114,9 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, summary in COMMANDS:
         try:
-            mod = importlib.import_module(f"arcpro_geo.processing.commands.{name}")
+            mod = importlib.import_module(f"arcpro_geo.processing.commands.{name.replace('-', '_')}")
         except ModuleNotFoundError as e:
-            if e.name and e.name.endswith(f"commands.{name}"):
+            if e.name and e.name.endswith(f"commands.{name.replace('-', '_')}"):
                 continue  # command not installed in this build
             raise
         mod.register(sub, summary)
@@ -140,6 +141,16 @@ def _install_sigterm() -> object:
     try:
         return signal.signal(signal.SIGTERM, _on_sigterm)
     except ValueError:  # not the main thread (an embedding application): leave its handler alone
+        return None
+
+
+def _install_sigint() -> object:
+    """Ctrl-C (SIGINT) raises KeyboardInterrupt even when the parent started us with SIGINT ignored
+    (a background job of a shell, some GUI launchers): a program that drives a run (the QGIS
+    plugin's Cancel) stops it with SIGINT, and the run checkpoints on it."""
+    try:
+        return signal.signal(signal.SIGINT, signal.default_int_handler)
+    except ValueError:  # not the main thread
         return None
 
 
@@ -172,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_CONFIG
     command = " ".join(x for x in (args.command, getattr(args, "program_command", None),
                                    getattr(args, "bench_command", None)) if x)
-    previous = _install_sigterm()
+    previous, previous_int = _install_sigterm(), _install_sigint()
     _TERMINATED.clear()
     resumable = args.command in ("run", "demo")
 
@@ -219,6 +230,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        if previous_int is not None:
+            signal.signal(signal.SIGINT, previous_int)
 
 
 if __name__ == "__main__":
