@@ -16,7 +16,7 @@ from .cli import UsageError
 #: extra -> the top-level modules it installs (as imported, not as distributed)
 EXTRAS: dict[str, tuple[str, ...]] = {
     "model": ("torch", "safetensors"),
-    "gis": ("laspy", "lazrs", "pyproj", "pyogrio", "geopandas", "pandas", "pyarrow", "open3d"),
+    "gis": ("laspy", "lazrs", "pyproj", "pyogrio", "geopandas", "pandas", "pyarrow", "open3d", "osmium", "CSF"),
     "usd": ("pxr",),
     "render": ("pyvista", "vtk", "matplotlib"),
     "distributed": ("dask", "distributed"),

@@ -1,4 +1,4 @@
-"""Footprint reader: GeoJSON, GeoPackage, Shapefile, GeoParquet, SQLite/SpatiaLite.
+"""Footprint reader: GeoJSON, GeoPackage, Shapefile, GeoParquet, SQLite/SpatiaLite, OpenStreetMap.
 
 Policies (documented in docs/tiling.md):
 - ids: ``id_field`` if given (must exist, be non-empty and unique), else the first of
@@ -11,6 +11,8 @@ Policies (documented in docs/tiling.md):
   ``"split"`` makes one footprint per part with ids ``<id>#<k>``.
 - holes are kept (courtyard points are not the building's); z coordinates are dropped.
 - everything is reprojected to the cloud's CRS with pyproj.
+- OpenStreetMap files (``.osm.pbf``, ``.osm``) are read by ``osm.read_osm_frame``: building
+  areas only, ids ``w123`` / ``r456``, priors as attributes (see osm.py).
 """
 from __future__ import annotations
 
@@ -105,6 +107,13 @@ def _read_frame(path: str, layer: str | None):
 
     if not os.path.exists(path):
         raise FootprintFileError(f"footprint file not found: {path}", path)
+    from .osm import is_osm_path, read_osm_frame
+
+    if is_osm_path(path):
+        if layer is not None:
+            raise TilingConfigError(f"tiling: option footprint_layer (--footprint-layer): {path} is an OpenStreetMap "
+                                    "file, which has no layers (its building areas are read)")
+        return read_osm_frame(path), None
     try:
         if path.lower().endswith((".parquet", ".geoparquet")):
             import geopandas
