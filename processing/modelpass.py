@@ -48,6 +48,8 @@ REASONS = {
     "poor_fit": "(with --no-fit-vs-lod1) the prediction fits its points worse than the LOD1 extrusion, and worse "
                 "than fallback_rmse_m",
     "no_fallback": "the LOD1 fallback could not be built either (unusable footprint or heights)",
+    "unclassified_points": "(on ok buildings too) the footprint held no (or too few) points of the building classes: "
+                           "its unclassified points were selected by height above ground (the message says how)",
     "internal_error": "an unexpected error while processing this building (message has the details)",
 }
 
@@ -128,6 +130,10 @@ class _Building:
 
     def result(self, status, program: Program | None, fit=None, reason=None, message=None,
                fallback: str | None = None, source: str | None = None) -> BuildingResult:
+        note = getattr(self.tile.stats, "note", None)
+        if note:  # the points were picked by the unclassified fallback: say so
+            message = note if not message else f"{message}; {note}"
+            reason = reason or "unclassified_points"
         return BuildingResult(
             id=self.tile.id, status=status, reason=reason, stage=None if status == "ok" else self.stage,
             message=message, program=None if program is None else program_to_json(program),

@@ -115,16 +115,20 @@ def test_footprints_in_wgs84_are_reprojected(scene_files):
         assert abs(a.n_points - b.n_points) <= max(3, a.n_points // 500)
 
 
-def test_unclassified_sfm_cloud_uses_ground_percentile_and_height_rule(scene_files):
+@pytest.mark.parametrize("ground_model, method", [("auto", "dtm_csf"), ("ring", "ring_percentile")])
+def test_unclassified_sfm_cloud_uses_ground_percentile_and_height_rule(scene_files, ground_model, method):
     scene, d, _, fp = scene_files
     laz = write_scene_laz(scene, d / "sfm.laz", 150_000, seed=3, classified=False)
-    tiles, summary = tile_buildings([laz], fp, TilingOptions(buffer_m=1.0))
+    tiles, summary = tile_buildings([laz], fp, TilingOptions(buffer_m=1.0, ground_model=ground_model))
     assert summary.selection.startswith("auto: no building class") and len(tiles) == 9
+    assert summary.ground_model == (None if ground_model == "ring" else "csf")
     for t in tiles:
         b = next(b for b in scene.buildings if b.id == t.id)
-        assert t.ground.method == "ring_percentile"
+        assert t.ground.method == method
         assert t.ground_z == pytest.approx(float(scene.ground_z((b.x0 + b.x1) / 2, 0)), abs=0.25)
-        assert t.xyz_local[:, 2].min() > 1.0  # ground and low clutter removed
+        # ground and low clutter removed (the terrain model measures each point against the ground under
+        # it, the local frame against the ring's median: on the 0.5 % slope they differ by centimetres)
+        assert t.xyz_local[:, 2].min() > (1.0 if ground_model == "ring" else 0.8)
         assert np.median(t.xyz_local[:, 2]) == pytest.approx(b.height_m, abs=0.3)
     # the same points as a plain XYZ text file (no classes at all) give the same buildings
     import laspy
@@ -132,7 +136,7 @@ def test_unclassified_sfm_cloud_uses_ground_percentile_and_height_rule(scene_fil
     las = laspy.read(laz)
     xyz = d / "sfm.xyz"
     np.savetxt(xyz, np.column_stack([las.x, las.y, las.z]), fmt="%.3f")
-    txt, _ = tile_buildings([xyz], fp, TilingOptions(points_crs=RD, buffer_m=1.0))
+    txt, _ = tile_buildings([xyz], fp, TilingOptions(points_crs=RD, buffer_m=1.0, ground_model=ground_model))
     assert [t.n_points for t in txt] == [t.n_points for t in tiles]
 
 

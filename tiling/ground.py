@@ -5,6 +5,11 @@ ring around the footprint (robust to the odd low outlier and to sloping streets,
 out around the building). Without them (SfM, unclassified scans): a low percentile of all points
 in and around the footprint, whose lowest points are the street and yard. Either way the method
 is recorded, and the estimate becomes the model's prior for ``SetGround``.
+
+With a terrain model (``raster.GroundModel``: CSF on an unclassified cloud, or the ground classes
+rasterised), the ground is the median terrain height along the ring around the footprint, and
+the height rule measures each point against the terrain under it (sloping streets, terraces),
+leaving out the points over cells the model calls vegetation.
 """
 from __future__ import annotations
 
@@ -13,6 +18,9 @@ import numpy as np
 from .assign import AssignedPoints
 from .types import (GROUND_CLASS_RING_MEDIAN, INSIDE_PERCENTILE, NO_GROUND, RING_PERCENTILE,
                     GroundEstimate)
+
+#: classes ASPRS reserves for points nobody classified (0 created, 1 unclassified)
+UNCLASSIFIED = (0, 1)
 
 
 def estimate_ground(pts: AssignedPoints, ground_classes: tuple[int, ...], percentile: float,
@@ -31,8 +39,36 @@ def estimate_ground(pts: AssignedPoints, ground_classes: tuple[int, ...], percen
     return GroundEstimate(float("nan"), NO_GROUND, 0)
 
 
+def estimate_ground_dtm(polygon, model, ring_m: float) -> GroundEstimate:
+    """Median terrain height of the model along the footprint's ring (its outline pushed out by
+    half the ring width, sampled every cell)."""
+    import shapely
+
+    line = shapely.segmentize(polygon.buffer(max(ring_m, model.raster.cell_m) / 2).exterior, model.raster.cell_m)
+    xy = shapely.get_coordinates(line)
+    z = model.height(xy[:, 0], xy[:, 1])
+    return GroundEstimate(float(np.median(z)), f"dtm_{model.method}", int(z.size))
+
+
+def height_rule(pts: AssignedPoints, ground: GroundEstimate, min_height_m: float, model=None,
+                vegetation: bool = True) -> tuple[np.ndarray, str]:
+    """Points more than ``min_height_m`` above the ground: above the terrain model under each
+    point where there is one (and not over vegetation), else above the building's ground."""
+    x, y, z = pts.xyz[:, 0], pts.xyz[:, 1], pts.xyz[:, 2]
+    if model is not None:
+        keep = z - model.height(x, y) > min_height_m
+        rule = f"height>{min_height_m:g}m above the {model.method} terrain model"
+        if vegetation:
+            keep &= ~model.is_vegetation(x, y)
+            rule += ", vegetation removed"
+        return keep, rule
+    if not np.isfinite(ground.z):
+        return np.ones(pts.xyz.shape[0], bool), "all"
+    return z > ground.z + min_height_m, f"height>{min_height_m:g}m"
+
+
 def select_building_points(pts: AssignedPoints, ground: GroundEstimate, classes: tuple[int, ...] | None,
-                           min_height_m: float) -> tuple[np.ndarray, str]:
+                           min_height_m: float, model=None, vegetation: bool = True) -> tuple[np.ndarray, str]:
     """Boolean mask over ``pts.xyz`` and a description of the rule used.
 
     ``classes`` non-empty and a classified cloud: keep those classes. Otherwise the height rule:
@@ -41,6 +77,17 @@ def select_building_points(pts: AssignedPoints, ground: GroundEstimate, classes:
     """
     if classes and pts.classification is not None:
         return np.isin(pts.classification, classes), "classes=" + ",".join(map(str, classes))
-    if not np.isfinite(ground.z):
-        return np.ones(pts.xyz.shape[0], bool), "all"
-    return pts.xyz[:, 2] > ground.z + min_height_m, f"height>{min_height_m:g}m"
+    return height_rule(pts, ground, min_height_m, model, vegetation)
+
+
+def unclassified_fallback(pts: AssignedPoints, ground: GroundEstimate, classes: tuple[int, ...],
+                          min_height_m: float, model=None, vegetation: bool = True) -> tuple[np.ndarray, str]:
+    """For a footprint without (enough) points of the building classes in a classified cloud: its
+    unclassified points (class 0/1) picked by the height rule, and the note that says so."""
+    keep, rule = height_rule(pts, ground, min_height_m, model, vegetation)
+    keep &= np.isin(pts.classification, UNCLASSIFIED)
+    n_cls = int(np.count_nonzero(np.isin(pts.classification, classes)))
+    note = (f"{n_cls} point(s) of classes {','.join(map(str, classes))} in the footprint, so its "
+            f"{int(np.count_nonzero(np.isin(pts.classification, UNCLASSIFIED)))} unclassified point(s) were "
+            f"selected by height above ground instead ({rule})")
+    return keep, note

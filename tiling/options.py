@@ -8,6 +8,10 @@ from .errors import TilingConfigError
 
 #: LAS classes used when ``classes`` is left to auto-detection (ASPRS: 6 = building).
 AUTO_BUILDING_CLASSES = (6,)
+#: ``ground_model``: auto = the ring around each footprint where the cloud has ground classes, else
+#: a CSF terrain model; ring = always the ring (ground-class median or low percentile); csf = the
+#: cloth simulation filter's terrain model; classes = a terrain model from the ground classes.
+GROUND_MODELS = ("auto", "ring", "csf", "classes")
 
 
 @dataclass(frozen=True)
@@ -37,6 +41,9 @@ class TilingOptions:
     nonfinite: str = "drop"  # NaN/inf coordinates: "drop" (counted) or "error"
     multipolygon: str = "largest"  # "largest" part kept, or "split" into one footprint per part
     min_area_m2: float = 1.0  # smaller footprints are rejected ("too_small")
+    ground_model: str = "auto"  # "auto" | "ring" | "csf" | "classes" (see ground.py / raster.py)
+    vegetation: bool = True  # height rule: drop points over cells the ground model calls vegetation
+    raster_cell_m: float = 1.0  # cell of the cloud raster behind the ground model
 
     def __post_init__(self) -> None:
         _positive("tile_size_m", self.tile_size_m)
@@ -52,6 +59,10 @@ class TilingOptions:
         for name in ("min_points", "min_ground_points"):
             if int(getattr(self, name)) < 0:
                 raise TilingConfigError(f"tiling: {name} must be >= 0, got {getattr(self, name)}")
+        _positive("raster_cell_m", self.raster_cell_m)
+        if self.ground_model not in GROUND_MODELS:
+            raise TilingConfigError(f"tiling: ground_model must be one of {', '.join(GROUND_MODELS)}, "
+                                    f"got {self.ground_model!r}")
         if self.nonfinite not in ("drop", "error"):
             raise TilingConfigError(f"tiling: nonfinite must be 'drop' or 'error', got {self.nonfinite!r}")
         if self.multipolygon not in ("largest", "split"):

@@ -25,9 +25,10 @@ from .assign import PointAssigner
 from .crs import crs_name, format_bounds
 from .errors import FootprintFileError, MissingCRSError, NoOverlapError
 from .footprints import FootprintSet, read_footprints
-from .ground import estimate_ground, select_building_points
+from .ground import estimate_ground, estimate_ground_dtm, select_building_points, unclassified_fallback
 from .options import AUTO_BUILDING_CLASSES, TilingOptions
 from .points import PointSource, SourceInfo, open_point_source, resolve_points_crs
+from .raster import CloudRaster, GroundModel, ground_model
 from .types import BuildingTile, Footprint, TileStats
 
 log = logging.getLogger(__name__)
@@ -51,6 +52,7 @@ class FootprintStats:
     ground_z: float = float("nan")
     ground_method: str | None = None
     n_files: int = 0
+    note: str | None = None  # how the points were selected when the usual rule found none
 
 
 @dataclass(frozen=True)
@@ -71,6 +73,7 @@ class TilingSummary:
     selection: str  # the class/height rule that was applied
     n_points_read: int
     elapsed_s: float
+    ground_model: str | None = None  # "csf" / "ground_classes" terrain model, None: per-footprint ring
 
     def counts(self) -> dict[str, int]:
         out: dict[str, int] = {}
@@ -95,6 +98,7 @@ class TilingPlan:
         self.coverage = _coverage([s.info for s in sources])
         self.tile_of: dict[str, TileKey] = {f.id: tile_key(f.anchor_xy, options.tile_size_m) for f in self.footprints}
         self._summary: TilingSummary | None = None
+        self.ground: GroundModel | None = None  # the terrain model of the last pass (None: rings)
 
     @classmethod
     def prepare(cls, point_paths: Iterable, footprints_path, options: TilingOptions | None = None) -> "TilingPlan":
@@ -182,8 +186,13 @@ class TilingPlan:
         wanted = None if tiles is None else {tuple(t) for t in tiles}
         chosen = [f for f in self.footprints if wanted is None or self.tile_of[f.id] in wanted]
         assigner = PointAssigner(chosen, opts.buffer_m, opts.ground_ring_m)
-        files = self._stream(assigner, chosen, progress)
+        raster = (CloudRaster.covering(self.coverage.bounds, opts.raster_cell_m)
+                  if opts.ground_model != "ring" and self.coverage is not None else None)
+        files = self._stream(assigner, chosen, progress, raster)
         classes, selection = self._resolve_classes(assigner)
+        self.ground = self._ground_model(assigner, raster)
+        if self.ground is not None and not classes:
+            selection += f" ({self.ground.method} terrain model" + (", vegetation removed)" if opts.vegetation else ")")
         stats: dict[int, FootprintStats] = {}
         order = sorted(range(len(chosen)), key=lambda i: (self.tile_of[chosen[i].id], i))
         for fi in order:
@@ -198,7 +207,8 @@ class TilingPlan:
                     for r in self.footprint_set.rejected if wanted is None]
         all_stats = sorted(list(stats.values()) + rejected, key=lambda s: (s.index, s.id))
         self._summary = TilingSummary(self.crs, tuple(files), tuple(all_stats), selection,
-                                      assigner.n_points, time.perf_counter() - t0)
+                                      assigner.n_points, time.perf_counter() - t0,
+                                      None if self.ground is None else self.ground.method)
 
     @property
     def summary(self) -> TilingSummary:
@@ -206,7 +216,23 @@ class TilingPlan:
             raise RuntimeError("TilingPlan.summary is available once iter_building_tiles() has been consumed")
         return self._summary
 
-    def _stream(self, assigner: PointAssigner, chosen: list[Footprint], progress) -> list[FileStats]:
+    def _ground_model(self, assigner: PointAssigner, raster: CloudRaster | None) -> GroundModel | None:
+        """The terrain model the pass uses, or None for the per-footprint ring estimate."""
+        opts = self.options
+        if raster is None:
+            return None
+        has_ground = any(assigner.class_totals.get(c, 0) for c in opts.ground_classes)
+        if opts.ground_model == "auto" and has_ground:
+            return None
+        method = "csf" if opts.ground_model == "auto" else opts.ground_model
+        if method == "classes" and not has_ground:
+            log.warning("ground_model=classes, but the cloud has no points of ground classes %s: using CSF",
+                        opts.ground_classes)
+            method = "csf"
+        return ground_model(raster, method, min_height_m=opts.min_height_above_ground_m)
+
+    def _stream(self, assigner: PointAssigner, chosen: list[Footprint], progress,
+                raster: CloudRaster | None = None) -> list[FileStats]:
         opts = self.options
         reach = max(opts.buffer_m, opts.ground_ring_m)
         area = (shapely.box(*shapely.total_bounds([f.polygon for f in chosen])).buffer(reach)
@@ -219,6 +245,8 @@ class TilingPlan:
             if not skip:
                 for chunk in s.iter_chunks(opts.chunk_size, self.crs):
                     assigner.add(chunk)
+                    if raster is not None:
+                        raster.add(chunk, opts.classes or AUTO_BUILDING_CLASSES, opts.ground_classes)
                     read += len(chunk)
                     dropped += chunk.n_nonfinite_dropped
                     if progress is not None:
@@ -249,20 +277,35 @@ class TilingPlan:
         pts = assigner.take(fi)
         extent = self.extent_of(f)
         key = self.tile_of[f.id]
-        ground = estimate_ground(pts, opts.ground_classes, opts.ground_percentile, opts.min_ground_points)
-        mask, rule = select_building_points(pts, ground, classes, opts.min_height_above_ground_m)
+        model = self.ground
+        if model is not None and pts.xyz.shape[0]:
+            ground = estimate_ground_dtm(f.polygon, model, opts.ground_ring_m)
+        else:
+            ground = estimate_ground(pts, opts.ground_classes, opts.ground_percentile, opts.min_ground_points)
+        mask, rule = select_building_points(pts, ground, classes, opts.min_height_above_ground_m, model,
+                                            opts.vegetation)
         n_sel = int(np.count_nonzero(mask))
+        note = None
+        if classes and pts.classification is not None and n_sel < max(opts.min_points, 1):
+            fb_mask, fb_note = unclassified_fallback(pts, ground, classes, opts.min_height_above_ground_m, model,
+                                                     opts.vegetation)
+            if int(np.count_nonzero(fb_mask)) > n_sel:
+                mask, note = fb_mask, fb_note
+                rule = f"fallback: unclassified points, {fb_note.split('(')[-1].rstrip(')')}"
+                n_sel = int(np.count_nonzero(mask))
         base = dict(id=f.id, index=f.index, tile=key, extent=extent, n_points=n_sel,
                     n_candidates=int(pts.xyz.shape[0]), ground_z=ground.z, ground_method=ground.method,
-                    n_files=pts.n_files)
+                    n_files=pts.n_files, note=note)
         if pts.xyz.shape[0] == 0 or n_sel == 0:
             reason = "outside_cloud" if extent == "outside" else "no_points"
             msg = ("the footprint lies outside the point cloud" if extent == "outside"
-                   else f"no points selected inside the footprint ({pts.xyz.shape[0]} candidates, rule {rule})")
+                   else f"no points selected inside the footprint ({pts.xyz.shape[0]} candidates, rule {rule})"
+                   + _hint_unclassified(pts, classes))
             return None, FootprintStats(status="no_points", reason=reason, message=msg, **base)
         if n_sel < max(opts.min_points, 1):
             return None, FootprintStats(status="too_few_points", reason="too_few_points",
-                                        message=f"{n_sel} points < min_points={opts.min_points}", **base)
+                                        message=f"{n_sel} points < min_points={opts.min_points}"
+                                        + (f" ({note})" if note else _hint_unclassified(pts, classes)), **base)
         xyz = pts.xyz[mask]
         cls = pts.classification[mask] if pts.classification is not None else None
         gz = ground.z if math.isfinite(ground.z) else float(xyz[:, 2].min())
@@ -273,10 +316,19 @@ class TilingPlan:
             counts = tuple(zip(v.tolist(), c.tolist()))
         st = TileStats(n_points=n_sel, class_counts=counts, density_per_m2=n_sel / max(f.area_m2, 1e-9),
                        n_candidates=int(pts.xyz.shape[0]), n_files=pts.n_files, extent=extent, selection=rule,
-                       z_min=float(xyz[:, 2].min()), z_max=float(xyz[:, 2].max()))
+                       z_min=float(xyz[:, 2].min()), z_max=float(xyz[:, 2].max()), note=note)
         tile = BuildingTile(footprint=f, tile=key, origin=origin, xyz_local=(xyz - origin).astype(np.float32),
                             classification=cls, ground=ground, stats=st, crs=self.crs)
         return tile, FootprintStats(status="ok", reason=None, message=None, **base)
+
+
+def _hint_unclassified(pts, classes) -> str:
+    """A hint for a footprint the class rule left empty although it holds other points."""
+    if not classes or pts.classification is None or not pts.xyz.shape[0]:
+        return ""
+    v, c = np.unique(pts.classification, return_counts=True)
+    held = ", ".join(f"class {int(a)}: {int(b)}" for a, b in zip(v, c))
+    return f"; the footprint holds {held}: --classes none selects by height above ground"
 
 
 def tile_key(xy: tuple[float, float], tile_size_m: float) -> TileKey:

@@ -14,6 +14,7 @@ import shapely
 #: How the ground height of a building was estimated (``GroundEstimate.method``).
 GROUND_CLASS_RING_MEDIAN = "ground_class_ring_median"  # median z of ground-class points in the ring
 RING_PERCENTILE = "ring_percentile"  # low percentile of all points in/around the footprint
+# "dtm_csf" / "dtm_ground_classes": median of a terrain model along the ring (ground.estimate_ground_dtm)
 INSIDE_PERCENTILE = "inside_percentile"  # low percentile of the building's own points (no ring)
 NO_GROUND = "none"  # no points at all near the footprint
 
@@ -105,6 +106,7 @@ class TileStats:
     selection: str  # how points were selected, e.g. "classes=6" or "height>1.0m"
     z_min: float
     z_max: float
+    note: str | None = None  # set when the points were selected by a fallback rule (ground.py)
 
     def class_count(self, cls: int) -> int:
         return dict(self.class_counts).get(cls, 0)
