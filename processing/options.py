@@ -21,6 +21,8 @@ from typing import Any, Mapping
 
 DECODINGS = ("greedy", "beam", "sample")
 DEFAULT_FORMATS = ("cityjson", "usd", "gpkg")
+AUTO_FOOTPRINTS = "auto"  # --footprints auto: derived from the cloud (tiling/autofoot.py)
+AUTO_FOOTPRINTS_FILE = "footprints_auto.gpkg"
 
 
 class RunConfigError(ValueError):
@@ -41,8 +43,9 @@ class RunOptions:
     # --- inputs and outputs ---------------------------------------------------------------------
     points: tuple[str, ...] = _opt((), "point cloud files (LAS/LAZ, PLY, PCD, XYZ); several files form one cloud",
                                    kind="paths", group="input", metavar="FILE")
-    footprints: str | None = _opt(None, "footprint file (GeoPackage, GeoJSON, Shapefile, GeoParquet, SQLite)",
-                                  group="input", metavar="FILE")
+    footprints: str | None = _opt(None, "footprint file (GeoPackage, GeoJSON, Shapefile, GeoParquet, SQLite, "
+                                  "OpenStreetMap .osm.pbf/.osm), or 'auto': derive them from the cloud (written to "
+                                  "DIR/footprints_auto.gpkg)", group="input", metavar="FILE")
     out: str | None = _opt(None, "run directory (created; rerunning the same command resumes it)",
                            group="input", hashed=False, metavar="DIR")
     points_crs: str | None = _opt(None, "CRS of the points when the files have none, e.g. EPSG:28992",
@@ -104,6 +107,11 @@ class RunOptions:
                                            kind="classes", group="tiling", metavar="LIST")
     ground_classes: tuple[int, ...] = _opt((2,), "LAS ground classes", kind="classes", group="tiling",
                                            metavar="LIST")
+    ground_model: str = _opt("auto", "ground: auto (the ground classes around each footprint where the cloud has "
+                             "them, else a terrain model by the cloth simulation filter), ring, csf or classes",
+                             group="tiling")
+    vegetation: bool = _opt(True, "without building classes: leave out points over cells the terrain model calls "
+                            "vegetation", kind="flag", group="tiling")
     tile_size_m: float = _opt(250.0, "tile grid cell size: the unit of locality", group="tiling")
     chunk_size: int = _opt(1_000_000, "points read per chunk (bounds the reader's memory)", group="tiling",
                            hashed=False)
@@ -123,7 +131,8 @@ class RunOptions:
         if not self.points:
             _fail("points", "at least one point file is required (--points FILE ...)")
         if not self.footprints:
-            _fail("footprints", "a footprint file is required (--footprints FILE)")
+            _fail("footprints", "a footprint file is required (--footprints FILE), or --footprints auto to derive "
+                  "them from the cloud")
         if not self.out:
             _fail("out", "a run directory is required (--out DIR)")
         try:
@@ -155,6 +164,10 @@ class RunOptions:
         self.tiling_options()  # the tiling stage validates its own options (CRS spellings, ...)
 
     # --- derived views ----------------------------------------------------------------------------
+    @property
+    def auto_footprints(self) -> bool:
+        return self.footprints == AUTO_FOOTPRINTS
+
     def tiling_options(self):
         from arcpro_geo.tiling import TilingConfigError, TilingOptions
 
@@ -162,7 +175,8 @@ class RunOptions:
             return TilingOptions(buffer_m=self.buffer_m, classes=self.classes, ground_classes=self.ground_classes,
                                  tile_size_m=self.tile_size_m, chunk_size=self.chunk_size, min_points=self.min_points,
                                  points_crs=self.points_crs, footprints_crs=self.footprints_crs,
-                                 id_field=self.id_field, layer=self.footprint_layer)
+                                 id_field=self.id_field, layer=self.footprint_layer,
+                                 ground_model=self.ground_model, vegetation=self.vegetation)
         except TilingConfigError as e:
             raise RunConfigError(str(e)) from e
 
@@ -180,7 +194,7 @@ class RunOptions:
         engine, output and display options are left out, so a run may resume with other ones."""
         d = {f.name: getattr(self, f.name) for f in fields(self) if f.metadata["hashed"]}
         d["points"] = [os.path.abspath(p) for p in self.points]
-        d["footprints"] = os.path.abspath(self.footprints)
+        d["footprints"] = self.footprints if self.auto_footprints else os.path.abspath(self.footprints)
         d["model"] = model_hash
         text = json.dumps(d, sort_keys=True, default=list)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -291,7 +305,8 @@ def load_config_file(path) -> dict[str, Any]:
 
 
 def _relative_to(base: Path, f: dataclasses.Field, value, path: Path):
-    if f.name not in ("points", "footprints", "out", "model") or value is None:
+    if f.name not in ("points", "footprints", "out", "model") or value is None or (
+            f.name == "footprints" and value == AUTO_FOOTPRINTS):
         return value
     many = f.metadata["kind"] == "paths"
     items = value if isinstance(value, list) and many else [value]

@@ -89,8 +89,38 @@ def prepare(opts: RunOptions) -> Prepared:
     spec = resolve_spec(opts.model, opts.device, opts.decoding, opts.beam_size, opts.seed, opts.candidates, opts.refine)
     from arcpro_geo.tiling import TilingPlan
 
-    plan = TilingPlan.prepare(list(opts.points), opts.footprints, opts.tiling_options())
+    tiling = opts.tiling_options()
+    footprints = opts.footprints
+    if opts.auto_footprints:
+        footprints = _auto_footprints(opts, tiling)
+        tiling = tiling.replace(id_field="id", layer=None, footprints_crs=None)
+    plan = TilingPlan.prepare(list(opts.points), footprints, tiling)
     return Prepared(spec, plan, time.perf_counter() - t0)
+
+
+def _auto_footprints(opts: RunOptions, tiling) -> str:
+    """``--footprints auto``: footprints derived from the cloud into the run directory (kept there
+    for a resume: the same cloud and options give the same file)."""
+    from arcpro_geo.tiling.autofoot import derive_footprints
+
+    from .options import AUTO_FOOTPRINTS_FILE
+
+    out = Path(opts.out)
+    path = out / AUTO_FOOTPRINTS_FILE
+    from .manifest import MANIFEST_NAME
+
+    if path.is_file() and (out / MANIFEST_NAME).exists():  # a resumed run keeps the footprints it started with
+        return str(path)
+    out.mkdir(parents=True, exist_ok=True)
+    got = derive_footprints(list(opts.points), path, tiling)
+    if got.n == 0:
+        from arcpro_geo.tiling import FootprintFileError
+
+        raise FootprintFileError(f"--footprints auto found no building in {', '.join(opts.points)} ({got.method}); "
+                                 "pass a footprint file", str(path))
+    if not opts.quiet:
+        print(f"footprints: {got.n} derived from the cloud ({got.method}) -> {path}", file=sys.stderr)
+    return str(path)
 
 
 def _footprint_order(plan) -> list[str]:
