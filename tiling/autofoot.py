@@ -118,7 +118,7 @@ def footprints_from_raster(raster: CloudRaster, building_classes, options: Tilin
         dsm_ok = mask
     k = max(1, int(round(1.0 / cell)))  # about 1 m
     mask = ndimage.binary_closing(mask, np.ones((k + 1, k + 1), bool))
-    mask = ndimage.binary_opening(mask, np.ones((k + 1, k + 1), bool))  # thin bridges and lone cells
+    mask = ndimage.binary_opening(mask, np.ones((k, k), bool))  # thin bridges and lone cells
     mask = _fill_small_holes(mask, auto.min_hole_m2 / cell ** 2)
     labels = _split_by_height(mask, np.where(dsm_ok | mask, raster.zmax, np.nan), auto, cell)
     out = []
@@ -216,26 +216,26 @@ def dominant_direction(poly) -> float:
     diff = (ang - peak + 45.0) % 90.0 - 45.0
     near = np.abs(diff) <= 10.0
     if near.any():
-        return math.radians(peak + float(np.average(diff[near], weights=length[near])))
+        return math.radians(peak + float(np.average(diff[near], weights=length[near] ** 2)))
     return math.radians(peak)
 
 
 def regularise(poly, cell: float, auto: AutoFootprintOptions):
-    """Right angles where they are: edges snapped to the dominant direction or its normal."""
+    """Right angles where they are: the simplified outline's edges near the dominant direction or
+    its normal made exactly parallel to it, others kept, consecutive edge lines intersected;
+    failing that (invalid, or IoU with the cells' outline below 0.85), the simplified outline."""
     tol = auto.simplify_m if auto.simplify_m is not None else 1.5 * cell
     holes = [h for h in poly.interiors if shapely.Polygon(h).area >= auto.min_hole_m2]
-    base = shapely.Polygon(poly.exterior, holes).simplify(tol, preserve_topology=True)
+    poly = shapely.Polygon(poly.exterior, holes)
+    base = poly.simplify(tol, preserve_topology=True)
     if not isinstance(base, shapely.Polygon) or base.is_empty:
         return None
     theta = dominant_direction(base)
     c = base.centroid
+    iou = lambda a: shapely.area(shapely.intersection(a, poly)) / max(shapely.area(shapely.union(a, poly)), 1e-9)
     rot = shapely.affinity.rotate(base, -theta, origin=c, use_radians=True)
     ext = _snap_ring(np.asarray(rot.exterior.coords)[:-1], cell, auto)
-    ints = []
-    for h in rot.interiors:
-        r = _snap_ring(np.asarray(h.coords)[:-1], cell, auto)
-        if r is not None:
-            ints.append(r)
+    ints = [r for r in (_snap_ring(np.asarray(h.coords)[:-1], cell, auto) for h in rot.interiors) if r is not None]
     if ext is None:
         return shapely.orient_polygons(base)
     cand = shapely.Polygon(ext, [r for r in ints if shapely.Polygon(r).is_valid])
@@ -244,10 +244,7 @@ def regularise(poly, cell: float, auto: AutoFootprintOptions):
         cand = shapely.make_valid(cand)
         if isinstance(cand, shapely.MultiPolygon):
             cand = max(cand.geoms, key=lambda g: g.area)
-    if not isinstance(cand, shapely.Polygon) or cand.is_empty:
-        return shapely.orient_polygons(base)
-    iou = shapely.area(shapely.intersection(cand, poly)) / max(shapely.area(shapely.union(cand, poly)), 1e-9)
-    if iou < 0.85:
+    if not isinstance(cand, shapely.Polygon) or cand.is_empty or iou(cand) < 0.85:
         return shapely.orient_polygons(base)
     return shapely.orient_polygons(cand.simplify(0.01))
 
@@ -274,13 +271,20 @@ def _snap_ring(xy: np.ndarray, cell: float, auto: AutoFootprintOptions):
                          ("v", np.array([mid[0], 0.0]), np.array([0.0, 1.0]), length, a))
         else:
             edges.append(("o", a.astype(float), d / length, length, a))
-    # merge consecutive parallel snapped edges that lie (almost) on one line
+    # short edges off both directions are left-overs of the cells' staircase at a corner or a
+    # step: dropped, so that their neighbours meet (a real oblique wall is longer than that)
+    short = max(4.0, 8.0 * cell)
+    if sum(e[0] != "o" for e in edges) >= 3:
+        edges = [e for e in edges if e[0] != "o" or e[3] >= short]
+    # merge consecutive parallel snapped edges that lie (almost) on one line (offsets within a
+    # metre: a smaller step is the cells' noise, not the building's)
+    merge_m = max(1.0, 2.0 * cell)
     merged = []
     for e in edges:
         if merged and e[0] != "o" and merged[-1][0] == e[0]:
             p = merged[-1]
             axis = 1 if e[0] == "h" else 0
-            if abs(p[1][axis] - e[1][axis]) < 1.5 * cell:
+            if abs(p[1][axis] - e[1][axis]) < merge_m:
                 w = p[3] + e[3]
                 pt = p[1].copy()
                 pt[axis] = (p[1][axis] * p[3] + e[1][axis] * e[3]) / w
@@ -290,7 +294,7 @@ def _snap_ring(xy: np.ndarray, cell: float, auto: AutoFootprintOptions):
     if len(merged) > 1 and merged[0][0] != "o" and merged[0][0] == merged[-1][0]:
         p, e = merged[-1], merged[0]
         axis = 1 if e[0] == "h" else 0
-        if abs(p[1][axis] - e[1][axis]) < 1.5 * cell:
+        if abs(p[1][axis] - e[1][axis]) < merge_m:
             w = p[3] + e[3]
             pt = p[1].copy()
             pt[axis] = (p[1][axis] * p[3] + e[1][axis] * e[3]) / w
