@@ -3,7 +3,7 @@
 Readers for LAS/LAZ (streamed), PLY/PCD/XYZ and footprint files, CRS handling, streamed
 point-to-footprint assignment on a tile grid, and ground estimation. See docs/tiling.md.
 """
-from .errors import (CRSMismatchError, FootprintFileError, InputError, MissingCRSError, NoOverlapError,
+from .errors import (CRSMismatchError, CRSUnitError, GeographicCRSError, FootprintFileError, InputError, MissingCRSError, NoOverlapError,
                      NonFiniteCoordinatesError, PointFileError, TilingConfigError, TilingError)
 from .footprints import FootprintSet, read_footprints
 from .options import TilingOptions
@@ -12,7 +12,7 @@ from .points import open_point_source
 from .types import BuildingTile, Footprint, GroundEstimate, PointChunk, RejectedFootprint, TileStats
 
 __all__ = [
-    "BuildingTile", "CRSMismatchError", "FileStats", "Footprint", "FootprintFileError", "FootprintSet",
+    "BuildingTile", "CRSMismatchError", "CRSUnitError", "GeographicCRSError", "FileStats", "Footprint", "FootprintFileError", "FootprintSet",
     "FootprintStats", "GroundEstimate", "InputError", "MissingCRSError", "NoOverlapError",
     "NonFiniteCoordinatesError", "PointChunk", "PointFileError", "RejectedFootprint", "TileStats",
     "TilingConfigError", "TilingError", "TilingOptions", "TilingPlan", "TilingSummary",

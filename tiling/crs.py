@@ -45,6 +45,30 @@ def horizontal(crs: pyproj.CRS) -> pyproj.CRS:
     return crs
 
 
+def vertical_unit(crs: pyproj.CRS) -> tuple[str, float]:
+    """(unit name, metres per unit) of the heights: the vertical part of a compound CRS (EPSG:7415:
+    metre; NAVD88 height (ftUS): US survey foot), or of a 3D CRS; ("metre", 1.0) otherwise."""
+    axes = []
+    if crs.is_compound and len(crs.sub_crs_list) > 1:
+        axes = crs.sub_crs_list[1].axis_info
+    elif crs.is_vertical:
+        axes = crs.axis_info
+    elif len(crs.axis_info) == 3:
+        axes = crs.axis_info[2:]
+    for a in axes:
+        if a.direction in ("up", "down") or len(axes) == 1:
+            return a.unit_name, float(a.unit_conversion_factor)
+    return "metre", 1.0
+
+
+def horizontal_unit(crs: pyproj.CRS) -> tuple[str, float]:
+    """(unit name, metres per unit) of x/y of a projected CRS; ("metre", 1.0) for others."""
+    h = horizontal(crs)
+    if h.is_projected and h.axis_info:
+        return h.axis_info[0].unit_name, float(h.axis_info[0].unit_conversion_factor)
+    return "metre", 1.0
+
+
 def same_crs(a: pyproj.CRS, b: pyproj.CRS) -> bool:
     """Equal horizontal CRSs (axis order ignored: everything here is x=east, y=north)."""
     return horizontal(a).equals(horizontal(b), ignore_axis_order=True)

@@ -49,3 +49,7 @@ class GeographicCRSError(InputError):
 
 class NoOverlapError(InputError):
     """Points and footprints do not overlap at all: almost always a wrong CRS."""
+
+
+class CRSUnitError(InputError):
+    """The points' CRS has x/y in a unit other than the metre (US feet, ...)."""

@@ -63,6 +63,7 @@ class FileStats:
     n_points_read: int
     n_nonfinite_dropped: int
     crs_in_file: str | None
+    conversion: str | None = None  # reprojection / z unit conversion applied to this file
 
 
 @dataclass(frozen=True)
@@ -254,7 +255,8 @@ class TilingPlan:
             done += s.info.count
             if dropped:
                 log.warning("%s: dropped %d point(s) with NaN/inf coordinates", s.path, dropped)
-            files.append(FileStats(s.path, s.info.format, s.info.count, read, dropped, crs_name(s.info.crs)))
+            files.append(FileStats(s.path, s.info.format, s.info.count, read, dropped, crs_name(s.info.crs),
+                                   s.conversion))
         return files
 
     def _resolve_classes(self, assigner: PointAssigner) -> tuple[tuple[int, ...], str]:

@@ -19,7 +19,7 @@ import numpy as np
 import pyproj
 
 from .crs import crs_name, horizontal
-from .errors import GeographicCRSError, NonFiniteCoordinatesError, PointFileError, TilingConfigError
+from .errors import CRSUnitError, GeographicCRSError, NonFiniteCoordinatesError, PointFileError, TilingConfigError
 from .types import PointChunk
 
 log = logging.getLogger(__name__)
@@ -64,6 +64,31 @@ class PointSource:
     def __init__(self, path: str, nonfinite: str):
         self.path = path
         self.nonfinite = nonfinite
+        self._xy = None  # pyproj Transformer to the run's CRS, for a file in another CRS
+        self._zscale = 1.0  # z unit -> metres (a vertical CRS in feet)
+        self.conversion: str | None = None  # what set_target does to this file's coordinates, in words
+
+    def set_target(self, declared: pyproj.CRS | None, run_crs: pyproj.CRS | None) -> None:
+        """Points of this file are in ``declared`` (its own CRS or --points-crs); hand them out in
+        ``run_crs``: x/y reprojected when the horizontal CRSs differ, z converted to metres when the
+        vertical unit is not the metre. ``info.bounds`` follows."""
+        from .crs import same_crs, vertical_unit
+
+        notes = []
+        if declared is not None and run_crs is not None and not same_crs(declared, run_crs):
+            self._xy = pyproj.Transformer.from_crs(horizontal(declared), horizontal(run_crs), always_xy=True)
+            if self.info.bounds is not None:
+                b = self._xy.transform_bounds(*self.info.bounds, densify_pts=21)
+                object.__setattr__(self.info, "bounds", tuple(float(v) for v in b))
+            notes.append(f"x/y reprojected {crs_name(declared)} -> {crs_name(run_crs)}")
+        if declared is not None:
+            unit, factor = vertical_unit(declared)
+            if factor != 1.0:
+                self._zscale = factor
+                notes.append(f"z converted from {unit} to metres (x {factor:g})")
+        self.conversion = "; ".join(notes) or None
+        if self.conversion:
+            log.warning("%s: %s", self.path, self.conversion)
 
     def iter_chunks(self, chunk_size: int, crs: str | None) -> Iterator[PointChunk]:
         raise NotImplementedError
@@ -72,6 +97,10 @@ class PointSource:
                     **extra) -> PointChunk:
         """Drop (or refuse) non-finite coordinates, then build the chunk."""
         x, y, z = (np.ascontiguousarray(a, dtype=np.float64) for a in xyz)
+        if self._xy is not None:
+            x, y = (np.asarray(a, dtype=np.float64) for a in self._xy.transform(x, y))
+        if self._zscale != 1.0:
+            z = z * self._zscale
         finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
         n_bad = int(finite.size - np.count_nonzero(finite))
         if n_bad:
@@ -294,12 +323,18 @@ def _is_numeric_row(line: str, delimiter: str | None) -> bool:
 
 
 def resolve_points_crs(sources: list[PointSource], override: str | None) -> pyproj.CRS | None:
-    """The cloud's CRS: the override if given, else the one CRS all files agree on (or None).
+    """The run's CRS, and every source told how to hand its points out in it.
 
-    Files that disagree, or a mix of files with and without a CRS, are an error: silently
-    assuming would put points in the wrong place.
+    ``override`` (--points-crs) declares the CRS of every file (a file's own record is overridden,
+    with a warning). Otherwise each file keeps its own CRS; files in different CRSs are
+    reprojected to the first file's (x/y; z stays on its vertical datum, converted to metres),
+    with a warning per file. A mix of files with and without a CRS is an error (the ones without
+    cannot be placed). Geographic CRSs (degrees) and CRSs whose horizontal unit is not the metre
+    are refused, naming the file. A vertical unit other than the metre (a compound CRS with a
+    height in feet) is converted, and the run's CRS is then the horizontal one (its heights are
+    metres).
     """
-    from .crs import parse_crs, same_crs
+    from .crs import parse_crs, same_crs, vertical_unit
     from .errors import CRSMismatchError
 
     if override is not None:
@@ -309,28 +344,49 @@ def resolve_points_crs(sources: list[PointSource], override: str | None) -> pypr
                                     f"({crs.name}, degrees); the points must be in a projected CRS in metres, e.g. "
                                     f"the footprints' or a UTM zone: reproject them first (pdal translate with "
                                     "filters.reprojection)")
+        _check_metric(crs, f"tiling: option points_crs (--points-crs): {override}", TilingConfigError)
         for s in sources:
             if s.info.crs is not None and not same_crs(s.info.crs, crs):
                 log.warning("%s: file CRS %s overridden by points_crs=%s", s.path, crs_name(s.info.crs), override)
-        return crs
+        run = _run_crs(crs)
+        for s in sources:
+            s.set_target(crs, run)
+        return run
     with_crs = [s for s in sources if s.info.crs is not None]
     if not with_crs:
         return None
-    first = with_crs[0]
-    for s in with_crs[1:]:
-        if not same_crs(s.info.crs, first.info.crs):
-            raise CRSMismatchError(f"point files disagree on their CRS: {first.path} is {crs_name(first.info.crs)}, "
-                                   f"{s.path} is {crs_name(s.info.crs)}; reproject them or pass --points-crs "
-                                   "to force one", s.path)
     for s in with_crs:
         if horizontal(s.info.crs).is_geographic:
             raise GeographicCRSError(f"{s.path}: the points are in a geographic CRS ({crs_name(s.info.crs)}, "
                                      f"{s.info.crs.name}: degrees, not metres); reproject the file to a projected "
                                      "CRS in metres first (pdal translate with filters.reprojection), e.g. the "
                                      "footprints' CRS or a UTM zone", s.path)
+        _check_metric(s.info.crs, f"{s.path}: the points' CRS {crs_name(s.info.crs)}", CRSUnitError, s.path)
+    first = with_crs[0]
     without = [s for s in sources if s.info.crs is None]
     if without:
         raise CRSMismatchError(f"{without[0].path} has no CRS record while {first.path} is "
                                f"{crs_name(first.info.crs)}; pass --points-crs {crs_name(first.info.crs)} "
                                "if all files share it", without[0].path)
-    return first.info.crs
+    run = _run_crs(first.info.crs)
+    for s in sources:
+        s.set_target(s.info.crs, run)
+    return run
+
+
+def _run_crs(crs: pyproj.CRS) -> pyproj.CRS:
+    """The CRS the run's coordinates are in: ``crs``, or its horizontal part where its heights are
+    converted to metres from another unit."""
+    from .crs import vertical_unit
+
+    return horizontal(crs) if vertical_unit(crs)[1] != 1.0 else crs
+
+
+def _check_metric(crs: pyproj.CRS, what: str, error, path: str | None = None) -> None:
+    from .crs import horizontal_unit
+
+    unit, factor = horizontal_unit(crs)
+    if factor != 1.0:
+        msg = (f"{what} has x/y in {unit}, not metres: heights, contours and tolerances are metres, so "
+               "reproject the points to a metric CRS first (pdal translate with filters.reprojection)")
+        raise error(msg, path) if path is not None else error(msg)
