@@ -279,27 +279,29 @@ def _snap_ring(xy: np.ndarray, cell: float, auto: AutoFootprintOptions):
     # merge consecutive parallel snapped edges that lie (almost) on one line (offsets within a
     # metre: a smaller step is the cells' noise, not the building's)
     merge_m = max(1.0, 2.0 * cell)
+
+    def joined(p, e):
+        """``p`` and ``e`` as one edge, or None when they are not parallel neighbours on one line."""
+        if e[0] == "o" or p[0] != e[0]:
+            return None
+        axis = 1 if e[0] == "h" else 0
+        if abs(p[1][axis] - e[1][axis]) >= merge_m:
+            return None
+        w = p[3] + e[3]
+        pt = p[1].copy()
+        pt[axis] = (p[1][axis] * p[3] + e[1][axis] * e[3]) / w
+        return (e[0], pt, e[2], w, p[4])
+
     merged = []
     for e in edges:
-        if merged and e[0] != "o" and merged[-1][0] == e[0]:
-            p = merged[-1]
-            axis = 1 if e[0] == "h" else 0
-            if abs(p[1][axis] - e[1][axis]) < merge_m:
-                w = p[3] + e[3]
-                pt = p[1].copy()
-                pt[axis] = (p[1][axis] * p[3] + e[1][axis] * e[3]) / w
-                merged[-1] = (e[0], pt, e[2], w, p[4])
-                continue
-        merged.append(e)
-    if len(merged) > 1 and merged[0][0] != "o" and merged[0][0] == merged[-1][0]:
-        p, e = merged[-1], merged[0]
-        axis = 1 if e[0] == "h" else 0
-        if abs(p[1][axis] - e[1][axis]) < merge_m:
-            w = p[3] + e[3]
-            pt = p[1].copy()
-            pt[axis] = (p[1][axis] * p[3] + e[1][axis] * e[3]) / w
-            merged[0] = (e[0], pt, e[2], w, p[4])
-            merged.pop()
+        j = joined(merged[-1], e) if merged else None
+        if j is not None:
+            merged[-1] = j
+        else:
+            merged.append(e)
+    if len(merged) > 1 and (j := joined(merged[-1], merged[0])) is not None:
+        merged[0] = j
+        merged.pop()
     if len(merged) < 3:
         return None
     out = []
