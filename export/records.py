@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import re
 from dataclasses import dataclass, field
+from typing import Any, Mapping
 
 from arcpro_geo.compiler.types import BuildingModel
 from arcpro_geo.dsl import Program, attributes, format_program, program_to_json
@@ -38,6 +39,7 @@ class BuildingRecord:
     model_id: str | None = None
     tile: str | None = None
     source: str | None = None  # where the program came from: "model", "roof_fit" or "lod1" (docs/run.md)
+    footprint_attributes: Mapping[str, Any] | None = field(default=None, compare=False, hash=False)  # OSM priors
 
     def __post_init__(self):
         if not isinstance(self.id, str) or not self.id:
@@ -119,6 +121,9 @@ def record_attributes(record: BuildingRecord) -> dict:
     "not known", and several formats have no null)."""
     out = {k: getattr(record, k) for k in RECORD_KEYS}
     out.update(program_attributes(record.program))
+    for k, v in (record.footprint_attributes or {}).items():
+        if k not in out and isinstance(v, (str, int, float)) and not isinstance(v, bool):
+            out[k] = v
     if record.footprint is not None and "footprint_area" not in out:
         out["footprint_area"] = float(record.footprint.area)
     return {k: v for k, v in out.items() if v is not None}

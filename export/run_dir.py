@@ -59,7 +59,8 @@ def record_from_line(doc: dict, where: str, compile_models: bool = True) -> Buil
     return BuildingRecord(
         id=bid, footprint=_footprint(doc.get("footprint_wkt"), where), verdict=verdict, reason=reason,
         model=model, program=program, model_id=doc.get("model_id"), tile=doc.get("tile"),
-        source=doc.get("source") if program is not None else None, **num,
+        source=doc.get("source") if program is not None else None,
+        footprint_attributes=doc.get("footprint_attributes") or None, **num,
     )
 
 

@@ -44,19 +44,23 @@ def atomic_write_text(path, text: str) -> Path:
     return path
 
 
-def program_line(r: BuildingResult, footprint_wkt: str | None, crs: str | None, model_id: str | None) -> dict:
+def program_line(r: BuildingResult, footprint_wkt: str | None, crs: str | None, model_id: str | None,
+                 footprint_attributes: Mapping | None = None) -> dict:
     """One ``programs.jsonl`` object (the keys of docs/formats.md, then the run's extras)."""
+    extra = {"footprint_attributes": dict(footprint_attributes)} if footprint_attributes else {}
     return {"id": r.id, "verdict": r.status, "reason": r.reason, "program": r.program,
             "fit_rmse": r.fit_rmse, "fit_p90": r.fit_p90, "footprint_wkt": footprint_wkt, "crs": crs,
             "model_id": model_id if r.program is not None else None, "tile": r.tile,
             "stage": r.stage, "message": r.message, "n_points": r.n_points, "fallback": r.fallback,
             "source": r.source,
-            "repairs": [dict(x) for x in r.repairs]}
+            "repairs": [dict(x) for x in r.repairs], **extra}
 
 
 def write_programs(path, results: Iterable[BuildingResult], footprint_wkt: Mapping[str, str | None],
-                   crs: str | None, model_id: str | None) -> Path:
-    lines = [json.dumps(program_line(r, footprint_wkt.get(r.id), crs, model_id), ensure_ascii=False,
+                   crs: str | None, model_id: str | None,
+                   footprint_attributes: Mapping[str, Mapping] | None = None) -> Path:
+    fa = footprint_attributes or {}
+    lines = [json.dumps(program_line(r, footprint_wkt.get(r.id), crs, model_id, fa.get(r.id)), ensure_ascii=False,
                         sort_keys=False) for r in results]
     return atomic_write_text(path, "\n".join(lines) + ("\n" if lines else ""))
 

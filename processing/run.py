@@ -35,6 +35,9 @@ from .results import BuildingResult
 
 log = logging.getLogger(__name__)
 
+#: footprint attributes carried into programs.jsonl and the outputs (OpenStreetMap's priors)
+PRIOR_PREFIX = "osm_"
+
 
 @dataclass(frozen=True)
 class RunOutcome:
@@ -216,7 +219,9 @@ def _finish(opts, spec, plan, out: Path, results, wall, t_start, started_at, res
 
     t0 = time.perf_counter()
     wkt = {f.id: shapely.to_wkt(f.polygon, rounding_precision=-1) for f in plan.footprints}
-    write_programs(out / PROGRAMS, results, wkt, plan.crs, spec.model_id)
+    priors = {f.id: {k: v for k, v in f.attributes.items() if k.startswith(PRIOR_PREFIX) and v is not None}
+              for f in plan.footprints}
+    write_programs(out / PROGRAMS, results, wkt, plan.crs, spec.model_id, priors)
     wall["programs"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     counts, reasons = counts_of(results)

@@ -187,3 +187,27 @@ def test_real_osm_helsinki_buildings():
     shapes = {f.attributes["osm_roof_shape"] for f in fs.footprints} - {None}
     assert {"gabled", "hipped"} <= shapes
     assert any(f.attributes["osm_levels"] is not None for f in fs.footprints)
+
+
+def test_run_on_osm_footprints_keeps_osm_ids_and_priors(osm_scene, tmp_path):
+    """arcpro run with the .osm.pbf: results named by OSM ids, the priors in programs.jsonl and in
+    the CityJSON attributes."""
+    import json
+    import subprocess
+    import sys
+
+    scene, d, laz, expect = osm_scene
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "arcpro_geo.processing.cli", "run", "--points", str(laz),
+                           "--footprints", str(d / "city.osm.pbf"), "--out", str(out), "--formats", "cityjson",
+                           "--quiet"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    rows = {json.loads(l)["id"]: json.loads(l) for l in (out / "programs.jsonl").read_text().splitlines()}
+    assert set(rows) == set(expect["buildings"]) | set(expect["parts"])
+    first = next(iter(expect["buildings"]))
+    assert rows[first]["footprint_attributes"] == {"osm_kind": "building", "osm_building": "yes",
+                                                   "osm_height_m": 12.0, "osm_levels": 4.0,
+                                                   "osm_roof_shape": "gabled"}
+    city = json.loads((out / "city.city.json").read_text())
+    attrs = city["CityObjects"]["r77"]["attributes"]
+    assert attrs["osm_levels"] == 5.0 and attrs["osm_building"] == "apartments"
