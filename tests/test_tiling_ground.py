@@ -160,3 +160,24 @@ def test_empty_class_selection_hints_at_classes_none(tmp_path):
     st = next(s for s in summary.footprints if s.id == b.id)
     assert st.status == "no_points" and "--classes none selects by height above ground" in st.message
     assert "class 5:" in st.message
+
+
+def test_without_return_numbers_vegetation_is_kept_and_said(tmp_path):
+    """Photogrammetry has no return numbers: no vegetation cue, so nothing is removed as
+    vegetation (roughness took more roof than tree), and the selection says so."""
+    from arcpro_geo.synth.city import make_demo_city
+
+    city = make_demo_city(tmp_path / "demo", n_buildings=8, seed=2)
+    bare = []
+    for p in city.laz_paths:
+        las = laspy.read(p)
+        n = len(las.points)
+        las.classification = np.zeros(n, np.uint8)
+        las.return_number, las.number_of_returns = np.ones(n, np.uint8), np.ones(n, np.uint8)
+        las.write(tmp_path / p.name)
+        bare.append(tmp_path / p.name)
+    opts = TilingOptions(layer=city.footprints_layer)
+    tiles, summary = tile_buildings(bare, city.footprints_path, opts)
+    assert summary.ground_model == "csf" and "vegetation kept: no return numbers" in summary.selection
+    off, _ = tile_buildings(bare, city.footprints_path, opts.replace(vegetation=False))
+    assert [t.n_points for t in tiles] == [t.n_points for t in off]

@@ -114,7 +114,10 @@ def footprints_from_raster(raster: CloudRaster, building_classes, options: Tilin
         mask = (dsm - gm.dtm > auto.min_height_m)
         if options.vegetation:
             mask &= ~gm.vegetation
-        method = f"{gm.method} height>{auto.min_height_m:g}m" + (", vegetation removed" if options.vegetation else "")
+        veg = ""
+        if options.vegetation:
+            veg = ", vegetation removed" if gm.vegetation_cue != "none" else ", vegetation kept: no return numbers"
+        method = f"{gm.method} height>{auto.min_height_m:g}m{veg}"
         dsm_ok = mask
     k = max(1, int(round(1.0 / cell)))  # about 1 m
     mask = ndimage.binary_closing(mask, np.ones((k + 1, k + 1), bool))

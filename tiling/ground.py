@@ -58,9 +58,11 @@ def height_rule(pts: AssignedPoints, ground: GroundEstimate, min_height_m: float
     if model is not None:
         keep = z - model.height(x, y) > min_height_m
         rule = f"height>{min_height_m:g}m above the {model.method} terrain model"
-        if vegetation:
+        if vegetation and model.vegetation_cue != "none":
             keep &= ~model.is_vegetation(x, y)
             rule += ", vegetation removed"
+        elif vegetation:
+            rule += ", vegetation kept (no return numbers to find it by)"
         return keep, rule
     if not np.isfinite(ground.z):
         return np.ones(pts.xyz.shape[0], bool), "all"

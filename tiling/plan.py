@@ -193,7 +193,9 @@ class TilingPlan:
         classes, selection = self._resolve_classes(assigner)
         self.ground = self._ground_model(assigner, raster)
         if self.ground is not None and not classes:
-            selection += f" ({self.ground.method} terrain model" + (", vegetation removed)" if opts.vegetation else ")")
+            veg = (", vegetation removed" if self.ground.vegetation_cue != "none" else
+                   ", vegetation kept: no return numbers") if opts.vegetation else ""
+            selection += f" ({self.ground.method} terrain model{veg})"
         stats: dict[int, FootprintStats] = {}
         order = sorted(range(len(chosen)), key=lambda i: (self.tile_of[chosen[i].id], i))
         for fi in order:

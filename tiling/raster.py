@@ -11,8 +11,8 @@ From it:
   them; otherwise the cloth simulation filter (CSF, Zhang et al. 2016; PyPI
   ``cloth-simulation-filter``) run on the lowest point of every cell, which keeps CSF fast on any
   cloud size, the ground cells then interpolated linearly (nearest beyond their hull).
-- ``vegetation_mask``: cells above the ground holding many non-last returns (LiDAR), or, for
-  clouds without return numbers, whose surface is rough (see the function).
+- ``vegetation_mask``: cells above the ground holding many non-last returns (LiDAR); clouds
+  without return numbers get none (see the function).
 """
 from __future__ import annotations
 
@@ -25,7 +25,6 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 MAX_CELLS = 40_000_000  # a larger extent gets coarser cells (recorded in ``cell_m``)
-VEG_ROUGHNESS_M = 0.8  # (no return numbers) RMS residual of a 3 x 3 plane fit: vegetation above it
 VEG_MULTI_RETURN_SHARE = 0.25  # share of non-last returns above which a cell is vegetation
 CSF_CLOTH_RESOLUTION_M = 1.0
 CSF_RIGIDNESS = 3  # 1 steep terrain .. 3 flat (cities)
@@ -109,6 +108,7 @@ class GroundModel:
     method: str
     n_ground_cells: int
     vegetation: np.ndarray  # (ny, nx) bool
+    vegetation_cue: str = "returns"  # "returns", or "none" for a cloud without return numbers
 
     def height(self, x, y) -> np.ndarray:
         """Height of points above the terrain."""
@@ -136,7 +136,7 @@ def ground_model(raster: CloudRaster, method: str = "auto", min_ground_cells: in
         return None
     dtm = _fill(raster, zg)
     veg = vegetation_mask(raster, dtm, min_height_m)
-    return GroundModel(raster, dtm, used, n, veg)
+    return GroundModel(raster, dtm, used, n, veg, "returns" if raster.has_returns else "none")
 
 
 def _csf_ground(raster: CloudRaster) -> np.ndarray:
@@ -207,53 +207,25 @@ def _fill(raster: CloudRaster, zg: np.ndarray) -> np.ndarray:
 
 
 def vegetation_mask(raster: CloudRaster, dtm: np.ndarray, min_height_m: float) -> np.ndarray:
-    """Cells above the ground that are vegetation.
+    """Cells above the ground that are vegetation, from LiDAR's several returns per pulse: the
+    share of non-last returns (the beam went through leaves), median-filtered over 3 x 3 cells,
+    above ``VEG_MULTI_RETURN_SHARE``. On Delft (AHN3) this flags 88 % of the tree cells and 1.7 %
+    of the building cells.
 
-    LiDAR with several returns per pulse: the share of non-last returns (the beam went through
-    leaves), median-filtered over 3 x 3 cells, above ``VEG_MULTI_RETURN_SHARE``. On Delft (AHN3)
-    this flags 88 % of the tree cells and 1.7 % of the building cells. Without return numbers
-    (photogrammetry): the surface's roughness (the RMS residual of a plane over 3 x 3 cells,
-    median-filtered over 5 x 5) above ``VEG_ROUGHNESS_M``, a much weaker cue (old roofs with
-    dormers and chimneys are rough too).
+    Without return numbers (photogrammetry, XYZ files) nothing is flagged: the surface's roughness
+    (the RMS residual of a plane fitted over 3 x 3 cells) was tried and does not separate trees
+    from roofs (on Delft and on the demo city with its returns removed it flagged more roof than
+    tree at every threshold from 0.4 to 2 m), so it is not used.
     """
     from scipy.ndimage import median_filter
 
+    if not raster.has_returns:
+        return np.zeros(raster.count.shape, bool)
     occupied = raster.count > 0
-    dsm = np.where(occupied, raster.zmax, np.nan)
-    if raster.has_returns:
-        share = raster.n_not_last / np.maximum(raster.count, 1)
-        veg = median_filter(share, size=3) > VEG_MULTI_RETURN_SHARE
-    else:
-        veg = median_filter(_plane_residual(dsm), size=5) > VEG_ROUGHNESS_M
-    above = occupied & (np.nan_to_num(dsm, nan=-np.inf) - dtm > min_height_m)
-    veg &= above
+    share = raster.n_not_last / np.maximum(raster.count, 1)
+    veg = median_filter(share, size=3) > VEG_MULTI_RETURN_SHARE
+    dsm = np.where(occupied, raster.zmax, -np.inf)
+    veg &= occupied & (dsm - dtm > min_height_m)
     if raster.classified:
         veg &= raster.n_building == 0  # a classified building cell is never vegetation
     return veg
-
-
-def _plane_residual(z: np.ndarray) -> np.ndarray:
-    """RMS residual of a least-squares plane over each 3 x 3 window (NaN cells count as missing;
-    windows with fewer than 6 cells give 0)."""
-    from scipy.ndimage import uniform_filter
-
-    ok = np.isfinite(z).astype(float)
-    zz = np.where(ok > 0, z, 0.0)
-    ny, nx = z.shape
-    yy, xx = np.mgrid[0:ny, 0:nx].astype(float)
-    f = lambda a: uniform_filter(a, size=3, mode="constant") * 9.0
-    n = f(ok)
-    sx, sy, sz = f(xx * ok), f(yy * ok), f(zz)
-    sxx, syy, sxy = f(xx * xx * ok), f(yy * yy * ok), f(xx * yy * ok)
-    sxz, syz, szz = f(xx * zz), f(yy * zz), f(zz * zz)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        # centred sums, then the plane fit's residual sum of squares via the normal equations
-        mx, my, mz = sx / n, sy / n, sz / n
-        cxx, cyy, cxy = sxx - n * mx * mx, syy - n * my * my, sxy - n * mx * my
-        cxz, cyz, czz = sxz - n * mx * mz, syz - n * my * mz, szz - n * mz * mz
-        det = cxx * cyy - cxy * cxy
-        a = (cxz * cyy - cyz * cxy) / det
-        b = (cyz * cxx - cxz * cxy) / det
-        rss = czz - a * cxz - b * cyz
-        out = np.sqrt(np.clip(rss, 0, None) / n)
-    return np.where((n >= 6) & np.isfinite(out), out, 0.0)
