@@ -189,7 +189,7 @@ class TilingPlan:
         assigner = PointAssigner(chosen, opts.buffer_m, opts.ground_ring_m)
         raster = (CloudRaster.covering(self.coverage.bounds, opts.raster_cell_m)
                   if opts.ground_model != "ring" and self.coverage is not None else None)
-        files = self._stream(assigner, chosen, progress, raster)
+        files, raster = self._stream(assigner, chosen, progress, raster)
         classes, selection = self._resolve_classes(assigner)
         self.ground = self._ground_model(assigner, raster)
         if self.ground is not None and not classes:
@@ -235,7 +235,9 @@ class TilingPlan:
         return ground_model(raster, method, min_height_m=opts.min_height_above_ground_m)
 
     def _stream(self, assigner: PointAssigner, chosen: list[Footprint], progress,
-                raster: CloudRaster | None = None) -> list[FileStats]:
+                raster: CloudRaster | None = None) -> tuple[list[FileStats], CloudRaster | None]:
+        """Stream every file into the assigner (and the raster; in ``auto`` mode the raster is
+        dropped at the first ground-class point: such a cloud keeps the ring estimate)."""
         opts = self.options
         reach = max(opts.buffer_m, opts.ground_ring_m)
         area = (shapely.box(*shapely.total_bounds([f.polygon for f in chosen])).buffer(reach)
@@ -249,7 +251,11 @@ class TilingPlan:
                 for chunk in s.iter_chunks(opts.chunk_size, self.crs):
                     assigner.add(chunk)
                     if raster is not None:
-                        raster.add(chunk, opts.classes or AUTO_BUILDING_CLASSES, opts.ground_classes)
+                        if (opts.ground_model == "auto" and chunk.classification is not None
+                                and np.isin(chunk.classification, opts.ground_classes).any()):
+                            raster = None
+                        else:
+                            raster.add(chunk, opts.classes or AUTO_BUILDING_CLASSES, opts.ground_classes)
                     read += len(chunk)
                     dropped += chunk.n_nonfinite_dropped
                     if progress is not None:
@@ -259,7 +265,7 @@ class TilingPlan:
                 log.warning("%s: dropped %d point(s) with NaN/inf coordinates", s.path, dropped)
             files.append(FileStats(s.path, s.info.format, s.info.count, read, dropped, crs_name(s.info.crs),
                                    s.conversion))
-        return files
+        return files, raster
 
     def _resolve_classes(self, assigner: PointAssigner) -> tuple[tuple[int, ...], str]:
         opts = self.options
