@@ -181,3 +181,28 @@ def test_without_return_numbers_vegetation_is_kept_and_said(tmp_path):
     assert summary.ground_model == "csf" and "vegetation kept: no return numbers" in summary.selection
     off, _ = tile_buildings(bare, city.footprints_path, opts.replace(vegetation=False))
     assert [t.n_points for t in tiles] == [t.n_points for t in off]
+
+
+def test_unclassified_clutter_on_a_lot_is_not_taken_for_a_building(tmp_path):
+    """A footprint over a street (cars and bushes, class 1, under 2.5 m): the fallback does not
+    turn them into a building; the footprint ends as no_points and says why."""
+    import shapely
+
+    from arcpro_geo.tiling.synthetic import make_scene, write_scene_laz
+
+    scene = make_scene(3, seed=1)
+    laz = write_scene_laz(scene, tmp_path / "s.laz", 150_000, seed=1)
+    ox, oy = scene.origin_xy
+    import geopandas
+
+    lot = shapely.box(ox + 26.0, oy + 0.5, ox + 34.0, oy + 29.5)
+    fp = tmp_path / "lot.gpkg"
+    geopandas.GeoDataFrame({"id": ["lot"]}, geometry=[lot], crs=scene.crs).to_file(fp)
+    las = laspy.read(laz)
+    x, y, cls = np.asarray(las.x), np.asarray(las.y), np.asarray(las.classification)
+    assert np.count_nonzero(shapely.contains_xy(lot, x, y) & (cls == 1)) > 0  # clutter lies on the lot
+    _, summary = tile_buildings([laz], fp, TilingOptions(min_points=20))
+    st = summary.footprints[0]
+    assert st.status == "no_points" and st.note is None
+    assert "unclassified point(s) above ground cover 0 % of the footprint more than 2.5 m up: not taken as the " \
+           "building" in st.message

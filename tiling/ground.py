@@ -82,14 +82,35 @@ def select_building_points(pts: AssignedPoints, ground: GroundEstimate, classes:
     return height_rule(pts, ground, min_height_m, model, vegetation)
 
 
+#: the unclassified fallback takes a footprint's unclassified points only where they look like a
+#: building: standing this high above the ground ...
+FALLBACK_MIN_HEIGHT_M = 2.5
+#: ... over at least this share of the footprint (1 m cells), so a car or a bush on a lot is not one
+FALLBACK_MIN_COVER = 0.25
+
+
 def unclassified_fallback(pts: AssignedPoints, ground: GroundEstimate, classes: tuple[int, ...],
-                          min_height_m: float, model=None, vegetation: bool = True) -> tuple[np.ndarray, str]:
+                          min_height_m: float, area_m2: float, model=None,
+                          vegetation: bool = True) -> tuple[np.ndarray, str, bool]:
     """For a footprint without (enough) points of the building classes in a classified cloud: its
-    unclassified points (class 0/1) picked by the height rule, and the note that says so."""
+    unclassified points (class 0/1) picked by the height rule, the note that says so, and whether
+    they look like a building (``FALLBACK_MIN_HEIGHT_M`` above the ground over
+    ``FALLBACK_MIN_COVER`` of the footprint)."""
     keep, rule = height_rule(pts, ground, min_height_m, model, vegetation)
     keep &= np.isin(pts.classification, UNCLASSIFIED)
     n_cls = int(np.count_nonzero(np.isin(pts.classification, classes)))
+    xyz = pts.xyz[keep]
+    if model is not None:
+        h = xyz[:, 2] - model.height(xyz[:, 0], xyz[:, 1])
+    else:
+        h = xyz[:, 2] - (ground.z if np.isfinite(ground.z) else 0.0)
+    tall = xyz[h > FALLBACK_MIN_HEIGHT_M]
+    cover = len(np.unique(np.floor(tall[:, :2]).astype(np.int64), axis=0)) / max(area_m2, 1.0) if len(tall) else 0.0
+    plausible = cover >= FALLBACK_MIN_COVER
     note = (f"{n_cls} point(s) of classes {','.join(map(str, classes))} in the footprint, so its "
-            f"{int(np.count_nonzero(np.isin(pts.classification, UNCLASSIFIED)))} unclassified point(s) were "
-            f"selected by height above ground instead ({rule})")
-    return keep, note
+            f"{int(np.count_nonzero(keep))} unclassified point(s) were selected by height above ground instead "
+            f"({rule})")
+    if not plausible:
+        note = (f"its {int(np.count_nonzero(keep))} unclassified point(s) above ground cover {100 * cover:.0f} % of "
+                f"the footprint more than {FALLBACK_MIN_HEIGHT_M:g} m up: not taken as the building")
+    return keep, note, plausible

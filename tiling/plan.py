@@ -295,14 +295,16 @@ class TilingPlan:
         mask, rule = select_building_points(pts, ground, classes, opts.min_height_above_ground_m, model,
                                             opts.vegetation)
         n_sel = int(np.count_nonzero(mask))
-        note = None
+        note = rejected_note = None
         if classes and pts.classification is not None and n_sel < max(opts.min_points, 1):
-            fb_mask, fb_note = unclassified_fallback(pts, ground, classes, opts.min_height_above_ground_m, model,
-                                                     opts.vegetation)
-            if int(np.count_nonzero(fb_mask)) > n_sel:
+            fb_mask, fb_note, plausible = unclassified_fallback(pts, ground, classes, opts.min_height_above_ground_m,
+                                                                f.area_m2, model, opts.vegetation)
+            if plausible and int(np.count_nonzero(fb_mask)) > n_sel:
                 mask, note = fb_mask, fb_note
                 rule = f"fallback: unclassified points, {fb_note.split('(')[-1].rstrip(')')}"
                 n_sel = int(np.count_nonzero(mask))
+            elif np.count_nonzero(fb_mask):
+                rejected_note = fb_note
         base = dict(id=f.id, index=f.index, tile=key, extent=extent, n_points=n_sel,
                     n_candidates=int(pts.xyz.shape[0]), ground_z=ground.z, ground_method=ground.method,
                     n_files=pts.n_files, note=note)
@@ -310,12 +312,13 @@ class TilingPlan:
             reason = "outside_cloud" if extent == "outside" else "no_points"
             msg = ("the footprint lies outside the point cloud" if extent == "outside"
                    else f"no points selected inside the footprint ({pts.xyz.shape[0]} candidates, rule {rule})"
-                   + _hint_unclassified(pts, classes))
+                   + (f"; {rejected_note}" if rejected_note else _hint_unclassified(pts, classes)))
             return None, FootprintStats(status="no_points", reason=reason, message=msg, **base)
         if n_sel < max(opts.min_points, 1):
             return None, FootprintStats(status="too_few_points", reason="too_few_points",
                                         message=f"{n_sel} points < min_points={opts.min_points}"
-                                        + (f" ({note})" if note else _hint_unclassified(pts, classes)), **base)
+                                        + (f" ({note or rejected_note})" if note or rejected_note
+                                           else _hint_unclassified(pts, classes)), **base)
         xyz = pts.xyz[mask]
         cls = pts.classification[mask] if pts.classification is not None else None
         gz = ground.z if math.isfinite(ground.z) else float(xyz[:, 2].min())
