@@ -34,7 +34,7 @@ import shapely
 
 from .errors import FootprintFileError
 
-OSM_SUFFIXES = (".osm.pbf", ".pbf", ".osm", ".osm.bz2", ".osm.gz", ".osc")
+OSM_SUFFIXES = (".osm.pbf", ".pbf", ".osm", ".osm.bz2", ".osm.gz")
 OSM_CRS = "EPSG:4326"
 FEET_M = 0.3048
 
