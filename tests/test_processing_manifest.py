@@ -44,7 +44,10 @@ def run_worker(run_dir, fault: str | None = None) -> subprocess.CompletedProcess
     env = {k: v for k, v in os.environ.items() if k != FAULT_ENV}
     if fault:
         env[FAULT_ENV] = fault
-    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    # Ctrl-C's default disposition even where this test runs with SIGINT ignored (a background job):
+    # Python then installs its KeyboardInterrupt handler, as in a terminal
+    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120,
+                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def seqs(run_dir) -> list[int]:

@@ -141,8 +141,13 @@ def test_option_names_agree_across_commands():
     assert "--decoding" in flags["predict"] and "--strategy" not in flags["predict"]
     assert "--out" in flags["predict"] and "--out-dir" not in flags["predict"]
     assert "--quiet" in flags["train"] and "--no-progress" not in flags["train"]
-    predict = sub["predict"]
-    assert predict.get_default("min_points") == RunOptions.__dataclass_fields__["min_points"].default
+    # one name, two defaults: a run knows each footprint (a few points give a height), a single cloud
+    # without its footprint needs enough points for the model to see an outline
+    from arcpro_geo.processing.commands.predict import PREDICT_MIN_POINTS
+
+    assert "--min-points" in flags["predict"] and "--min-points" in flags["run"]
+    assert sub["predict"].get_default("min_points") == PREDICT_MIN_POINTS == 20
+    assert RunOptions.__dataclass_fields__["min_points"].default == 3
 
 
 def test_program_made_invalid_by_the_move_to_crs_coordinates_is_repaired_and_recorded(inputs, tmp_path, monkeypatch):
