@@ -83,7 +83,7 @@ def test_auto_footprints_are_regular_outlines_of_the_buildings(tmp_path, classif
     gdf = pyogrio.read_dataframe(got.path)
     assert got.n == len(gdf) == 3 and list(gdf["id"]) == ["auto-00001", "auto-00002", "auto-00003"]
     assert got.crs == RD and pyproj.CRS(gdf.crs).to_epsg() == 28992
-    assert got.method == ("classes=6" if classified else "csf height>2.5m, vegetation removed")
+    assert got.method == ("classes=6" if classified else "csf height>2.5m, vegetation removed by returns")
     truth, _ = _truth()
     agree = footprint_agreement(gdf.geometry.values, truth)
     assert agree["missed"] == agree["merged"] == agree["split"] == agree["extra"] == 0

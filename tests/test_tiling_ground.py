@@ -2,6 +2,7 @@
 with their classes removed), and the per-footprint fallback for unclassified building points."""
 
 import numpy as np
+import shapely
 import pytest
 
 from arcpro_geo.tiling import TilingOptions, tile_buildings
@@ -163,8 +164,8 @@ def test_empty_class_selection_hints_at_classes_none(tmp_path):
 
 
 def test_without_return_numbers_vegetation_is_kept_and_said(tmp_path):
-    """Photogrammetry has no return numbers: no vegetation cue, so nothing is removed as
-    vegetation (roughness took more roof than tree), and the selection says so."""
+    """A cloud with neither return numbers nor colours has no vegetation cue, so nothing is removed
+    as vegetation (roughness took more roof than tree), and the selection says so."""
     from arcpro_geo.synth.city import make_demo_city
 
     city = make_demo_city(tmp_path / "demo", n_buildings=8, seed=2)
@@ -206,3 +207,80 @@ def test_unclassified_clutter_on_a_lot_is_not_taken_for_a_building(tmp_path):
     assert st.status == "no_points" and st.note is None
     assert "unclassified point(s) above ground cover 0 % of the footprint more than 2.5 m up: not taken as the " \
            "building" in st.message
+
+
+def _coloured_unclassified(city, tmp_path, rng):
+    """The demo city's scans as photogrammetry gives them: no classes, no return numbers, but
+    colour (16-bit LAS RGB): leaves green, roofs grey, terracotta or dark, the ground grey-brown,
+    each point with noise. Returns the new files and, per file, which points were trees."""
+    import geopandas as gpd
+
+    fps = gpd.read_file(city.footprints_path, layer=city.footprints_layer).geometry[:6]
+    out, trees = [], []
+    palette = {"roof": [(0.45, 0.45, 0.47), (0.62, 0.30, 0.22), (0.20, 0.20, 0.22)],
+               "ground": [(0.42, 0.38, 0.33)], "tree": [(0.25, 0.45, 0.18), (0.30, 0.50, 0.22)]}
+    for i, p in enumerate(city.laz_paths):
+        src = laspy.read(p)
+        xyz = np.column_stack([src.x, src.y, src.z])
+        cls = np.asarray(src.classification)
+        if i == 0:  # crowns of trees standing beside six buildings, hanging over their roofs
+            crowns = []
+            for poly in fps:
+                inside = shapely.contains_xy(poly, xyz[:, 0], xyz[:, 1])
+                top = float(xyz[inside, 2].max()) if inside.any() else float(xyz[:, 2].min()) + 8
+                cx, cy = poly.exterior.coords[0]
+                d = rng.normal(size=(400, 3))
+                d /= np.linalg.norm(d, axis=1, keepdims=True)
+                crowns.append(np.column_stack([cx + 3.5 * d[:, 0], cy + 3.5 * d[:, 1], top + 2.5 + 2.0 * d[:, 2]]))
+            xyz = np.concatenate([xyz, *crowns])
+            cls = np.concatenate([cls, np.full(len(xyz) - len(cls), 5, np.uint8)])
+        las = laspy.LasData(laspy.LasHeader(point_format=7, version="1.4"))
+        las.header.scales, las.header.offsets = src.header.scales, src.header.offsets
+        if src.header.parse_crs() is not None:
+            las.header.add_crs(src.header.parse_crs())
+        las.x, las.y, las.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+        n = len(cls)
+        kind = np.where(cls == 5, "tree", np.where(cls == 6, "roof", "ground"))
+        rgb = np.zeros((n, 3))
+        for k, colours in palette.items():
+            sel = kind == k
+            base = np.asarray(colours)[rng.integers(0, len(colours), sel.sum())]
+            rgb[sel] = base * rng.uniform(0.8, 1.2, (sel.sum(), 1)) + rng.normal(0, 0.03, (sel.sum(), 3))
+        rgb = (np.clip(rgb, 0, 1) * 65535).astype(np.uint16)
+        las.red, las.green, las.blue = rgb[:, 0], rgb[:, 1], rgb[:, 2]
+        las.classification = np.zeros(n, np.uint8)
+        las.return_number, las.number_of_returns = np.ones(n, np.uint8), np.ones(n, np.uint8)
+        las.write(tmp_path / p.name)
+        out.append(tmp_path / p.name)
+        trees.append(cls == 5)
+    return out, trees
+
+
+def test_without_return_numbers_colour_finds_the_trees(tmp_path):
+    """Photogrammetry has colours: with neither classes nor return numbers, green cells above the
+    terrain are vegetation, so the trees over the footprints go and the buildings' points stay."""
+    from arcpro_geo.synth.city import make_demo_city
+
+    city = make_demo_city(tmp_path / "demo", n_buildings=12, seed=3)
+    files, trees = _coloured_unclassified(city, tmp_path, np.random.default_rng(0))
+    opts = TilingOptions(layer=city.footprints_layer)
+    tiles, summary = tile_buildings(files, city.footprints_path, opts)
+    assert summary.ground_model == "csf" and "vegetation removed by colour" in summary.selection
+    kept, _ = tile_buildings(files, city.footprints_path, opts.replace(vegetation=False))
+
+    def selected(tiles_):
+        pts = np.concatenate([t.xyz_world() for t in tiles_])
+        return {tuple(np.round(q, 3)) for q in pts}
+
+    tree_pts = set()
+    building_pts = set()
+    for f, is_tree in zip(files, trees):
+        las = laspy.read(f)
+        xyz = np.column_stack([las.x, las.y, las.z])
+        tree_pts |= {tuple(np.round(q, 3)) for q in xyz[is_tree]}
+        building_pts |= {tuple(np.round(q, 3)) for q in xyz[~is_tree]}
+    with_colour, without = selected(tiles), selected(kept)
+    trees_without = len(without & tree_pts)
+    assert trees_without > 50, "the fixture must put trees over footprints"
+    assert len(with_colour & tree_pts) <= 0.25 * trees_without  # most tree points over footprints go
+    assert len(with_colour & building_pts) >= 0.95 * len(without & building_pts)  # the buildings stay

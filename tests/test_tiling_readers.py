@@ -109,3 +109,28 @@ def test_options_are_validated_before_any_data():
     with pytest.raises(TilingConfigError, match="unknown option"):
         TilingOptions().replace(bufer_m=1.0)
     assert TilingOptions(points_crs="28992").replace(buffer_m=0.5).buffer_m == 0.5
+
+
+def test_colours_are_read_from_las_and_ply(tmp_path):
+    """RGB reaches the chunks (the vegetation cue of photogrammetric clouds): LAS 16-bit colour
+    and PLY colours, as the files hold them; a LAS format without colour gives none."""
+    import open3d as o3d
+
+    xyz = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 2.0], [0.0, 1.0, 3.0]])
+    rgb = np.array([[65535, 0, 0], [0, 65535, 0], [1000, 2000, 3000]], dtype=np.uint16)
+    for fmt, coloured in ((7, True), (6, False)):
+        las = laspy.LasData(laspy.LasHeader(point_format=fmt, version="1.4"))
+        las.x, las.y, las.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+        if coloured:
+            las.red, las.green, las.blue = rgb[:, 0], rgb[:, 1], rgb[:, 2]
+        las.write(tmp_path / f"c{fmt}.las")
+        chunk = next(open_point_source(str(tmp_path / f"c{fmt}.las")).iter_chunks(10, None))
+        if coloured:
+            assert np.array_equal(chunk.rgb, rgb)
+        else:
+            assert chunk.rgb is None
+    pcd = o3d.t.geometry.PointCloud(o3d.core.Tensor(xyz, o3d.core.float64))
+    pcd.point.colors = o3d.core.Tensor(rgb.astype(np.float32) / 65535, o3d.core.float32)
+    o3d.t.io.write_point_cloud(str(tmp_path / "c.ply"), pcd)
+    chunk = next(open_point_source(str(tmp_path / "c.ply")).iter_chunks(10, None))
+    assert chunk.rgb is not None and np.allclose(chunk.rgb / chunk.rgb.max(), rgb / rgb.max(), atol=0.01)

@@ -116,7 +116,8 @@ def footprints_from_raster(raster: CloudRaster, building_classes, options: Tilin
             mask &= ~gm.vegetation
         veg = ""
         if options.vegetation:
-            veg = ", vegetation removed" if gm.vegetation_cue != "none" else ", vegetation kept: no return numbers"
+            veg = (f", vegetation removed by {gm.vegetation_cue}" if gm.vegetation_cue != "none"
+                   else ", vegetation kept: no return numbers nor colours")
         method = f"{gm.method} height>{auto.min_height_m:g}m{veg}"
         dsm_ok = mask
     k = max(1, int(round(1.0 / cell)))  # about 1 m

@@ -60,9 +60,9 @@ def height_rule(pts: AssignedPoints, ground: GroundEstimate, min_height_m: float
         rule = f"height>{min_height_m:g}m above the {model.method} terrain model"
         if vegetation and model.vegetation_cue != "none":
             keep &= ~model.is_vegetation(x, y)
-            rule += ", vegetation removed"
+            rule += f", vegetation removed by {model.vegetation_cue}"
         elif vegetation:
-            rule += ", vegetation kept (no return numbers to find it by)"
+            rule += ", vegetation kept (no return numbers nor colours to find it by)"
         return keep, rule
     if not np.isfinite(ground.z):
         return np.ones(pts.xyz.shape[0], bool), "all"

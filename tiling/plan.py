@@ -193,8 +193,8 @@ class TilingPlan:
         classes, selection = self._resolve_classes(assigner)
         self.ground = self._ground_model(assigner, raster)
         if self.ground is not None and not classes:
-            veg = (", vegetation removed" if self.ground.vegetation_cue != "none" else
-                   ", vegetation kept: no return numbers") if opts.vegetation else ""
+            veg = (f", vegetation removed by {self.ground.vegetation_cue}" if self.ground.vegetation_cue != "none" else
+                   ", vegetation kept: no return numbers nor colours") if opts.vegetation else ""
             selection += f" ({self.ground.method} terrain model{veg})"
         stats: dict[int, FootprintStats] = {}
         order = sorted(range(len(chosen)), key=lambda i: (self.tile_of[chosen[i].id], i))

@@ -157,7 +157,9 @@ class LasSource(PointSource):
                     extra = {"classification": np.asarray(pts.classification, dtype=np.uint8),
                              "intensity": np.asarray(pts.intensity) if "intensity" in self._dims else None,
                              "return_number": np.asarray(pts.return_number, dtype=np.uint8),
-                             "number_of_returns": np.asarray(pts.number_of_returns, dtype=np.uint8)}
+                             "number_of_returns": np.asarray(pts.number_of_returns, dtype=np.uint8),
+                             "rgb": (np.column_stack([np.asarray(pts.red), np.asarray(pts.green), np.asarray(pts.blue)])
+                                     if {"red", "green", "blue"} <= self._dims else None)}
                     yield self._make_chunk((pts.x, pts.y, pts.z), offset, crs, **extra)
                     offset += n
         except (laspy.errors.LaspyException, OSError, RuntimeError, ValueError) as e:
@@ -227,16 +229,16 @@ class Open3dSource(PointSource):
 
     def __init__(self, path: str, nonfinite: str):
         super().__init__(path, nonfinite)
-        xyz, cls = self._read()
+        xyz, cls, rgb = self._read()
         finite = np.isfinite(xyz).all(axis=1)
         bounds = None
         if finite.any():
             f = xyz[finite]
             bounds = (float(f[:, 0].min()), float(f[:, 1].min()), float(f[:, 0].max()), float(f[:, 1].max()))
-        self._xyz, self._cls = xyz, cls
+        self._xyz, self._cls, self._rgb = xyz, cls, rgb
         self.info = SourceInfo(path, os.path.splitext(path)[1].lower()[1:].upper(), int(xyz.shape[0]), bounds, None)
 
-    def _read(self) -> tuple[np.ndarray, np.ndarray | None]:
+    def _read(self) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         import open3d as o3d
 
         pcd = o3d.t.io.read_point_cloud(self.path)
@@ -250,14 +252,16 @@ class Open3dSource(PointSource):
             if key in pcd.point:
                 cls = pcd.point[key].numpy().reshape(-1).astype(np.uint8)
                 break
-        return xyz, cls
+        rgb = pcd.point.colors.numpy().reshape(-1, 3) if "colors" in pcd.point else None
+        return xyz, cls, rgb
 
     def iter_chunks(self, chunk_size: int, crs: str | None) -> Iterator[PointChunk]:
         n = self._xyz.shape[0]
         for start in range(0, n, chunk_size):
             block = self._xyz[start:start + chunk_size]
             cls = self._cls[start:start + chunk_size] if self._cls is not None else None
-            yield self._make_chunk((block[:, 0], block[:, 1], block[:, 2]), start, crs, classification=cls)
+            rgb = self._rgb[start:start + chunk_size] if self._rgb is not None else None
+            yield self._make_chunk((block[:, 0], block[:, 1], block[:, 2]), start, crs, classification=cls, rgb=rgb)
 
 
 class TextXyzSource(PointSource):

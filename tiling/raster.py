@@ -1,9 +1,10 @@
 """A coarse raster of the whole cloud, filled while the points stream, and what is derived from it.
 
 ``CloudRaster`` keeps per cell (``cell_m``, 1 m by default): the point count, the lowest and the
-highest z, the lowest z of the ground-class points, the count of building-class points and of
-points that are not the last of several returns (LiDAR penetrating vegetation). Memory is the
-raster's, never the cloud's (a 1 km x 1 km area at 1 m: about 40 MB).
+highest z, the lowest z of the ground-class points, the count of building-class points, of
+points that are not the last of several returns (LiDAR penetrating vegetation) and the summed
+excess green of coloured points. Memory is the raster's, never the cloud's (a 1 km x 1 km area at
+1 m: about 50 MB).
 
 From it:
 
@@ -11,8 +12,9 @@ From it:
   them; otherwise the cloth simulation filter (CSF, Zhang et al. 2016; PyPI
   ``cloth-simulation-filter``) run on the lowest point of every cell, which keeps CSF fast on any
   cloud size, the ground cells then interpolated linearly (nearest beyond their hull).
-- ``vegetation_mask``: cells above the ground holding many non-last returns (LiDAR); clouds
-  without return numbers get none (see the function).
+- ``vegetation_mask``: cells above the ground holding many non-last returns (LiDAR), or, in a
+  cloud without return numbers, green ones (photogrammetry's colours); clouds with neither get
+  none (see the function).
 """
 from __future__ import annotations
 
@@ -26,6 +28,7 @@ log = logging.getLogger(__name__)
 
 MAX_CELLS = 40_000_000  # a larger extent gets coarser cells (recorded in ``cell_m``)
 VEG_MULTI_RETURN_SHARE = 0.25  # share of non-last returns above which a cell is vegetation
+VEG_EXCESS_GREEN = 0.1  # mean excess green 2g - r - b (chromatic) above which a cell is vegetation
 CSF_CLOTH_RESOLUTION_M = 1.0
 CSF_RIGIDNESS = 3  # 1 steep terrain .. 3 flat (cities)
 CSF_CLASS_THRESHOLD_M = 0.5
@@ -48,8 +51,11 @@ class CloudRaster:
         self.n_building = np.zeros(shape, np.int32)
         self.n_ground = np.zeros(shape, np.int32)
         self.n_not_last = np.zeros(shape, np.int32)
+        self.exg_sum = np.zeros(shape, np.float64)  # excess green of the points' chromatic coordinates
+        self.n_rgb = np.zeros(shape, np.int32)
         self.classified = False
         self.has_returns = False
+        self.has_rgb = False
 
     @classmethod
     def covering(cls, bounds, cell_m: float = 1.0, margin_m: float = 2.0) -> "CloudRaster":
@@ -90,6 +96,15 @@ class CloudRaster:
             if nr.size and nr.max() > 1:
                 self.has_returns = True
             np.add.at(self.n_not_last.reshape(-1), flat[rn < nr], 1)
+        if chunk.rgb is not None:
+            rgb = np.asarray(chunk.rgb, dtype=np.float64)[inside]
+            total = rgb.sum(axis=1)
+            lit = total > 0  # black points (no colour assigned) say nothing
+            if lit.any():
+                self.has_rgb = True
+                r, g, b = (rgb[lit, k] / total[lit] for k in range(3))
+                np.add.at(self.exg_sum.reshape(-1), flat[lit], 2 * g - r - b)
+                np.add.at(self.n_rgb.reshape(-1), flat[lit], 1)
 
     def centres(self, rows, cols) -> tuple[np.ndarray, np.ndarray]:
         return self.x0 + (cols + 0.5) * self.cell_m, self.y0 + (rows + 0.5) * self.cell_m
@@ -108,7 +123,7 @@ class GroundModel:
     method: str
     n_ground_cells: int
     vegetation: np.ndarray  # (ny, nx) bool
-    vegetation_cue: str = "returns"  # "returns", or "none" for a cloud without return numbers
+    vegetation_cue: str = "returns"  # "returns", "colour" (no return numbers, but RGB), or "none"
 
     def height(self, x, y) -> np.ndarray:
         """Height of points above the terrain."""
@@ -136,7 +151,8 @@ def ground_model(raster: CloudRaster, method: str = "auto", min_ground_cells: in
         return None
     dtm = _fill(raster, zg)
     veg = vegetation_mask(raster, dtm, min_height_m)
-    return GroundModel(raster, dtm, used, n, veg, "returns" if raster.has_returns else "none")
+    cue = "returns" if raster.has_returns else "colour" if raster.has_rgb else "none"
+    return GroundModel(raster, dtm, used, n, veg, cue)
 
 
 def _csf_ground(raster: CloudRaster) -> np.ndarray:
@@ -212,18 +228,26 @@ def vegetation_mask(raster: CloudRaster, dtm: np.ndarray, min_height_m: float) -
     above ``VEG_MULTI_RETURN_SHARE``. On Delft (AHN3) this flags 88 % of the tree cells and 1.7 %
     of the building cells.
 
-    Without return numbers (photogrammetry, XYZ files) nothing is flagged: the surface's roughness
-    (the RMS residual of a plane fitted over 3 x 3 cells) was tried and does not separate trees
-    from roofs (on Delft and on the demo city with its returns removed it flagged more roof than
-    tree at every threshold from 0.4 to 2 m), so it is not used.
+    Without return numbers but with colour (photogrammetry, coloured scans), the cue is the
+    colour: the cell's mean excess green ``2g - r - b`` of the points' chromatic coordinates
+    (``r = R / (R + G + B)``..., so 8- and 16-bit colours read alike), median-filtered over 3 x 3
+    cells, above ``VEG_EXCESS_GREEN``: leaves are green, roofs grey, red, brown or black; a roof
+    covered in green (sedum) is taken for vegetation too. Without either nothing is flagged: the
+    surface's roughness (the RMS residual of a plane fitted over 3 x 3 cells) was tried and does not
+    separate trees from roofs (on Delft and on the demo city with its returns removed it flagged
+    more roof than tree at every threshold from 0.4 to 2 m), so it is not used.
     """
     from scipy.ndimage import median_filter
 
-    if not raster.has_returns:
+    if raster.has_returns:
+        share = raster.n_not_last / np.maximum(raster.count, 1)
+        veg = median_filter(share, size=3) > VEG_MULTI_RETURN_SHARE
+    elif raster.has_rgb:
+        exg = np.where(raster.n_rgb > 0, raster.exg_sum / np.maximum(raster.n_rgb, 1), 0.0)
+        veg = median_filter(exg, size=3) > VEG_EXCESS_GREEN
+    else:
         return np.zeros(raster.count.shape, bool)
     occupied = raster.count > 0
-    share = raster.n_not_last / np.maximum(raster.count, 1)
-    veg = median_filter(share, size=3) > VEG_MULTI_RETURN_SHARE
     dsm = np.where(occupied, raster.zmax, -np.inf)
     veg &= occupied & (dsm - dtm > min_height_m)
     if raster.classified:

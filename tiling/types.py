@@ -37,6 +37,7 @@ class PointChunk:
     intensity: np.ndarray | None = None
     return_number: np.ndarray | None = None
     number_of_returns: np.ndarray | None = None
+    rgb: np.ndarray | None = None  # (N, 3) colour in the file's own scale (8 or 16 bit), None without colour
     n_nonfinite_dropped: int = 0
 
     def __len__(self) -> int:
