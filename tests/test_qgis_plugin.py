@@ -74,7 +74,11 @@ def qgis(tmp_path_factory):
         z.extractall(plugins)
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTHON", "ARCPRO_", "VIRTUAL_ENV"))}
     # QGIS embeds the system Python, which finds its home from the first python3 on PATH: with a
-    # pyenv or venv python3 first it would miss the qgis module. The plugin drops PYTHONHOME for arcpro.
+    # pyenv or venv python3 first it would miss the qgis module (an activated venv also puts its own
+    # site-packages in place of the system's), so no venv's bin stays on PATH and the home is set.
+    # The plugin drops PYTHONHOME for arcpro.
+    env["PATH"] = os.pathsep.join(d for d in env.get("PATH", "").split(os.pathsep)
+                                  if d and not (Path(d).parent / "pyvenv.cfg").is_file())
     env.update(PYTHONHOME=qgis_python_home(), QT_QPA_PLATFORM="offscreen", QGIS_CUSTOM_CONFIG_PATH=str(profile), QGIS_PLUGINPATH=str(plugins),
                XDG_RUNTIME_DIR=str(runtime), OMP_NUM_THREADS="1")
     q = {"root": root, "plugins": plugins, "env": env}
@@ -213,17 +217,22 @@ def test_filter_and_export_algorithms(reconstructed, qgis):
     assert load_layer(qgis, edoc["results"]["INDEX"])["count"] == N_BUILDINGS
 
 
-CANCEL_SCRIPT = """
+#: QGIS's Processing framework started and the plugin loaded as QGIS loads it (classFactory, then
+#: initProcessing), in QGIS's own Python.
+WITH_PLUGIN = """
     import os
     sys.path.append("/usr/share/qgis/python/plugins")
     from processing.core.Processing import Processing
     Processing.initialize()
     import processing
-    from qgis.core import QgsProcessingFeedback
     sys.path.insert(0, os.environ["TEST_PLUGINS"])
-    import arcpro_qgis  # as QGIS loads it: classFactory, then initProcessing
+    import arcpro_qgis
     plugin = arcpro_qgis.classFactory(None)
     plugin.initProcessing()
+"""
+
+CANCEL_SCRIPT = WITH_PLUGIN + """
+    from qgis.core import QgsProcessingFeedback
 
     class CancelOnFirstBuilding(QgsProcessingFeedback):
         texts = []
@@ -273,17 +282,8 @@ def test_a_wrong_arcpro_executable_is_a_clear_error(qgis, city, tmp_path):
     assert not (tmp_path / "r" / "manifest.sqlite").exists()
 
 
-SETTING_SCRIPT = """
-    import os
-    sys.path.append("/usr/share/qgis/python/plugins")
-    from processing.core.Processing import Processing
-    Processing.initialize()
-    import processing
+SETTING_SCRIPT = WITH_PLUGIN + """
     from processing.core.ProcessingConfig import ProcessingConfig
-    sys.path.insert(0, os.environ["TEST_PLUGINS"])
-    import arcpro_qgis
-    plugin = arcpro_qgis.classFactory(None)
-    plugin.initProcessing()
     registered = ProcessingConfig.getSetting("ARCPRO_EXECUTABLE")
     ProcessingConfig.setSettingValue("ARCPRO_EXECUTABLE", os.environ["TEST_BAD"])
     try:
