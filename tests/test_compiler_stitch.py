@@ -137,8 +137,14 @@ def test_a_millimetre_jog_in_a_real_footprint_where_two_roofed_parts_meet():
     assert m.volume == pytest.approx(expected_volume(m.program), rel=1e-9)
 
 
-def _terraces(seed: int, n: int):
-    """``n`` rotated rows of 2-3 side-by-side roots, each flat or with a random roof."""
+def _roof(rng, kinds, rise):
+    kind = kinds[rng.integers(0, len(kinds))]
+    return None if kind == "flat" else Roof(kind, float(rng.uniform(*rise)), int(rng.integers(0, 4)) if kind in ("shed", "gable") else 0)
+
+
+def _terraces(seed: int, n: int, children: bool = False):
+    """``n`` rotated rows of 2-3 side-by-side roots, each flat or with a random roof; with
+    ``children``, most roots (then flat) carry a roofed child, some standing on the shared wall."""
     rng = np.random.default_rng(seed)
     kinds = ("flat", "gable", "hip", "shed", "pyramid")
     out = []
@@ -147,10 +153,16 @@ def _terraces(seed: int, n: int):
         xs = [0.0, *np.sort(rng.uniform(0.2, 0.8, k - 1)) * w, w]
         layers = []
         for i in range(k):
-            kind = kinds[rng.integers(0, len(kinds))]
-            roof = None if kind == "flat" else Roof(kind, float(rng.uniform(0.5, 5)), int(rng.integers(0, 4)) if kind in ("shed", "gable") else 0)
+            child = children and rng.random() < 0.6
+            roof = None if child else _roof(rng, kinds, (0.5, 5))
             c = ((xs[i], 0.0), (xs[i + 1], 0.0), (xs[i + 1], d), (xs[i], d))
             layers.append(Layer(f"L{i + 1}", None, float(rng.uniform(3, 10)), tuple((float(a), float(b)) for a, b in c), roof))
+            if child:
+                x0 = xs[i] if rng.random() < 0.5 else xs[i] + 0.3 * (xs[i + 1] - xs[i])
+                x1 = min(xs[i + 1], x0 + 0.7 * (xs[i + 1] - xs[i]))
+                y0, y1 = rng.uniform(0, 0.3 * d), rng.uniform(0.6 * d, d)
+                layers.append(Layer(f"C{i + 1}", f"L{i + 1}", float(rng.uniform(2, 5)),
+                                    ((x0, y0), (x1, y0), (x1, y1), (x0, y1)), _roof(rng, kinds, (0.5, 3))))
         p = Program(3.0, _rotated(layers, rng.uniform(0, 2 * np.pi), X0 + rng.uniform(0, 100), Y0 + rng.uniform(0, 100)))
         try:
             check_program(p)
@@ -164,7 +176,7 @@ def test_rotated_terraces_are_valid_solids_for_val3dity(val3dity, tmp_path, capl
     from arcpro_geo.export.cityjson import write_cityjson
     from arcpro_geo.export.records import BuildingRecord, CityMeta
 
-    programs = _terraces(1, 80)  # before stitching, 4 of these 80 were invalid (306, 303)
+    programs = _terraces(1, 80) + _terraces(2, 40, children=True)  # before stitching, 4 of the first 80 were invalid (306, 303)
     with caplog.at_level(logging.DEBUG, logger="arcpro_geo.compiler.compile"):
         records = [BuildingRecord(id=f"b{i}", program=p, model=compile_program(p, f"b{i}")) for i, p in enumerate(programs)]
     assert not [r for r in caplog.records if "stitching" in r.getMessage()], "the stitched union fell back"
