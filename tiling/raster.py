@@ -102,8 +102,8 @@ class CloudRaster:
             lit = total > 0  # black points (no colour assigned) say nothing
             if lit.any():
                 self.has_rgb = True
-                r, g, b = (rgb[lit, k] / total[lit] for k in range(3))
-                np.add.at(self.exg_sum.reshape(-1), flat[lit], 2 * g - r - b)
+                red, green, blue = (rgb[lit, k] / total[lit] for k in range(3))
+                np.add.at(self.exg_sum.reshape(-1), flat[lit], 2 * green - red - blue)
                 np.add.at(self.n_rgb.reshape(-1), flat[lit], 1)
 
     def centres(self, rows, cols) -> tuple[np.ndarray, np.ndarray]:

@@ -13,7 +13,7 @@ from shapely.geometry import Polygon
 
 from arcpro_geo.dsl import Program, Tolerance
 
-from .merge import MergedMesh
+from .merge import MergedMesh, _UnionFind
 from .types import Surface
 
 
@@ -25,17 +25,12 @@ def group_roots(program: Program, joined) -> list[Program]:
     if len(roots) == 1:
         return [program]
     polys = [Polygon(r.contour) for r in roots]
-    group = list(range(len(roots)))
-
-    def find(a: int) -> int:
-        while group[a] != a:
-            a = group[a]
-        return a
-
+    uf = _UnionFind(len(roots))
     for i in range(len(roots)):
         for j in range(i + 1, len(roots)):
             if joined(polys[i], polys[j]):
-                group[find(j)] = find(i)
+                uf.union(i, j)
+    find = uf.find
     if len({find(i) for i in range(len(roots))}) == 1:
         return [program]
     root_of: dict[str, str] = {}

@@ -29,7 +29,9 @@ from arcpro_geo.dsl import Program, Tolerance
 
 from .build import RawMesh, _closed, program_scale, union_prisms
 from .errors import CompileError
+from .merge import _triangulate, _UnionFind
 from .parts import group_roots
+from .postcheck import _tri_areas
 from .volume import GRID_M
 
 
@@ -57,7 +59,7 @@ def _shared_lines(a: Polygon, b: Polygon, min_length: float) -> list[tuple[np.nd
             u = d / length
             if u[0] < 0 or (u[0] == 0 and u[1] < 0):
                 u = -u
-            normal = np.array([u[1], -u[0]])
+            normal = _normal2(u)
             if not any(abs(float(normal @ (p - p0))) <= min_length and abs(abs(float(u @ u0)) - 1) < 1e-9 for p0, u0 in lines):
                 lines.append((p, u))
     return lines
@@ -70,18 +72,10 @@ class _Assembly:
         self.snap = snap
         v = np.concatenate([raw.vertices for raw in raws])
         # the groups' shared corners are the program's exact coordinates: weld them into one vertex
-        rep = np.arange(len(v))
-
-        def find(k: int) -> int:
-            while rep[k] != k:
-                rep[k] = rep[rep[k]]
-                k = int(rep[k])
-            return k
-
+        uf = _UnionFind(len(v))
         for a, b in cKDTree(v - v.min(axis=0)).query_pairs(snap, output_type="ndarray").tolist():
-            ra, rb = find(a), find(b)
-            rep[max(ra, rb)] = min(ra, rb)
-        rep = np.array([find(k) for k in range(len(v))])
+            uf.union(a, b)
+        rep = np.array([uf.find(k) for k in range(len(v))])
         self.vertices = v.copy()
         self.tris: list[tuple[int, int, int, int, int]] = []  # a, b, c, layer, group
         n = 0
@@ -109,8 +103,6 @@ def _normal2(u: np.ndarray) -> np.ndarray:
 
 def _cut_plane(asm: _Assembly, gi: int, gj: int, p: np.ndarray, u: np.ndarray, eps: float, min_area: float) -> None:
     """Cut group ``gi``'s and group ``gj``'s walls in one shared vertical plane against each other."""
-    from .merge import _triangulate
-
     v, f = asm.vertices, asm.faces()
     normal = _normal2(u)
     on = (np.abs((v[:, :2] - p) @ normal) <= eps)[f].all(axis=1)
@@ -134,7 +126,7 @@ def _cut_plane(asm: _Assembly, gi: int, gj: int, p: np.ndarray, u: np.ndarray, e
     for g, keep_area, src in ((gi, shapely.difference(area_i, area_j, grid_size=GRID_M), mine),
                               (gj, shapely.difference(area_j, area_i, grid_size=GRID_M), theirs)):
         sign = side[src[0]]
-        layer = asm.tris[int(max(src, key=lambda k: _area(v, f[k])))][3]
+        layer = asm.tris[int(src[np.argmax(_tri_areas(v, f[src]))])][3]
         for poly in getattr(keep_area, "geoms", [keep_area]):
             if not isinstance(poly, Polygon) or poly.area <= min_area:
                 continue
@@ -164,10 +156,6 @@ def _cut_plane(asm: _Assembly, gi: int, gj: int, p: np.ndarray, u: np.ndarray, e
                 new.append((a, b, c, layer, g))
     dead = set(mine.tolist()) | set(theirs.tolist())
     asm.tris = [t for k, t in enumerate(asm.tris) if k not in dead] + new
-
-
-def _area(v: np.ndarray, tri: np.ndarray) -> float:
-    return float(np.linalg.norm(np.cross(v[tri[1]] - v[tri[0]], v[tri[2]] - v[tri[0]])))
 
 
 def _split_t_junctions(asm: _Assembly, eps: float) -> None:
@@ -213,8 +201,7 @@ def stitch_groups(program: Program, groups: list[Program], tol: Tolerance) -> Ra
                 _cut_plane(asm, i, j, p, u, eps, (eps * scale))
     _split_t_junctions(asm, eps)
     faces = asm.faces()
-    a, b, c = (asm.vertices[faces[:, k]] for k in range(3))
-    keep = np.linalg.norm(np.cross(b - a, c - a), axis=1) > eps * eps
+    keep = _tri_areas(asm.vertices, faces) > 0.5 * eps * eps
     faces = faces[keep]
     if not _closed(faces):
         raise CompileError("stitch_failed", "the stitched shared walls leave the solid open")
