@@ -134,7 +134,8 @@ class DaskEngine:
 
         self.spec, self.opts = spec, opts
         try:
-            self.client = Client(address, timeout=timeout_s)
+            # not the process's default client: a caller may hold one of its own (a notebook, a test)
+            self.client = Client(address, timeout=timeout_s, set_as_default=False)
         except OSError as e:
             raise ConnectionError(f"cannot reach the Dask scheduler at {address}: {e}") from e
         self.workers = max(1, len(self.client.scheduler_info().get("workers", {})))
@@ -155,7 +156,9 @@ class DaskEngine:
             ac.add(fut)
             return True
 
-        ac = as_completed()
+        # bound to this engine's client: without a loop, as_completed takes the default client's,
+        # and a future awaited on another client's loop fails ("bound to a different event loop")
+        ac = as_completed(loop=self.client.loop)
         for _ in range(window):
             if not submit_next():
                 break

@@ -51,3 +51,31 @@ def test_dask_with_a_worker_killed_equals_in_process(inputs, cluster, tmp_path, 
     assert (out / "programs.jsonl").read_text() == (ref / "programs.jsonl").read_text()
     assert report(out)["counts"] == report(ref)["counts"]
     assert [l["id"] for l in read_lines(out)] == inputs["ids"]
+
+
+def test_dask_engine_keeps_to_its_own_client(cluster, monkeypatch):
+    """With another client in the process (the fixture's, as a notebook would hold), the engine's
+    futures are tracked on the engine's own client loop, and it does not become the default client."""
+    distributed = pytest.importorskip("distributed")
+    from arcpro_geo.processing import engine as engine_mod
+
+    c, client = cluster
+    loops: list = []
+    real = distributed.as_completed
+
+    class Spy(real):
+        def __init__(self, *a, **kw):
+            super().__init__(*a, **kw)
+            loops.append(self.loop)
+
+    monkeypatch.setattr(distributed, "as_completed", Spy)
+    monkeypatch.setattr(engine_mod, "run_batch", lambda batch, spec, opts: [b * 2 for b in batch])
+    eng = engine_mod.DaskEngine(spec=None, opts=None, address=c.scheduler_address)
+    try:
+        assert distributed.default_client() is client
+        assert eng.client.loop is not client.loop  # the situation the binding matters in
+        got = dict(eng.map([[1], [2, 3], [4]]))
+        assert got == {0: [2], 1: [4, 6], 2: [8]}
+        assert loops and all(loop is eng.client.loop for loop in loops)
+    finally:
+        eng.close()
