@@ -33,11 +33,31 @@ log = logging.getLogger(__name__)
 WINDOW_PER_WORKER = 2
 
 
+def _one_torch_thread() -> int | None:
+    """Set torch to one intra-op thread unless ``OMP_NUM_THREADS`` says otherwise; returns the
+    count to restore (None when nothing was changed).
+
+    The model pass batches few buildings and most of a building's time is single-threaded
+    geometry, so extra torch threads gain little on an idle machine; on a busy one (another job,
+    a training run) their spinning barriers make the prediction many times slower (Delft with one
+    core busy: 80 s of prediction with 2 threads, 3 s with one)."""
+    if os.environ.get("OMP_NUM_THREADS"):
+        return None
+    try:
+        import torch
+    except ImportError:
+        return None
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    return before
+
+
 class InProcessEngine:
     name = "in-process"
 
     def __init__(self, spec: PredictorSpec, opts: PassOptions):
         self.spec, self.opts = spec, opts
+        self._threads_before = _one_torch_thread()
         get_predictor(spec)
 
     def map(self, batches: Iterable[list]) -> Iterator[tuple[int, list]]:
@@ -45,7 +65,11 @@ class InProcessEngine:
             yield i, run_batch(batch, self.spec, self.opts)
 
     def close(self, cancel: bool = False) -> None:
-        pass
+        if self._threads_before is not None:
+            import torch
+
+            torch.set_num_threads(self._threads_before)
+            self._threads_before = None
 
 
 def _pid_alive(pid: int) -> bool:
@@ -82,12 +106,18 @@ def _exit_with_driver(driver_pid: int) -> None:
 
 def _init_worker(spec: PredictorSpec, threads: int, driver_pid: int) -> None:
     """Pool worker start: the worker exits with its driver, Ctrl-C is the driver's business (it
-    stops cleanly and shuts the pool down), the thread count is split between workers, and the
+    stops cleanly and shuts the pool down), one torch thread each (unless ``OMP_NUM_THREADS`` is set), and the
     model is loaded once."""
     _exit_with_driver(driver_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = str(threads)
+    try:  # torch may already be loaded (a forkserver that imported it): the variables alone come too late
+        import torch
+
+        torch.set_num_threads(threads)
+    except ImportError:
+        pass
     get_predictor(spec)
 
 
@@ -99,7 +129,9 @@ class PoolEngine:
 
         self.spec, self.opts, self.workers = spec, opts, workers
         method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
-        threads = max(1, (os.cpu_count() or 1) // workers)
+        # one torch thread per worker (see _one_torch_thread) unless OMP_NUM_THREADS says otherwise
+        env = os.environ.get("OMP_NUM_THREADS", "")
+        threads = int(env) if env.isdigit() and int(env) > 0 else 1
         self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method),
                                         initializer=_init_worker, initargs=(spec, threads, os.getpid()))
 
