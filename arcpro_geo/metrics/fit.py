@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from arcpro_geo.metrics.mesh import point_to_surface
+from arcpro_geo.metrics.closest import fast_point_to_surface
+from arcpro_geo.metrics.mesh import as_trimesh, point_to_surface
 
 
 @dataclass(frozen=True)
@@ -36,14 +37,25 @@ class PointFit:
         }
 
 
-def point_fit(points: np.ndarray, mesh: Any) -> PointFit:
-    """RMSE, 90th percentile, mean and max of the distances from ``points`` (N, 3) to ``mesh``."""
+def point_fit(points: np.ndarray, mesh: Any, exact: bool = False) -> PointFit:
+    """RMSE, 90th percentile, mean and max of the distances from ``points`` (N, 3) to ``mesh``.
+
+    The distances come from :func:`~.closest.fast_point_to_surface` (within about 1e-5 m of the
+    exact ones); ``exact=True`` uses trimesh's exact closest points throughout."""
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
         raise ValueError(f"expected an (N, 3) point array with N > 0, got shape {pts.shape}")
     if not np.isfinite(pts).all():
         raise ValueError("points contain NaN or infinite coordinates")
-    d = point_to_surface(pts, mesh)
+    d = None
+    if not exact:
+        if hasattr(mesh, "vertices") and hasattr(mesh, "faces"):
+            d = fast_point_to_surface(pts, mesh.vertices, mesh.faces)
+        else:
+            m = as_trimesh(mesh)
+            d = fast_point_to_surface(pts, m.vertices, m.faces)
+    if d is None:
+        d = point_to_surface(pts, mesh)
     return PointFit(
         rmse_m=float(np.sqrt(np.mean(d**2))),
         p90_m=float(np.percentile(d, 90)),
