@@ -127,10 +127,19 @@ def _world_program(program: Program, fn, ground_z: float) -> Program:
 
 
 def _valid(bld: _Building) -> bool:
-    """False (the caller tries another) when the placed, rounded world program fails the checks."""
+    """False (the caller tries another) when the placed, rounded world program fails the checks
+    or one of its roofs cannot be built (rounding a rotated contour can leave a gable's ridge
+    through a vertex in a way the roof construction refuses; the scanner builds the same solids)."""
+    from ..compiler.errors import CompileError
+    from ..compiler.roofs import roof_shape
+
     try:
         check_program(bld.program)
-    except ProgramError:
+        for layer in bld.program.layers:
+            if layer.pitched:
+                c = np.asarray(layer.contour, dtype=np.float64)
+                roof_shape(c - c[0], layer.roof)
+    except (ProgramError, CompileError):
         return False
     return True
 
