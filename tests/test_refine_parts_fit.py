@@ -48,3 +48,18 @@ def test_too_few_points_give_no_fit_and_max_parts_is_respected():
     pts = _pts([((0, 8), 5.0, "flat", 0.0, 0), ((8, 16), 9.0, "flat", 0.0, 0), ((16, 24), 13.0, "flat", 0.0, 0)], n=3000)
     assert fit_parts(RECT, pts, max_parts=2).parts == 2
     assert fit_parts(RECT, pts, max_parts=4).parts >= 3
+
+
+def test_ranking_cuts_on_a_subset_finds_the_same_parts():
+    """The cut search on an even subset of the points (the default for dense roofs) gives the same
+    parts as the search on all of them, each refitted on every point; a subset as large as the
+    points is the plain search exactly."""
+    pts = _pts([((0, 8), 5.0, "flat", 0.0, 0), ((8, 16), 9.0, "gable", 2.5, 0),
+                ((16, 24), 13.0, "shed", 1.5, 0)], n=6000, seed=4)
+    plain = fit_parts(RECT, pts, search_points=None)
+    for n in (1500, 800):
+        fast = fit_parts(RECT, pts, search_points=n)
+        assert fast.parts == plain.parts == 3 and fast.kinds == plain.kinds
+        assert fast.program == plain.program
+        assert fast.cost == pytest.approx(plain.cost)
+    assert fit_parts(RECT, pts, search_points=len(pts)) == plain

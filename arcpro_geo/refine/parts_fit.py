@@ -19,7 +19,6 @@ import numpy as np
 from shapely.geometry import Polygon
 
 from arcpro_geo.dsl import Layer, Program
-from arcpro_geo.dsl.roofgeom import unit_shape
 
 from .outline import simplify_outline
 from .roof_fit import fit_roofs
@@ -29,6 +28,10 @@ CUTS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)  # positions along each axis, as shar
 MIN_GAIN = 0.15  # a cut must lower the robust cost by this share
 MIN_PART_POINTS = 25
 MIN_PART_AREA_M2 = 12.0
+#: Cuts are ranked on at most this many of a part's points (evenly strided); the chosen parts are
+#: then fitted on all of them. A dense roof's two fitted parameters need far fewer points than
+#: AHN3's 5,000 per house, and the search is ~28 fits per part (docs/performance.md measures it).
+SEARCH_POINTS = 1500
 
 
 @dataclass(frozen=True)
@@ -62,14 +65,12 @@ def _robust_cost(residual: np.ndarray, tau: float) -> float:
 def _fit_part(ring, pts: np.ndarray, mask: np.ndarray, tau: float) -> _Part | None:
     if mask.sum() < 3:
         return None
-    fits = fit_roofs(ring, pts[mask])
+    fits = fit_roofs(ring, pts[mask], keep_shape=True)
     if not fits:
         return None
     layer = fits[0].program.layers[0]
     z = pts[mask, 2]
-    rt = "flat" if layer.roof is None else layer.roof.type
-    f = unit_shape(ring, rt, 0 if layer.roof is None else layer.roof.edge, pts[mask, :2])
-    model = layer.h + (0.0 if layer.roof is None else layer.roof.rise) * f
+    model = layer.h if layer.roof is None else layer.h + layer.roof.rise * fits[0].shape
     return _Part(ring, mask, layer, fits[0].kind, _robust_cost(z - model, tau))
 
 
@@ -96,10 +97,46 @@ def _as_ring(geom):
     return simplify_outline(geom)
 
 
-def _best_split(part: _Part, pts: np.ndarray, tau: float) -> tuple[_Part, _Part] | None:
+def _search_subset(mask: np.ndarray, search_points: int | None) -> np.ndarray | None:
+    """A mask of at most ``search_points`` of ``mask``'s points, evenly strided through their
+    order (scan order, so spread over the roof), or None when all of them are few enough."""
+    sel = np.nonzero(mask)[0]
+    if search_points is None or len(sel) <= search_points:
+        return None
+    sub = np.zeros(len(mask), dtype=bool)
+    sub[sel[np.unique(np.linspace(0, len(sel) - 1, search_points).round().astype(np.int64))]] = True
+    return sub
+
+
+def _best_split(part: _Part, pts: np.ndarray, tau: float,
+                search_points: int | None = None) -> tuple[_Part, _Part] | None:
+    """The cut whose two parts lower ``part``'s robust cost most (by at least ``MIN_GAIN``), or
+    None. With more than ``search_points`` points, the cuts are ranked on an even subset of them
+    (the part's own cost measured on the same subset) and only the winner is refitted on every
+    point, where its gain is checked again."""
+    sub = _search_subset(part.mask, search_points)
+    if sub is not None:
+        ref = _fit_part(part.ring, pts, sub, tau)
+        if ref is None:
+            return None
+        found = _rank_cuts(part, pts, tau, sub, ref.cost)
+        if found is None:
+            return None
+        (r1, m1), (r2, m2), _ = found
+        p1, p2 = _fit_part(r1, pts, m1, tau), _fit_part(r2, pts, m2, tau)
+        if p1 is None or p2 is None or p1.cost + p2.cost >= part.cost * (1 - MIN_GAIN):
+            return None
+        return p1, p2
+    found = _rank_cuts(part, pts, tau, None, part.cost)
+    return None if found is None else found[2]
+
+
+def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None, ref_cost: float):
+    """((ring, full mask) of each side, (part, part) fitted on ``sub`` or all points) of the best
+    cut under ``ref_cost * (1 - MIN_GAIN)``, or None."""
     poly = Polygon(part.ring)
     rect = np.asarray(poly.minimum_rotated_rectangle.exterior.coords)[:4]
-    best, best_cost = None, part.cost * (1 - MIN_GAIN)
+    best, best_cost = None, ref_cost * (1 - MIN_GAIN)
     sel = np.nonzero(part.mask)[0]
     for e in (rect[1] - rect[0], rect[2] - rect[1]):
         span = float(np.hypot(*e))
@@ -119,17 +156,22 @@ def _best_split(part: _Part, pts: np.ndarray, tau: float) -> tuple[_Part, _Part]
             m2 = part.mask & ~m1
             if m1.sum() < MIN_PART_POINTS or m2.sum() < MIN_PART_POINTS:
                 continue
-            p1, p2 = _fit_part(r1, pts, m1, tau), _fit_part(r2, pts, m2, tau)
+            if sub is None:
+                p1, p2 = _fit_part(r1, pts, m1, tau), _fit_part(r2, pts, m2, tau)
+            else:
+                p1, p2 = _fit_part(r1, pts, m1 & sub, tau), _fit_part(r2, pts, m2 & sub, tau)
             if p1 is None or p2 is None:
                 continue
             if p1.cost + p2.cost < best_cost:
-                best, best_cost = (p1, p2), p1.cost + p2.cost
+                best, best_cost = ((r1, m1), (r2, m2), (p1, p2)), p1.cost + p2.cost
     return best
 
 
-def fit_parts(outline, pts_local: np.ndarray, max_parts: int = 4, tau: float = TAU_M) -> PartsFit | None:
+def fit_parts(outline, pts_local: np.ndarray, max_parts: int = 4, tau: float = TAU_M,
+              search_points: int | None = SEARCH_POINTS) -> PartsFit | None:
     """The best program of up to ``max_parts`` touching roofed roots on ``outline`` (local frame),
-    or None when not even one part can be fitted."""
+    or None when not even one part can be fitted. Cuts are ranked on at most ``search_points``
+    points of a part (None: on all of them; see :func:`_best_split`)."""
     pts = np.asarray(pts_local, dtype=np.float64)
     ring = tuple(map(tuple, np.asarray(outline, dtype=np.float64)))
     whole = _fit_part(ring, pts, np.ones(len(pts), dtype=bool), tau)
@@ -139,7 +181,7 @@ def fit_parts(outline, pts_local: np.ndarray, max_parts: int = 4, tau: float = T
 
     def split_of(p: _Part):  # searched once per part
         if p.split is _UNSEARCHED:
-            p.split = _best_split(p, pts, tau) if p.mask.sum() >= 2 * MIN_PART_POINTS else None
+            p.split = _best_split(p, pts, tau, search_points) if p.mask.sum() >= 2 * MIN_PART_POINTS else None
         return p.split
 
     while len(parts) < max_parts:

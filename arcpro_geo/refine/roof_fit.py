@@ -50,6 +50,7 @@ class RoofFit:
     program: Program
     rmse_m: float  # trimmed RMSE of the height residuals
     kind: str  # "flat", "shed@3", "gable@0", ...
+    shape: np.ndarray | None = None  # its unit shape at the fitted points (N,), when kept
 
 
 def orienting_edges(contour) -> list[int]:
@@ -103,8 +104,9 @@ def _shape_columns(c: np.ndarray, kinds, xy: np.ndarray) -> np.ndarray:
     return np.column_stack([np.clip(shape_from_distances(c, t, k, D, DV), 0.0, 1.0) for t, k in kinds])
 
 
-def fit_roofs(outline, pts_local: np.ndarray, name: str = "L1") -> list[RoofFit]:
-    """Every usable single-layer roof candidate on ``outline``, best (lowest trimmed RMSE) first."""
+def fit_roofs(outline, pts_local: np.ndarray, name: str = "L1", keep_shape: bool = False) -> list[RoofFit]:
+    """Every usable single-layer roof candidate on ``outline``, best (lowest trimmed RMSE) first;
+    ``keep_shape`` keeps each candidate's unit shape at the points (``RoofFit.shape``)."""
     c = np.asarray(outline, dtype=np.float64)
     pts = np.asarray(pts_local, dtype=np.float64)
     if len(pts) < 3 or len(c) < 3:
@@ -119,7 +121,7 @@ def fit_roofs(outline, pts_local: np.ndarray, name: str = "L1") -> list[RoofFit]
     pitched = np.array([t != "flat" for t, _ in kinds])
     eave, rise, rmse = _trimmed_lsq(z, F, pitched)
     out = []
-    for (roof_type, k), e, r, err in zip(kinds, eave, rise, rmse):
+    for col, ((roof_type, k), e, r, err) in enumerate(zip(kinds, eave, rise, rmse)):
         if e < MIN_EAVE_M or not np.isfinite(err):
             continue
         if roof_type != "flat" and r < MIN_RISE_M:
@@ -127,5 +129,6 @@ def fit_roofs(outline, pts_local: np.ndarray, name: str = "L1") -> list[RoofFit]
         roof = None if roof_type == "flat" else Roof(roof_type, float(r), k if roof_type in ("shed", "gable") else 0)
         layer = Layer(name, None, float(e), tuple((float(x), float(y)) for x, y in c), roof)
         label = roof_type if roof_type in ("flat", "hip", "pyramid") else f"{roof_type}@{k}"
-        out.append(RoofFit(Program(0.0, (layer,)), float(err), label))
+        shape = F[:, col] if keep_shape and roof_type != "flat" else None
+        out.append(RoofFit(Program(0.0, (layer,)), float(err), label, shape))
     return sorted(out, key=lambda f: f.rmse_m)
