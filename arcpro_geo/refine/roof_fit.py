@@ -33,7 +33,7 @@ import numpy as np
 
 from arcpro_geo.dsl import Layer, Program, Roof
 from arcpro_geo.dsl.roofcheck import is_convex
-from arcpro_geo.dsl.roofgeom import edge_distances, shape_from_distances
+from arcpro_geo.dsl.roofgeom import edge_distances, edge_frames, shape_from_distances
 
 #: Trimming: rounds of refitting, each on the points whose residual is within this quantile.
 TRIM_ROUNDS = 3
@@ -78,29 +78,34 @@ def orienting_edges(contour) -> list[int]:
 def _trimmed_lsq(z: np.ndarray, F: np.ndarray, pitched: np.ndarray):
     """Per column k of ``F`` (N, K): (eave, rise, trimmed rmse) of ``z ~ eave + rise * F[:, k]``
     (rise fixed at 0 where ``pitched[k]`` is False), refitted on the best ``TRIM_KEEP`` residuals,
-    all columns at once (closed-form 2x2 normal equations with 0/1 weights)."""
-    n_pts, _ = F.shape
-    w = np.ones(F.shape)
+    all columns at once (closed-form 2x2 normal equations with 0/1 weights; rows of the (K, N)
+    transposes, so the sums are contiguous and the partition runs along rows)."""
+    n_pts, n_cols = F.shape
+    Ft = np.ascontiguousarray(F.T)
+    w = np.ones((n_cols, n_pts))
     n_keep = max(int(math.ceil(TRIM_KEEP * n_pts)), 1)
     for _ in range(TRIM_ROUNDS + 1):
-        n = w.sum(0)
-        sf, sz = (w * F).sum(0), (w * z[:, None]).sum(0)
-        sff, sfz = (w * F * F).sum(0), (w * F * z[:, None]).sum(0)
+        n = w.sum(1)
+        wF = w * Ft
+        sf, sz = wF.sum(1), w @ z
+        sff, sfz = np.einsum("kn,kn->k", wF, Ft), wF @ z
         det = n * sff - sf * sf
         ok = pitched & (np.abs(det) > 1e-12 * np.maximum(n * sff, 1e-300))
         r = np.where(ok, (n * sfz - sf * sz) / np.where(ok, det, 1.0), 0.0)
         e = np.where(ok, (sz - r * sf) / np.maximum(n, 1), sz / np.maximum(n, 1))
-        res = np.abs(z[:, None] - (e + r * F))
-        thr = np.partition(res, n_keep - 1, axis=0)[n_keep - 1]
-        w = (res <= thr).astype(np.float64)
-    rmse = np.sqrt((w * res ** 2).sum(0) / np.maximum(w.sum(0), 1))
+        res = np.abs(z[None, :] - (e[:, None] + r[:, None] * Ft))
+        thr = np.partition(res, n_keep - 1, axis=1)[:, n_keep - 1]
+        w = (res <= thr[:, None]).astype(np.float64)
+    rmse = np.sqrt(np.einsum("kn,kn->k", w, res * res) / np.maximum(w.sum(1), 1))
     return e, r, rmse
 
 
 def _shape_columns(c: np.ndarray, kinds, xy: np.ndarray) -> np.ndarray:
     """(N, K) unit shapes of every kind, sharing the point-to-edge distances (the values of
     :func:`arcpro_geo.dsl.roofgeom.unit_shape`)."""
-    D, DV = edge_distances(c, xy), edge_distances(c, c)
+    a, nrm = edge_frames(c)
+    D = xy @ nrm.T - np.einsum("ek,ek->e", a, nrm)  # edge_distances as one product: (N, E)
+    DV = edge_distances(c, c)
     return np.column_stack([np.clip(shape_from_distances(c, t, k, D, DV), 0.0, 1.0) for t, k in kinds])
 
 
