@@ -48,6 +48,8 @@ REASONS = {
     "poor_fit": "(with --no-fit-vs-lod1) the prediction fits its points worse than the LOD1 extrusion, and worse "
                 "than fallback_rmse_m",
     "no_fallback": "the LOD1 fallback could not be built either (unusable footprint or heights)",
+    "few_points": "fewer points than the model accepts (but at least min_points): the model is not asked and the "
+                  "footprint LOD1 extrusion is kept (the roof fit too needs more points)",
     "unclassified_points": "(on ok buildings too) the footprint held no (or too few) points of the building classes: "
                            "its unclassified points were selected by height above ground (the message says how)",
     "internal_error": "an unexpected error while processing this building (message has the details)",
@@ -83,22 +85,26 @@ def tile_name(key) -> str:
 def run_batch(tiles: Sequence, spec: PredictorSpec, opts: PassOptions) -> list[BuildingResult]:
     """Process one batch in this process (the model is loaded once per process)."""
     predictor = get_predictor(spec)
+    floor = int(getattr(predictor, "min_points", 1))
+    order = list(tiles)
+    few = [t for t in order if t.n_points < floor]  # the model would refuse them: not asked
+    tiles = [t for t in order if t.n_points >= floor]
     points = [t.xyz_local.astype(np.float64) for t in tiles]
     rings = None
     if getattr(predictor, "uses_footprints", False):  # the footprint in each tile's local frame
         rings = [simplify_outline(shapely.affinity.translate(t.footprint.polygon, -float(t.origin[0]),
                                                              -float(t.origin[1]))) for t in tiles]
     t0 = time.perf_counter()
-    predicted, errors = _predict(predictor, points, rings)
+    predicted, errors = _predict(predictor, points, rings) if tiles else ([], [])
     if len(tiles) > 1 and all(errors) and len(set(errors)) == 1:
         raise BatchFailedError(f"the predictor failed on every one of the {len(tiles)} buildings of a batch with "
                                f"the same error ({errors[0]}; first building {tiles[0].id}): the model or its "
                                "environment is broken, not the buildings")
     per_building = (time.perf_counter() - t0) / max(len(tiles), 1)
-    out = []
+    done = {id(t): _few_points(t, floor, opts) for t in few}
     for tile, pts, pred, err in zip(tiles, points, predicted, errors):
-        out.append(_finish(tile, pts, pred, err, per_building, opts))
-    return out
+        done[id(tile)] = _finish(tile, pts, pred, err, per_building, opts)
+    return [done[id(t)] for t in order]  # in the batch's order
 
 
 def _predict(predictor, points, rings=None) -> tuple[list[Predicted | None], list[str | None]]:
@@ -228,6 +234,27 @@ def _verdict(b: "_Building", world: Program, fit) -> BuildingResult:
     return b.result("degraded", lworld, lfit, reason="poor_fit", fallback="lod1", source="lod1",
                     message=f"prediction fit RMSE {fit.rmse_m:.2f} m > {opts.fallback_rmse_m:g} m "
                             f"and worse than the LOD1 extrusion's {lfit.rmse_m:.2f} m")
+
+
+def _few_points(tile, floor: int, opts: PassOptions) -> BuildingResult:
+    """A building with fewer points than the model accepts: the footprint LOD1 extrusion from its
+    points' heights, ``degraded`` with reason ``few_points`` (``failed`` when not even that builds)."""
+    b = _Building(tile, tile.xyz_local.astype(np.float64), opts, 0.0)
+    b.stage = "fallback"
+    try:
+        local = b.timed("fallback", lod1_program, b.footprint, b.pts, opts.lod1_percentile)
+        message = f"{tile.n_points} points, fewer than the {floor} the model accepts"
+        if local is None:
+            return b.result("failed", None, reason="few_points", message=f"{message}; {REASONS['no_fallback']}")
+        try:
+            world, _, fit = b.compiled(local)
+        except CompileError as e:
+            return b.result("failed", None, reason="few_points", message=f"{message}; LOD1: {e}")
+        return b.result("degraded", world, fit, reason="few_points", fallback="lod1", source="lod1",
+                        message=f"{message}: the footprint LOD1 extrusion is kept")
+    except Exception as e:  # fault isolation, as in _finish
+        log.exception("building %s: unexpected error in stage %s", tile.id, b.stage)
+        return b.result("failed", None, reason="internal_error", message=f"{type(e).__name__}: {e}")
 
 
 def _finish(tile, pts, predicted: Predicted | None, error, predict_s, opts: PassOptions) -> BuildingResult:

@@ -143,6 +143,11 @@ class _Wrapped:
     def uses_footprints(self) -> bool:
         return bool(getattr(self.inner, "uses_footprints", False))
 
+    @property
+    def min_points(self) -> int:
+        """The fewest points the model accepts for one building."""
+        return int(getattr(self.inner, "min_points", 1))
+
     def predict_with_repairs(self, points, ground_z=None, footprints=None) -> list[Predicted]:
         preds = self.inner.predict_detailed(list(points), ground_z=ground_z, strategy=self.strategy, refine=self.refine,
                                             footprints=footprints)
