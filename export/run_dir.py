@@ -34,8 +34,9 @@ def _footprint(wkt: str | None, where: str):
         raise RunDirError(f"{where}: footprint_wkt is not valid WKT ({e})") from e
 
 
-def record_from_line(doc: dict, where: str, compile_models: bool = True) -> BuildingRecord:
-    """One ``programs.jsonl`` object -> a record (the program compiled when present)."""
+def record_from_line(doc: dict, where: str, compile_models: bool = True, compiled=None) -> BuildingRecord:
+    """One ``programs.jsonl`` object -> a record (the program compiled when present, or
+    ``compiled``: the model the run made of this very program, which compiling again would give)."""
     if not isinstance(doc, dict) or not isinstance(doc.get("id"), (str, int)):
         raise RunDirError(f"{where}: each line must be a JSON object with an 'id'")
     bid = str(doc["id"])
@@ -49,7 +50,9 @@ def record_from_line(doc: dict, where: str, compile_models: bool = True) -> Buil
             program = program_from_json(doc["program"])
         except ProgramError as e:
             raise RunDirError(f"{where}: building {bid}: program: {e}") from e
-        if compile_models:
+        if compile_models and compiled is not None:
+            model = compiled
+        elif compile_models:
             try:
                 model = compile_program(program, bid)
             except CompileError as e:
@@ -64,8 +67,11 @@ def record_from_line(doc: dict, where: str, compile_models: bool = True) -> Buil
     )
 
 
-def load_run(run_dir, compile_models: bool = True) -> tuple[list[BuildingRecord], CityMeta]:
-    """Records and city metadata of the finished run in ``run_dir``."""
+def load_run(run_dir, compile_models: bool = True, models=None) -> tuple[list[BuildingRecord], CityMeta]:
+    """Records and city metadata of the finished run in ``run_dir``; ``models`` maps building ids
+    to the models the run compiled of their programs (``arcpro run`` passes them, so its export
+    does not compile every building again)."""
+    models = models or {}
     run_dir = Path(run_dir)
     path = run_dir / PROGRAMS
     if not path.is_file():
@@ -87,7 +93,7 @@ def load_run(run_dir, compile_models: bool = True) -> tuple[list[BuildingRecord]
             except json.JSONDecodeError as e:
                 raise RunDirError(f"{where}: not valid JSON ({e.msg}, column {e.colno})") from e
             crs = crs or doc.get("crs")
-            records.append(record_from_line(doc, where, compile_models))
+            records.append(record_from_line(doc, where, compile_models, models.get(str(doc.get("id")))))
     model = report.get("model")
     model_id = report.get("model_id") or (model.get("id") or model.get("hash") if isinstance(model, dict) else None)
     meta = CityMeta(crs=crs, title=report.get("title", run_dir.name), model_id=model_id, source=str(run_dir))

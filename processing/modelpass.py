@@ -133,6 +133,7 @@ class _Building:
         self.stage = "predict"
         self.repairs: tuple = ()
         self.world_repairs: tuple = ()
+        self._models: list = []  # (world program, its compiled model): the export reuses the chosen one
 
     def result(self, status, program: Program | None, fit=None, reason=None, message=None,
                fallback: str | None = None, source: str | None = None) -> BuildingResult:
@@ -146,7 +147,8 @@ class _Building:
             timings_s={k: round(v, 6) for k, v in self.timings.items()},
             fit_rmse=None if fit is None else fit.rmse_m, fit_p90=None if fit is None else fit.p90_m,
             tile=tile_name(self.tile.tile), n_points=self.tile.n_points, fallback=fallback, repairs=self.repairs,
-            source=source if source is not None else ("lod1" if fallback == "lod1" else None))
+            source=source if source is not None else ("lod1" if fallback == "lod1" else None),
+            model=next((m for w, m in self._models if w is program), None) if program is not None else None)
 
     def timed(self, stage: str, fn, *args):
         self.stage = stage
@@ -172,6 +174,7 @@ class _Building:
             self.world_repairs = tuple(dict(r.to_dict(), detail=f"in CRS coordinates: {r.detail}") for r in repairs)
         model = self.timed("compile", compile_program, world, self.tile.id)
         fit = self.timed("fit", point_fit, self.pts + (self.ox, self.oy, self.oz), model)
+        self._models.append((world, model))
         return world, model, fit
 
     def fallback(self, reason: str, message: str) -> BuildingResult:

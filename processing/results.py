@@ -32,6 +32,9 @@ class BuildingResult:
     fallback: str | None = None  # "lod1" when the program is the footprint extrusion, not the prediction
     source: str | None = None  # where the program came from: "model", "roof_fit" or "lod1"
     repairs: tuple[Mapping[str, Any], ...] = field(default=(), hash=False)  # what the repair changed in the prediction
+    #: the compiled model of ``program`` (a ``BuildingModel``) where the pass made it; kept in memory
+    #: for the export only (never written: the manifest and programs.jsonl carry the program)
+    model: Any = field(default=None, hash=False, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.status not in STATUSES:

@@ -155,9 +155,10 @@ def run_job(opts: RunOptions, *, show_progress: bool | None = None, prepared: "P
                                                                     r.message, None)))
                 recorded.add(r.id)
         pending = [f.id for f in plan.footprints if f.id not in done]
+        models: dict = {}
         t0 = time.perf_counter()
         if pending:
-            interrupted = _model_pass(opts, spec, plan, manifest, recorded, pending, progress)
+            interrupted = _model_pass(opts, spec, plan, manifest, recorded, pending, progress, models)
             if interrupted:
                 counts = manifest.counts()
                 progress.event("interrupted", recorded=sum(counts.values()), footprints=len(order))
@@ -169,13 +170,15 @@ def run_job(opts: RunOptions, *, show_progress: bool | None = None, prepared: "P
     finally:
         manifest.close()
         progress.close()
-    report = _finish(opts, spec, plan, out, results, wall, t_start, started_at, resumed)
+    report = _finish(opts, spec, plan, out, results, wall, t_start, started_at, resumed, models)
     progress.event("finished", counts=report["counts"], outputs=report["outputs"], report=str(out / REPORT))
     return RunOutcome(out, report["counts"], report)
 
 
-def _model_pass(opts, spec: PredictorSpec, plan, manifest, done: set[str], pending: list[str], progress) -> bool:
-    """Stream, batch, run and record; True when interrupted by Ctrl-C."""
+def _model_pass(opts, spec: PredictorSpec, plan, manifest, done: set[str], pending: list[str], progress,
+                models: dict) -> bool:
+    """Stream, batch, run and record (the compiled models go into ``models``, by building id, for
+    the export); True when interrupted by Ctrl-C."""
     engine = make_engine(spec, PassOptions.from_run(opts), opts.workers, opts.scheduler)
     bar = progress.bar("buildings", total=len(pending), unit="bldg")
     points_bar = progress.bar("reading points", total=None, unit="pt")
@@ -185,6 +188,8 @@ def _model_pass(opts, spec: PredictorSpec, plan, manifest, done: set[str], pendi
             for r in results:
                 if r.id not in done:
                     manifest.record(r)
+                    if r.model is not None:
+                        models[r.id] = r.model
                     bar.update(1)  # per building: a reader of the JSON stream sees each one recorded
         summary = plan.summary
         for s in summary.footprints:
@@ -201,12 +206,14 @@ def _model_pass(opts, spec: PredictorSpec, plan, manifest, done: set[str], pendi
         raise
 
 
-def _outputs(opts, out: Path) -> dict[str, str]:
-    """Export formats via the exporters, written into a temporary folder and moved into place."""
+def _outputs(opts, out: Path, models=None) -> dict[str, str]:
+    """Export formats via the exporters, written into a temporary folder and moved into place.
+    The models the pass compiled (``BuildingResult.model``) are reused; buildings recorded by an
+    earlier, interrupted run are compiled from their programs."""
     from arcpro_geo.export import write_outputs
     from arcpro_geo.export.run_dir import load_run
 
-    records, meta = load_run(out)
+    records, meta = load_run(out, models=models)
     tmp = Path(tempfile.mkdtemp(prefix=".export-", dir=out))
     try:
         written = write_outputs(records, meta, tmp, list(opts.formats))
@@ -220,7 +227,7 @@ def _outputs(opts, out: Path) -> dict[str, str]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _finish(opts, spec, plan, out: Path, results, wall, t_start, started_at, resumed) -> dict:
+def _finish(opts, spec, plan, out: Path, results, wall, t_start, started_at, resumed, models=None) -> dict:
     import shapely
 
     t0 = time.perf_counter()
@@ -241,7 +248,7 @@ def _finish(opts, spec, plan, out: Path, results, wall, t_start, started_at, res
         "versions": versions(), "engine": {"workers": opts.workers, "scheduler": opts.scheduler},
         "resumed": resumed, "started_at": started_at,
     }
-    report["outputs"] = _outputs(opts, out)
+    report["outputs"] = _outputs(opts, out, models)
     wall["export"] = time.perf_counter() - t0
     wall["total"] = time.perf_counter() - t_start
     report["timings_s"] = {"wall": {k: round(v, 3) for k, v in wall.items()}, "per_building_sum": stage_sums(results)}

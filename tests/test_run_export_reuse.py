@@ -1,0 +1,70 @@
+"""``arcpro run`` exports the models its pass compiled instead of compiling every building again;
+the files equal those ``arcpro export`` writes from the run directory (which compiles), and a
+resumed run compiles only the buildings an earlier run recorded."""
+from __future__ import annotations
+
+import json
+
+from arcpro_geo.export import run_dir as run_dir_mod
+from arcpro_geo.processing.cli import main
+from arcpro_geo.processing.manifest import RunManifest
+
+from test_run_common import base_args, inputs, manifest_count, read_lines  # noqa: F401
+
+
+def _counting(monkeypatch):
+    calls: list[str] = []
+    real = run_dir_mod.compile_program
+
+    def counted(program, id=""):
+        calls.append(id)
+        return real(program, id)
+
+    monkeypatch.setattr(run_dir_mod, "compile_program", counted)
+    return calls
+
+
+def _city(path):
+    doc = json.loads(path.read_text())
+    doc.pop("metadata", None)
+    return doc
+
+
+def test_run_exports_its_own_models(inputs, tmp_path, monkeypatch):
+    calls = _counting(monkeypatch)
+    out = tmp_path / "run"
+    assert main(base_args(inputs, out, "--formats", "cityjson")) == 0
+    with_program = [l["id"] for l in read_lines(out) if l["program"] is not None]
+    assert with_program and calls == []  # nothing compiled twice
+    again = tmp_path / "export"
+    assert main(["export", str(out), "--formats", "cityjson", "--out", str(again)]) == 0
+    assert sorted(calls) == sorted(with_program)  # the re-export compiles each program
+    assert _city(again / "city.city.json") == _city(out / "city.city.json")
+
+
+def test_resumed_run_compiles_only_what_the_first_run_recorded(inputs, tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    record = RunManifest.record
+
+    def record_then_stop(self, result):
+        record(self, result)
+        if manifest_count(out) == 4:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(RunManifest, "record", record_then_stop)
+    assert main(base_args(inputs, out, "--formats", "cityjson")) == 130
+    first = _recorded_ids(out)
+    assert len(first) == 4
+    monkeypatch.setattr(RunManifest, "record", record)
+    calls = _counting(monkeypatch)
+    assert main(base_args(inputs, out, "--formats", "cityjson")) == 0
+    with_program = {l["id"] for l in read_lines(out) if l["program"] is not None}
+    assert with_program & first and with_program - first  # both kinds are there
+    assert set(calls) == with_program & first and len(calls) == len(set(calls))
+
+
+def _recorded_ids(out) -> set[str]:
+    import sqlite3
+
+    with sqlite3.connect(out / "manifest.sqlite") as db:
+        return {r[0] for r in db.execute("select id from results")}
