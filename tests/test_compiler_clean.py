@@ -13,7 +13,7 @@ from shapely.geometry import LinearRing, Polygon
 
 from arcpro_geo.compiler import ROOF, compile_program, expected_volume, program_tolerance
 from arcpro_geo.compiler.clean import feature_length, simplify_contour
-from arcpro_geo.dsl import Layer, Program, check_program
+from arcpro_geo.dsl import Layer, Program, Roof, check_program
 
 X0, Y0 = 85_000.0, 447_000.0
 
@@ -148,3 +148,58 @@ def test_abutting_roots_split_at_different_points_share_their_wall_exactly():
     assert m.program.layers[1].contour[2] in m.program.layers[0].contour  # the (welded) corner
     ground = [s for s in m.surfaces if s.kind == 0]
     assert len(ground) == 1 and not ground[0].holes  # one ground face, no slot
+
+
+#: A Delft building as the GIS model predicted it: welding drops three of L3's thirteen vertices,
+#: among them some before its gable's edge 11, which then pointed past the contour (IndexError).
+DELFT_GABLE = {"ground_z": 0.215, "layers": [
+    {"name": "L1", "parent": None, "h": 2.802550096511841, "contour": [
+        [84930.795, 447605.022], [84932.876, 447602.959], [84932.012, 447602.088], [84933.631, 447600.482],
+        [84941.125, 447607.881], [84940.91879123471, 447608.04638150224], [84940.852, 447607.978],
+        [84940.13, 447608.679], [84937.346, 447611.548], [84937.252, 447611.452]]},
+    {"name": "L2", "parent": None, "h": 8.407650289535525, "contour": [
+        [84932.012, 447602.088], [84933.631, 447600.482], [84935.21814363064, 447602.04902371543],
+        [84933.48885508666, 447603.7790368253], [84932.876, 447602.959]],
+     "roof": {"type": "shed", "rise": 3.1071751070022584, "edge": 0}},
+    {"name": "L3", "parent": "L1", "h": 5.05677517414093, "contour": [
+        [84931.85210198844, 447605.4164003118], [84933.31653316115, 447603.779068951],
+        [84932.8856159074, 447603.17602252593], [84932.77182493995, 447603.0622739783], [84932.876, 447602.959],
+        [84932.04489537577, 447602.1211618892], [84933.65739526451, 447600.50806065684],
+        [84934.17289497345, 447601.01702547487], [84940.98561380053, 447607.8272046069],
+        [84940.27045000062, 447608.5426351102], [84940.13, 447608.679], [84939.99280938265, 447608.8203792677],
+        [84937.71210760406, 447611.10193158]],
+     "roof": {"type": "gable", "rise": 3.8382751321792603, "edge": 11}}]}
+
+
+def test_simplified_contour_keeps_its_roof_edge_on_the_same_wall():
+    import json
+
+    from arcpro_geo.compiler import compile_program
+    from arcpro_geo.compiler.clean import clean_program, feature_length
+    from arcpro_geo.compiler.compile import program_tolerance
+    from arcpro_geo.dsl import loads_json
+
+    program = loads_json(json.dumps(DELFT_GABLE))
+    tol = program_tolerance(program)
+    cleaned = clean_program(program, feature_length(tol), tol)
+    before, after = program.layers[2], cleaned.layers[2]
+    assert len(after.contour) < len(before.contour)  # the case: vertices were dropped
+    assert after.roof.edge < len(after.contour)
+    old = [tuple(p) for p in before.contour]
+    start = next(old[(before.roof.edge - k) % len(old)] for k in range(len(old))
+                 if old[(before.roof.edge - k) % len(old)] in after.contour)
+    assert after.contour[after.roof.edge] == start  # its wall's start, or the kept vertex before it
+    model = compile_program(program)  # was IndexError inside the weld
+    assert model.n_faces > 0
+    gable = next(l for l in model.program.layers if l.name == "L3")
+    assert gable.roof.type == "gable" and gable.roof.edge < len(gable.contour)
+
+
+def test_roof_edge_moves_to_the_previous_kept_vertex_when_its_own_is_dropped():
+    from arcpro_geo.compiler.clean import _kept_roof
+
+    square = ((0.0, 0.0), (5.0, 0.0), (10.0, 1e-6), (10.0, 10.0), (0.0, 10.0))  # vertex 2 a hair off the line
+    layer = Layer("L1", None, 3.0, square, Roof("gable", 2.0, 2))
+    simplified = ((0.0, 0.0), (5.0, 0.0), (10.0, 10.0), (0.0, 10.0))
+    assert _kept_roof(layer, simplified).edge == 1  # the edge from (5, 0): the same wall line
+    assert _kept_roof(Layer("L1", None, 3.0, square, Roof("hip", 2.0, 0)), simplified).edge == 0

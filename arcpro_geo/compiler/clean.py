@@ -199,7 +199,28 @@ def clean_program(program: Program, length: float, tol: Tolerance) -> Program:
                         length, join_style="mitre").covers(poly):
                     c = tuple(layer.contour)
         done[layer.name] = c
-    return Program(program.ground_z, tuple(dataclasses.replace(l, contour=done[l.name]) for l in program.layers))
+    return Program(program.ground_z, tuple(dataclasses.replace(l, contour=done[l.name], roof=_kept_roof(l, done[l.name]))
+                                           for l in program.layers))
+
+
+def _kept_roof(layer, contour: tuple):
+    """The layer's roof on its simplified ``contour``: a shed's or gable's edge k names the wall
+    from vertex k, so its index follows that vertex; where the vertex itself was dropped (it lay
+    within the feature length of the line through its neighbours) the wall it started is now part
+    of the edge from the previous kept vertex."""
+    roof = layer.roof
+    if roof is None or tuple(contour) == tuple(layer.contour):
+        return roof
+    if roof.type not in ("shed", "gable"):
+        return dataclasses.replace(roof, edge=0) if roof.edge >= len(contour) else roof
+    old = [tuple(p) for p in layer.contour]
+    kept = {p: i for i, p in enumerate(contour)}
+    n = len(old)
+    for back in range(n):  # the roof's start vertex, else the nearest kept one before it
+        v = old[(roof.edge - back) % n]
+        if v in kept:
+            return dataclasses.replace(roof, edge=kept[v])
+    return dataclasses.replace(roof, edge=0)
 
 
 def _edges_of(t):
