@@ -1,7 +1,8 @@
 """End-to-end throughput, scaling and memory of ``arcpro run``, measured side by side in one run.
 
     .venv/bin/python benchmarks/bench_scale.py [--sizes 150 1000 3000] [--workers 1 2] \
-        [--delft] [--small 5] [-o docs/bench/scale.json] [--plot docs/images/scale.png]
+        [--delft] [--small 20] [--python before=../old/.venv/bin/python] \
+        [-o docs/bench/scale.json] [--plot docs/images/scale.png]
 
 For every synthetic city size (the demo city generator, seed 0, made once per size in its own
 process) and every worker count, ``arcpro run`` runs as a user starts it (a new process: start-up,
@@ -9,9 +10,11 @@ model loading, tiling, the model pass, compile, fit, the default formats), with 
 ``--delft`` adds the real Delft tile (2 LAZ files, 160 BGT footprints) and ``--small N`` a job of N
 buildings, whose time is mostly start-up. Measured per run: wall seconds, buildings/s, CPU seconds
 of the whole process tree, the peak of the tree's summed RSS (sampled every 50 ms), and the run's
-own per-stage timings (report.json ``timings_s``). Printed: a table per run and the ratios (2
-workers / 1 worker) of the same city in the same invocation; the plot is log-log time and peak
-memory against city size.
+own per-stage timings (report.json ``timings_s``). ``--python LABEL=PATH`` runs every job also
+with another interpreter (another checkout's virtual environment: the code before a change),
+alternating with this one job by job. Printed: a table per run and the ratios (2 workers / 1
+worker; this checkout / the other one) of the same jobs in the same invocation; the plot is
+log-log time and peak memory against city size.
 
 The machine's load average is recorded with every run: on a shared machine compare the ratios and
 the CPU seconds, not the absolute wall times.
@@ -60,8 +63,8 @@ def _tree_sampler(proc: subprocess.Popen, out: dict) -> None:
         time.sleep(0.05)
 
 
-def run_once(args: list[str], run_dir: Path) -> dict:
-    cmd = [sys.executable, "-m", "arcpro_geo.processing", "run", *args, "--out", str(run_dir), "--quiet"]
+def run_once(args: list[str], run_dir: Path, python: str = sys.executable) -> dict:
+    cmd = [python, "-m", "arcpro_geo.processing", "run", *args, "--out", str(run_dir), "--quiet"]
     env = dict(os.environ)
     before = os.times()
     t0 = time.perf_counter()
@@ -73,7 +76,7 @@ def run_once(args: list[str], run_dir: Path) -> dict:
     wall = time.perf_counter() - t0
     th.join(timeout=5)
     after = os.times()
-    if proc.returncode != 0:
+    if proc.returncode not in (0, 1) or not (run_dir / "report.json").is_file():  # 1: finished, some buildings failed
         raise SystemExit(f"arcpro run failed ({proc.returncode}): {' '.join(cmd)}\n{stderr[-3000:]}")
     report = json.loads((run_dir / "report.json").read_text())
     counts = report["counts"]
@@ -87,6 +90,7 @@ def run_once(args: list[str], run_dir: Path) -> dict:
         "counts": counts,
         "timings_s": report.get("timings_s"),
         "load_average": [round(x, 2) for x in os.getloadavg()],
+        "exit_code": proc.returncode,
     }
 
 
@@ -114,6 +118,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--delft", action="store_true", help="also the Delft tile (../shared/data/delft)")
     ap.add_argument("--small", type=int, default=0, help="also a job of this many buildings (start-up)")
+    ap.add_argument("--python", action="append", default=[], metavar="LABEL=PATH",
+                    help="also run every job with this interpreter (e.g. an older checkout's venv)")
     ap.add_argument("--work", type=Path, default=None)
     ap.add_argument("-o", "--out", type=Path, default=None)
     ap.add_argument("--plot", type=Path, default=None)
@@ -137,24 +143,39 @@ def main() -> None:
             jobs.append(("delft", w, ["--points", str(DELFT / "ahn3_cropped_1.laz"), str(DELFT / "ahn3_cropped_2.laz"),
                                       "--footprints", str(DELFT / "bgt_pand.sqlite"), "--points-crs", "EPSG:28992",
                                       "--workers", str(w)]))
+    pythons = [("current", sys.executable)] + [tuple(p.split("=", 1)) for p in args.python]
     results = []
     print("| job | buildings | wall s | buildings/s | CPU s | peak RSS MB | stages (wall s) |\n|---|---|---|---|---|---|---|")
     for name, w, a in jobs:
-        r = run_once(a, work / f"run-{name.replace(' ', '')}-{w}")
-        r.update(job=name, workers=w, size=cities.get(int(name.split()[1]), {}).get("n_buildings") if name.startswith("city") else 160)
-        results.append(r)
-        print(_row(f"{name}, {w} worker{'s' if w > 1 else ''}", r), flush=True)
+        for label, python in pythons:
+            r = run_once(a, work / f"run-{label}-{name.replace(' ', '')}-{w}", python)
+            r.update(code=label, job=name, workers=w,
+                     size=cities[int(name.split()[1])]["n_buildings"] if name.startswith("city") else 160)
+            results.append(r)
+            print(_row(f"{name}, {w} worker{'s' if w > 1 else ''}" + (f" ({label})" if len(pythons) > 1 else ""), r),
+                  flush=True)
     ratios = []
-    for name in dict.fromkeys(r["job"] for r in results):
-        by_w = {r["workers"]: r for r in results if r["job"] == name}
-        if 1 in by_w:
+    for label, _ in pythons:
+        for name in dict.fromkeys(r["job"] for r in results):
+            by_w = {r["workers"]: r for r in results if r["job"] == name and r["code"] == label}
             for w, r in by_w.items():
-                if w != 1:
-                    ratios.append({"job": name, "workers": w, "speedup": round(by_w[1]["wall_s"] / r["wall_s"], 3)})
-                    print(f"{name}: {w} workers / 1 worker = {ratios[-1]['speedup']:.2f}x")
+                if w != 1 and 1 in by_w:
+                    ratios.append({"code": label, "job": name, "workers": w, "kind": "workers",
+                                   "ratio": round(by_w[1]["wall_s"] / r["wall_s"], 3)})
+                    print(f"{name} ({label}): {w} workers / 1 worker = {ratios[-1]['ratio']:.2f}x")
+    for label, _ in pythons[1:]:
+        for r in results:
+            if r["code"] == label:
+                cur = next(c for c in results if c["code"] == "current" and c["job"] == r["job"] and c["workers"] == r["workers"])
+                ratios.append({"code": f"current/{label}", "job": r["job"], "workers": r["workers"], "kind": "speedup",
+                               "ratio": round(r["wall_s"] / cur["wall_s"], 3),
+                               "cpu_ratio": round(r["cpu_s"] / max(cur["cpu_s"], 1e-9), 3)})
+                print(f"{r['job']}, {r['workers']} worker(s): current is {ratios[-1]['ratio']:.2f}x faster than "
+                      f"{label} (CPU {ratios[-1]['cpu_ratio']:.2f}x)")
     doc = {
         "kind": "scale",
         "command": "python benchmarks/bench_scale.py " + " ".join(sys.argv[1:]),
+        "pythons": {label: path for label, path in pythons},
         "environment": {"python": platform.python_version(), "cpus": os.cpu_count(),
                         "omp_num_threads": os.environ.get("OMP_NUM_THREADS")},
         "cities": {str(k): v | {"points": None} for k, v in cities.items()},
@@ -178,7 +199,8 @@ def plot(results: list[dict], path: Path) -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
     for w in sorted({r["workers"] for r in results}):
-        rows = sorted((r for r in results if r["job"].startswith("city") and r["workers"] == w), key=lambda r: r["size"])
+        rows = sorted((r for r in results if r["job"].startswith("city") and r["workers"] == w
+                       and r.get("code", "current") == "current"), key=lambda r: r["size"])
         if not rows:
             continue
         x = [r["size"] for r in rows]
