@@ -1,8 +1,11 @@
 """The run manifest: a SQLite file in the run directory listing finished buildings.
 
-Each ``record`` is one committed transaction (WAL journal, synchronous=FULL), so after a crash or
+Each ``record`` is one committed transaction (WAL journal, synchronous=NORMAL), so after a crash or
 ``kill -9`` the manifest holds exactly the buildings whose results were recorded, never half a
-row; re-running the same command opens it again, skips ``is_done`` buildings and records the
+row (a committed transaction is in the WAL file, i.e. with the operating system, before
+``record`` returns; only a power cut or an OS crash can lose the last few, never the file's
+consistency, and a resume recomputes what was lost; FULL's fsync per building cost 3.3 ms, NORMAL
+0.2 ms); re-running the same command opens it again, skips ``is_done`` buildings and records the
 rest. Results are keyed by footprint id (recording an id twice keeps the latest, so a building
 is never duplicated) and returned in footprint order. The manifest remembers the run's config
 hash: reopening it with a different configuration is an error, since mixing results of two
@@ -49,7 +52,7 @@ class RunManifest:
         path = os.path.join(os.fspath(run_dir), MANIFEST_NAME)
         conn = sqlite3.connect(path, isolation_level=None, timeout=30.0)
         conn.execute("PRAGMA journal_mode=WAL")
-        conn.execute("PRAGMA synchronous=FULL")
+        conn.execute("PRAGMA synchronous=NORMAL")
         conn.executescript("""
             CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
             CREATE TABLE IF NOT EXISTS footprints (id TEXT PRIMARY KEY, position INTEGER NOT NULL);
