@@ -27,7 +27,7 @@ import shapely.affinity
 
 from arcpro_geo.compiler import CompileError, compile_program
 from arcpro_geo.dsl import Program, program_to_json, repair_program_report
-from arcpro_geo.metrics.fit import point_fit
+from arcpro_geo.metrics.fit import point_fit, prism_fit
 from arcpro_geo.refine.outline import simplify_outline
 from arcpro_geo.refine.parts_fit import fit_parts
 
@@ -177,6 +177,12 @@ class _Building:
         self._models.append((world, model))
         return world, model, fit
 
+    def compiled_only(self, local: Program) -> Program:
+        """The world program of ``local`` once its model is compiled (kept for the export)."""
+        world = self.world(local)
+        self._models.append((world, self.timed("compile", compile_program, world, self.tile.id)))
+        return world
+
     def fallback(self, reason: str, message: str) -> BuildingResult:
         """The prediction is unusable: ``failed`` with ``reason``, and the footprint LOD1 extrusion
         as its model when that can be built (``fallback="lod1"``)."""
@@ -221,13 +227,15 @@ def _verdict(b: "_Building", world: Program, fit) -> BuildingResult:
     if not opts.fit_vs_lod1 and fit.rmse_m <= opts.fallback_rmse_m:
         return b.result("ok", world, fit, source=source)
     lod1 = lod1_program(b.footprint, b.pts, opts.lod1_percentile)
-    lworld = lfit = None
-    if lod1 is not None:
-        try:
-            lworld, _, lfit = b.compiled(lod1)
-        except CompileError:
-            lfit = None
+    lfit = None
+    if lod1 is not None:  # a prism's fit is closed-form: its mesh is only built when it is kept
+        top = lod1.layers[0]
+        lfit = b.timed("fit", prism_fit, top.contour, top.h, b.pts)
     if lfit is None or fit.rmse_m <= lfit.rmse_m:
+        return b.result("ok", world, fit, source=source)
+    try:
+        lworld = b.compiled_only(lod1)
+    except CompileError:
         return b.result("ok", world, fit, source=source)
     b.stage = "fit"
     if opts.fit_vs_lod1:

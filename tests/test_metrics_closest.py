@@ -53,3 +53,27 @@ def test_fit_accepts_vertex_face_pairs_and_falls_back_without_faces():
     pts = np.array([[0.0, 0.0, 3.0], [0.0, 0.0, 0.0]])
     assert point_fit(pts, (box.vertices, box.faces)).max_m == pytest.approx(2.0)
     assert fast_point_to_surface(pts, box.vertices, np.zeros((0, 3), dtype=np.int64)) is None
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_prism_fit_equals_the_mesh_fit(seed):
+    """The closed-form fit of a footprint extrusion (the LOD1 candidate of every building) against
+    the fit to its compiled mesh, for concave outlines and points inside, outside, above, below."""
+    from arcpro_geo.dsl import Layer, Program
+    from arcpro_geo.metrics.fit import prism_fit
+
+    rng = np.random.default_rng(seed)
+    s = make_airborne_sample(seed)
+    contour = tuple(map(tuple, np.asarray(s.footprint if s.footprint is not None else s.program.layers[0].contour)))
+    h = float(rng.uniform(3, 15))
+    model = compile_program(Program(0.0, (Layer("L1", None, h, contour),)))
+    c = np.asarray(contour)
+    lo, hi = c.min(0), c.max(0)
+    xy = lo + rng.random((3000, 2)) * (hi - lo) * 1.6 - (hi - lo) * 0.3
+    z = rng.uniform(-0.3 * h, 1.4 * h, 3000)
+    pts = np.column_stack([xy, z])
+    pts[:50, 2] = h  # exactly on the roof plane
+    pts[50:100, :2] = c[rng.integers(0, len(c), 50)]  # exactly above / on the corners
+    got, ref = prism_fit(contour, h, pts), point_fit(pts, model, exact=True)
+    for k in ("rmse_m", "p90_m", "mean_m", "max_m"):
+        assert getattr(got, k) == pytest.approx(getattr(ref, k), abs=1e-9), k

@@ -68,3 +68,30 @@ def point_fit(points: np.ndarray, mesh: Any, exact: bool = False) -> PointFit:
 def fit_rmse(points: np.ndarray, mesh: Any) -> float:
     """Root-mean-square point-to-surface distance (the 3DBAG ``rmse`` figure)."""
     return point_fit(points, mesh).rmse_m
+
+
+def prism_fit(contour, h: float, points: np.ndarray) -> PointFit:
+    """:func:`point_fit` of ``points`` (N, 3) to the closed prism ``contour x [0, h]`` without
+    building its mesh: the distance to the nearest of its walls, bottom and top, in closed form
+    (inside the outline between 0 and h the nearest of wall, floor and roof; outside, the distance
+    to the outline combined with the height beyond the slab). Equal to the mesh path to rounding."""
+    import shapely
+
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
+        raise ValueError(f"expected an (N, 3) point array with N > 0, got shape {pts.shape}")
+    poly = shapely.Polygon(np.asarray(contour, dtype=np.float64))
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    d_xy = shapely.distance(poly.exterior, shapely.points(x, y))
+    inside = shapely.contains_xy(poly, x, y)
+    dz = np.maximum(np.maximum(z - h, -z), 0.0)
+    within = inside & (dz == 0)
+    d = np.where(within, np.minimum(d_xy, np.minimum(z, h - z)),
+                 np.where(inside, dz, np.hypot(d_xy, dz)))
+    return PointFit(
+        rmse_m=float(np.sqrt(np.mean(d**2))),
+        p90_m=float(np.percentile(d, 90)),
+        mean_m=float(d.mean()),
+        max_m=float(d.max()),
+        n_points=int(len(d)),
+    )
