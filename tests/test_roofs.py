@@ -288,3 +288,26 @@ def test_a_section_cut_through_the_clip_box_corner_keeps_its_area():
     m = compile_program(p)
     assert m.volume == pytest.approx(roofed_volume(m.program), rel=1e-9)
     assert m.volume == pytest.approx(2859.4248870093456, rel=1e-9)
+
+
+def test_roofed_volume_of_side_by_side_parts_is_the_sum_and_equals_the_whole_union():
+    """Plan-disjoint groups (terrace parts sharing walls) are integrated alone; the result equals
+    the integral of the whole union, and overlapping solids stay in one group."""
+    from arcpro_geo.compiler.volume import _plan_groups, _solids, _union_volume
+
+    houses = []
+    for k, (roof, rise, h) in enumerate([("gable", 3.0, 6.0), ("shed", 2.0, 7.5), ("hip", 2.5, 5.0), (None, 0.0, 9.0)]):
+        x0, x1 = 8.0 * k, 8.0 * (k + 1)
+        houses.append(Layer(f"L{k + 1}", None, h, ((x0, 0.0), (x1, 0.0), (x1, 10.0), (x0, 10.0)),
+                            Roof(roof, rise, 0) if roof else None))
+    annex = Layer("L5", None, 3.0, ((4.0, 8.0), (12.0, 8.0), (12.0, 14.0), (4.0, 14.0)), Roof("shed", 1.0, 2))
+    p = Program(0.0, tuple(houses) + (annex,))
+    solids = _solids(p)
+    assert sorted(map(sorted, _plan_groups(solids))) == [[0, 1, 4], [2], [3]]
+    whole = _union_volume(solids)
+    assert roofed_volume(p) == pytest.approx(whole, rel=1e-10)
+    alone = sum(abs(l.area) * l.h + (roof_volume(roof_shape(np.asarray(l.contour), l.roof)) if l.pitched else 0.0)
+                for l in houses[2:])
+    grouped = _union_volume([solids[i] for i in (0, 1, 4)])
+    assert roofed_volume(p) == pytest.approx(grouped + alone, rel=1e-10)
+    assert compile_program(p).volume == pytest.approx(roofed_volume(p), rel=1e-9)

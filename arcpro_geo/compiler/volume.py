@@ -158,9 +158,43 @@ def _area(solids: list[_Solid], active: list[int], z: float) -> float:
     return float(parts[0].area if len(parts) == 1 else shapely.union_all(parts, grid_size=GRID_M).area)
 
 
+def _plan_groups(solids: list[_Solid]) -> list[list[int]]:
+    """Solids joined where their outlines' interiors overlap (GEOS's exact predicates: sharing a
+    wall or a corner is not overlapping); solids of different groups have disjoint plans, so
+    their union's volume is the sum of the groups' volumes."""
+    n = len(solids)
+    parent = list(range(n))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    lo = np.array([s.contour.min(axis=0) for s in solids])
+    hi = np.array([s.contour.max(axis=0) for s in solids])
+    for i in range(n):
+        for j in range(i + 1, n):
+            if find(i) == find(j) or (lo[i] > hi[j]).any() or (lo[j] > hi[i]).any():
+                continue
+            a, b = solids[i].poly, solids[j].poly
+            if a.intersects(b) and not a.touches(b):
+                parent[find(i)] = find(j)
+    groups: dict[int, list[int]] = {}
+    for i in range(n):
+        groups.setdefault(find(i), []).append(i)
+    return list(groups.values())
+
+
 def roofed_volume(program: Program) -> float:
-    """Exact volume of the union of the layers' solids, roofs included."""
+    """Exact volume of the union of the layers' solids, roofs included: the sum over groups of
+    solids whose plans overlap (:func:`_plan_groups`; the parts of a terrace stand side by side,
+    so each is integrated alone, with its own events and no unions)."""
     solids = _solids(program)
+    return sum(_union_volume([solids[i] for i in g]) for g in _plan_groups(solids))
+
+
+def _union_volume(solids: list[_Solid]) -> float:
     lo = min(s.base for s in solids)
     hi = max(s.top for s in solids)
     scale = max(hi - lo, max(float(np.ptp(s.contour, axis=0).max()) for s in solids), 1e-9)
