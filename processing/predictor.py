@@ -119,8 +119,19 @@ def get_predictor(spec: PredictorSpec) -> Predictor:
 
 
 def _load(spec: PredictorSpec) -> Predictor:
+    """Load the checkpoint of ``spec``, refusing a file whose content is not the one the driver
+    resolved (a worker of a multi-machine cluster reads the checkpoint at the same path: another
+    version there must stop the run, not give other programs silently)."""
     from arcpro_geo.model import Predictor as ModelPredictor
 
+    try:
+        here = file_hash(spec.path)
+    except OSError as e:
+        raise ModelLoadError(f"model checkpoint {spec.path} cannot be read on this machine ({e}); every worker "
+                             "needs it at the same path (see docs/run.md, 'A cluster of machines')") from e
+    if here != spec.model_hash:
+        raise ModelLoadError(f"model checkpoint {spec.path} on this machine (sha256 {here[:12]}) is not the one the "
+                             f"run resolved (sha256 {spec.model_hash[:12]}): give every worker the same file")
     return _Wrapped(ModelPredictor.load(spec.path, device=spec.device), spec)
 
 

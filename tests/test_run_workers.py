@@ -1,6 +1,6 @@
-"""The engines' torch thread policy: one intra-op thread per worker unless ``OMP_NUM_THREADS``
-says otherwise (extra threads spin against other jobs on a busy machine), and an in-process run
-gives the caller's thread count back when it ends."""
+"""What every worker of an engine starts with: one torch intra-op thread unless ``OMP_NUM_THREADS``
+says otherwise (extra threads spin against other jobs on a busy machine; an in-process run gives
+the caller's thread count back when it ends), and exactly the checkpoint the driver resolved."""
 from __future__ import annotations
 
 import pytest
@@ -48,3 +48,20 @@ def test_pool_workers_get_one_thread(monkeypatch):
     monkeypatch.setenv("OMP_NUM_THREADS", "3")
     engine_mod.PoolEngine(spec=None, opts=None, workers=2)
     assert seen["initargs"][1] == 3
+
+
+def test_a_worker_refuses_a_checkpoint_that_is_not_the_drivers(tmp_path):
+    """Workers load the checkpoint by path (on a cluster: their own copy); one whose content is not
+    the file the driver resolved stops the run with a clear error instead of other programs."""
+    import dataclasses
+
+    from arcpro_geo.processing.predictor import ModelLoadError, _load, make_tiny_checkpoint, resolve_spec
+
+    path = make_tiny_checkpoint(tmp_path / "m.safetensors", seed=0)
+    spec = resolve_spec(path)
+    assert _load(spec).model_hash == spec.model_hash
+    make_tiny_checkpoint(path, seed=1)  # another model at the same path
+    with pytest.raises(ModelLoadError, match="is not the one the run resolved"):
+        _load(spec)
+    with pytest.raises(ModelLoadError, match="cannot be read on this machine"):
+        _load(dataclasses.replace(spec, path=str(tmp_path / "missing.safetensors")))
