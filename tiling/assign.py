@@ -15,6 +15,12 @@ Membership rules:
   ground candidates for the ground-height estimate are collected.
 Within each footprint, points keep their file/chunk/point order, so chunk size cannot change the
 result (tests/test_tiling_assign.py checks chunked == whole-file).
+
+Two ways to the same sets (``method``): ``"raster"`` (the default) looks every point up in a raster
+of footprint ids (``footprint_raster.FootprintRaster``) in one vectorised pass per chunk and tests
+only the points of cells a boundary passes through exactly; ``"exact"`` (the plain path) tests
+every point of a footprint's search box with ``shapely.contains_xy``.
+tests/test_tiling_fast.py checks that both give the same points, point for point.
 """
 from __future__ import annotations
 
@@ -26,6 +32,7 @@ import shapely
 from .types import Footprint, PointChunk
 
 INDEX_CELL_M = 16.0  # bucket size of the per-chunk grid index
+ASSIGN_METHODS = ("raster", "exact")
 
 
 @dataclass
@@ -53,7 +60,11 @@ class AssignedPoints:
 class PointAssigner:
     """Accumulates per-footprint point sets from a stream of ``PointChunk``s."""
 
-    def __init__(self, footprints: list[Footprint], buffer_m: float, ground_ring_m: float):
+    def __init__(self, footprints: list[Footprint], buffer_m: float, ground_ring_m: float,
+                 method: str = "raster"):
+        if method not in ASSIGN_METHODS:
+            raise ValueError(f"PointAssigner: method must be one of {', '.join(ASSIGN_METHODS)}, got {method!r}")
+        self.method = method
         self.footprints = list(footprints)
         polys = np.array([f.polygon for f in self.footprints], dtype=object)
         self._core = polys
@@ -69,6 +80,11 @@ class PointAssigner:
                 shapely.prepare(arr)
         self._neighbours = self._band_neighbours() if self._band is not None else None
         self._parts = [_Parts() for _ in self.footprints]
+        self._raster = None
+        if method == "raster" and self.footprints:
+            from .footprint_raster import FootprintRaster
+
+            self._raster = FootprintRaster([self._core, self._band, self._ring], self._bounds)
         self.classified = False  # whether any chunk carried a classification
         self.class_totals: dict[int, int] = {}  # LAS class -> points seen in the whole stream
         self.n_points = 0
@@ -87,10 +103,13 @@ class PointAssigner:
         self.n_points += n
         if chunk.classification is not None:
             self.classified = True
-            values, counts = np.unique(chunk.classification, return_counts=True)
-            for v, c in zip(values.tolist(), counts.tolist()):
-                self.class_totals[v] = self.class_totals.get(v, 0) + c
+            counts = np.bincount(chunk.classification, minlength=256)
+            for v in np.flatnonzero(counts).tolist():
+                self.class_totals[v] = self.class_totals.get(v, 0) + int(counts[v])
         if n == 0 or not self.footprints:
+            return
+        if self._raster is not None:
+            self._add_raster(chunk)
             return
         x0, y0, x1, y1 = chunk.bounds
         candidates = self._tree.query(shapely.box(x0, y0, x1, y1))
@@ -127,6 +146,52 @@ class PointAssigner:
                 r = idx[ring]
                 parts.ring_z.append(chunk.z[r])
                 parts.ring_cls.append(cls[r] if cls is not None else None)
+
+    def _add_raster(self, chunk: PointChunk) -> None:
+        """All footprints at once: raster lookup, exact tests on boundary cells, one grouping sort."""
+        r = self._raster
+        x, y = chunk.x, chunk.y
+        pidx, entry = r.lookup(x, y)
+        if pidx.size == 0:
+            return
+        core = r.resolve(0, entry, pidx, x, y)
+        if self._band is not None:
+            band = r.resolve(1, entry, pidx, x, y) & ~core
+            if band.any():
+                # a band point inside any footprint proper belongs to that one only (plain path:
+                # the neighbours whose core meets the band; a core holding the point is one)
+                n_core = np.bincount(pidx[core], minlength=len(chunk))
+                band &= n_core[pidx] == 0
+            keep = core | band
+        else:
+            keep = core
+        fi = r.entry_group[entry]
+        cls = chunk.classification
+        for sel, ring in ((keep, False), (r.resolve(2, entry, pidx, x, y) if self._ring is not None else None, True)):
+            if sel is None:
+                continue
+            hit = np.flatnonzero(sel)
+            if hit.size == 0:
+                continue
+            f = fi[hit]
+            order = np.argsort(f, kind="stable")  # by footprint, point order kept within each
+            f, pts = f[order].astype(np.int64), pidx[hit[order]]
+            cuts = np.flatnonzero(np.diff(f)) + 1
+            starts, ends = np.r_[0, cuts], np.r_[cuts, f.size]
+            z = chunk.z[pts]
+            c = cls[pts] if cls is not None else None
+            if ring:
+                for a, b in zip(starts.tolist(), ends.tolist()):
+                    parts = self._parts[int(f[a])]
+                    parts.ring_z.append(z[a:b])
+                    parts.ring_cls.append(c[a:b] if c is not None else None)
+            else:
+                xyz = np.column_stack([x[pts], y[pts], z])
+                for a, b in zip(starts.tolist(), ends.tolist()):
+                    parts = self._parts[int(f[a])]
+                    parts.xyz.append(xyz[a:b])
+                    parts.cls.append(c[a:b] if c is not None else None)
+                    parts.sources.add(chunk.source)
 
     def take(self, fi: int) -> AssignedPoints:
         """The points of footprint ``fi``; frees its buffers (each footprint is taken once)."""

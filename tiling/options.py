@@ -44,6 +44,7 @@ class TilingOptions:
     ground_model: str = "auto"  # "auto" | "ring" | "csf" | "classes" (see ground.py / raster.py)
     vegetation: bool = True  # height rule: drop points over cells the ground model calls vegetation
     raster_cell_m: float = 1.0  # cell of the cloud raster behind the ground model
+    assign: str = "raster"  # point-in-footprint: "raster" (lookup + exact tests at edges) | "exact" (plain)
 
     def __post_init__(self) -> None:
         _positive("tile_size_m", self.tile_size_m)
@@ -63,6 +64,8 @@ class TilingOptions:
         if self.ground_model not in GROUND_MODELS:
             raise TilingConfigError(f"tiling: ground_model must be one of {', '.join(GROUND_MODELS)}, "
                                     f"got {self.ground_model!r}")
+        if self.assign not in ("raster", "exact"):
+            raise TilingConfigError(f"tiling: assign must be 'raster' or 'exact', got {self.assign!r}")
         if self.nonfinite not in ("drop", "error"):
             raise TilingConfigError(f"tiling: nonfinite must be 'drop' or 'error', got {self.nonfinite!r}")
         if self.multipolygon not in ("largest", "split"):

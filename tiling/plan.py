@@ -186,7 +186,7 @@ class TilingPlan:
         opts = self.options
         wanted = None if tiles is None else {tuple(t) for t in tiles}
         chosen = [f for f in self.footprints if wanted is None or self.tile_of[f.id] in wanted]
-        assigner = PointAssigner(chosen, opts.buffer_m, opts.ground_ring_m)
+        assigner = PointAssigner(chosen, opts.buffer_m, opts.ground_ring_m, opts.assign)
         raster = (CloudRaster.covering(self.coverage.bounds, opts.raster_cell_m)
                   if opts.ground_model != "ring" and self.coverage is not None else None)
         files, raster = self._stream(assigner, chosen, progress, raster)
