@@ -1,13 +1,18 @@
 """Tiling throughput and memory.
 
-1. Throughput in points/s on ../shared/data/delft (both LAZ files, 160 footprints), at two chunk
-   sizes, measured side by side.
+1. Throughput in points/s on ../shared/data/delft (both LAZ files, 160 footprints): the plain path
+   (``assign="exact"``: shapely on every point near a footprint) and the fast one
+   (``assign="raster"``, the default: a raster of footprint ids, exact tests only at the edges)
+   side by side in one run, with their ratio; then every step of a pass timed alone (LAZ
+   decompression single-threaded and parallel, reading chunks, a CRS transform, assignment both
+   ways, the per-building step, the CSF terrain step). ``-o docs/bench/tiling.json`` writes it.
 2. Peak RSS of a tiling pass over synthetic LAZ files of 2 M and 10 M points (same city layout,
    so the per-building point sets grow with the density), each pass in its own process so the
    peaks do not mix: streaming keeps RSS far below the size of the cloud itself; a pass restricted
    to one tile (the unit of parallel work) keeps it flat.
 
-    python benchmarks/bench_tiling.py [--sizes 2000000 10000000] [--keep DIR]
+    python benchmarks/bench_tiling.py [--sizes 2000000 10000000] [--keep DIR] [-o docs/bench/tiling.json]
+    python benchmarks/bench_tiling.py --skip-memory -o docs/bench/tiling.json
 """
 from __future__ import annotations
 
@@ -20,6 +25,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 DELFT = ROOT.parent / "shared" / "data" / "delft"
@@ -50,27 +57,168 @@ def run_child(laz: Path, fp: Path, tile: bool) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
-def bench_delft() -> None:
-    from arcpro_geo.tiling import TilingOptions, tile_buildings
+def _best(fn, repeats: int) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
 
+
+def _pass(paths, fp, **opts):
+    """One tiling pass (prepare outside the clock), returning (seconds, tiles, summary)."""
+    from arcpro_geo.tiling import TilingOptions, TilingPlan
+
+    plan = TilingPlan.prepare(paths, fp, TilingOptions(points_crs="EPSG:28992", **opts))
+    t0 = time.perf_counter()
+    tiles = list(plan.iter_building_tiles())
+    return time.perf_counter() - t0, tiles, plan.summary
+
+
+def delft_passes(paths, fp, repeats: int) -> dict:
+    """The plain path (assign=exact) and the fast one (assign=raster) side by side, interleaved,
+    best of ``repeats``; the two give the same tiles (checked here too)."""
+    rows: dict[str, dict] = {}
+    for name, opts in (("exact", {"assign": "exact"}), ("raster", {"assign": "raster"}),
+                       ("raster_chunk_100k", {"assign": "raster", "chunk_size": 100_000})):
+        rows[name] = {"options": opts, "seconds": float("inf")}
+    tiles = {}
+    for _ in range(repeats):
+        for name, row in rows.items():
+            dt, t, summary = _pass(paths, fp, **row["options"])
+            row["seconds"] = min(row["seconds"], dt)
+            row["points"] = summary.n_points_read
+            row["buildings"] = len(t)
+            tiles[name] = t
+    for row in rows.values():
+        row["points_per_s"] = row["points"] / row["seconds"]
+    same = all(np.array_equal(a.xyz_local, b.xyz_local) and a.ground == b.ground
+               for a, b in zip(tiles["exact"], tiles["raster"])) and len(tiles["exact"]) == len(tiles["raster"])
+    return {"passes": rows, "ratio_raster_over_exact": rows["raster"]["points_per_s"] / rows["exact"]["points_per_s"],
+            "same_tiles": bool(same)}
+
+
+def delft_steps(paths, fp, repeats: int) -> dict:
+    """Per step of a pass, each timed alone (best of ``repeats``), in M points/s of the input."""
+    import laspy
+    import pyproj
+
+    from arcpro_geo.tiling import TilingOptions, TilingPlan
+    from arcpro_geo.tiling.assign import PointAssigner
+    from arcpro_geo.tiling.raster import CloudRaster, ground_model
+
+    opts = TilingOptions(points_crs="EPSG:28992")
+    plan = TilingPlan.prepare(paths, fp, opts)
+    n = sum(s.info.count for s in plan.sources)
+    steps: dict[str, dict] = {}
+
+    def add(name, seconds, note):
+        steps[name] = {"seconds": seconds, "M_points_per_s": n / seconds / 1e6, "note": note}
+
+    for backend in (laspy.LazBackend.Lazrs, laspy.LazBackend.LazrsParallel):
+        def decode(backend=backend):
+            for p in paths:
+                with laspy.open(p, laz_backend=backend) as r:
+                    for _ in r.chunk_iterator(opts.chunk_size):
+                        pass
+        add(f"laz_decompress_{backend.name}", _best(decode, repeats),
+            "laspy chunk_iterator, raw records only (all dimensions: point format 1 is not layered, so "
+            "decompression_selection cannot skip any)")
+    chunks: list = []
+
+    def read():
+        chunks.clear()
+        for s in plan.sources:
+            chunks.extend(s.iter_chunks(opts.chunk_size, plan.crs))
+    add("read_chunks", _best(read, repeats), "LasSource.iter_chunks: decompression + scaled x/y/z, classes, "
+        "returns, intensity as arrays")
+    tr = pyproj.Transformer.from_crs("EPSG:28992", "EPSG:25831", always_xy=True)
+    add("crs_transform", _best(lambda: [tr.transform(c.x, c.y) for c in chunks], repeats),
+        "pyproj x/y EPSG:28992 -> EPSG:25831 of every point (not applied on Delft: points and footprints share "
+        "EPSG:28992; this is its cost when a file is in another CRS)")
+    fps = list(plan.footprints)
+    for method in ("exact", "raster"):
+        box = {}
+
+        def setup(method=method):
+            box["a"] = PointAssigner(fps, opts.buffer_m, opts.ground_ring_m, method)
+
+        def assign():
+            a = PointAssigner(fps, opts.buffer_m, opts.ground_ring_m, method)
+            for c in chunks:
+                a.add(c)
+            box["a"] = a
+        t_setup = _best(setup, repeats)
+        t_all = _best(assign, repeats)
+        add(f"assign_{method}", t_all, f"PointAssigner(method={method!r}): setup {t_setup * 1e3:.0f} ms "
+            f"(buffers, STRtree{', footprint raster' if method == 'raster' else ''}) + every chunk")
+    a = box["a"]
+    classes, _ = plan._resolve_classes(a)
+    plan.ground = None
+    parts = [a.take(i) for i in range(len(fps))]
+
+    def finish():
+        for i, f in enumerate(fps):
+            a._parts[i] = _refill(parts[i])
+            plan._finish(f, a, i, classes)
+    add("per_building", _best(finish, repeats), "per footprint: gather its points, ring ground estimate, "
+        "class selection, BuildingTile")
+
+    def terrain():
+        r = CloudRaster.covering(plan.coverage.bounds, opts.raster_cell_m)
+        for c in chunks:
+            r.add(c, (6,), opts.ground_classes)
+        ground_model(r, "csf", min_height_m=opts.min_height_above_ground_m)
+    add("terrain_csf", _best(terrain, 1), "CloudRaster of every point + CSF terrain model + vegetation mask: the "
+        "ground step of a cloud without ground classes (Delft has them, so its pass uses the ring instead)")
+    return {"points": n, "chunk_size": opts.chunk_size, "steps": steps}
+
+
+def _refill(p):
+    from arcpro_geo.tiling.assign import _Parts
+
+    return _Parts(xyz=[p.xyz], cls=[p.classification] if p.classification is not None else [None],
+                  ring_z=[p.ring_z], ring_cls=[p.ring_classification] if p.ring_classification is not None else [None],
+                  sources=set(range(p.n_files)))
+
+
+def bench_delft(repeats: int, out: str | None) -> None:
     paths = [DELFT / "ahn3_cropped_1.laz", DELFT / "ahn3_cropped_2.laz"]
+    fp = DELFT / "bgt_pand.sqlite"
     if not paths[0].exists():
         print("delft data not found, skipping throughput")
         return
-    print("== throughput on delft (848,942 points, 160 footprints) ==")
-    rows = []
-    for chunk in (1_000_000, 100_000):
-        best = None
-        for _ in range(3):
-            t0 = time.perf_counter()
-            tiles, summary = tile_buildings(paths, DELFT / "bgt_pand.sqlite",
-                                            TilingOptions(points_crs="EPSG:28992", chunk_size=chunk))
-            dt = time.perf_counter() - t0
-            best = dt if best is None else min(best, dt)
-        rows.append((chunk, best, summary.n_points_read / best, len(tiles)))
-    for chunk, dt, pps, n in rows:
-        print(f"chunk {chunk:>9,d}: {dt:6.2f} s  {pps / 1e6:6.2f} M points/s  ({n} buildings)")
-    print(f"ratio chunk 100k / 1M throughput: {rows[1][2] / rows[0][2]:.2f}")
+    print("== throughput on delft (848,942 points, 160 footprints), plain path vs fast path ==")
+    passes = delft_passes(paths, fp, repeats)
+    for name, row in passes["passes"].items():
+        print(f"{name:>18}: {row['seconds']:6.3f} s  {row['points_per_s'] / 1e6:6.2f} M points/s  "
+              f"({row['buildings']} buildings)")
+    print(f"ratio raster / exact: {passes['ratio_raster_over_exact']:.2f} (same tiles: {passes['same_tiles']})")
+    steps = delft_steps(paths, fp, repeats)
+    print("per step (each alone, best of", repeats, "):")
+    for name, st in steps["steps"].items():
+        print(f"  {name:>28}: {st['seconds'] * 1e3:7.1f} ms  {st['M_points_per_s']:7.2f} M points/s")
+    if out:
+        record = {"kind": "bench_tiling", "command": " ".join(["python", "benchmarks/bench_tiling.py"] + sys.argv[1:]),
+                  "data": "../shared/data/delft: ahn3_cropped_1.laz + ahn3_cropped_2.laz, bgt_pand.sqlite",
+                  **passes, **steps, "environment": _environment()}
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(json.dumps(record, indent=1, default=float) + "\n")
+        print("wrote", out)
+
+
+def _environment() -> dict:
+    import platform
+
+    import laspy
+    import numpy
+    import shapely
+
+    load = os.getloadavg() if hasattr(os, "getloadavg") else None
+    return {"python": platform.python_version(), "machine": platform.machine(), "cpus": os.cpu_count(),
+            "load_average_1_5_15": load, "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+            "laspy": laspy.__version__, "numpy": numpy.__version__, "shapely": shapely.__version__}
 
 
 def bench_memory(sizes: list[int], keep: str | None) -> None:
@@ -114,6 +262,9 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[2_000_000, 10_000_000])
     ap.add_argument("--keep", help="keep the synthetic files in this folder (reused on the next run)")
     ap.add_argument("--skip-delft", action="store_true")
+    ap.add_argument("--skip-memory", action="store_true", help="only the Delft throughput")
+    ap.add_argument("--repeats", type=int, default=3, help="best of this many passes per measurement")
+    ap.add_argument("-o", "--out", help="write the Delft throughput record (JSON) here, e.g. docs/bench/tiling.json")
     ap.add_argument("--child", nargs=2, metavar=("LAZ", "FOOTPRINTS"), help=argparse.SUPPRESS)
     ap.add_argument("--one-tile", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -122,8 +273,9 @@ def main() -> None:
         return
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     if not args.skip_delft:
-        bench_delft()
-    bench_memory(args.sizes, args.keep)
+        bench_delft(args.repeats, args.out)
+    if not args.skip_memory:
+        bench_memory(args.sizes, args.keep)
 
 
 if __name__ == "__main__":
