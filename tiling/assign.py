@@ -72,19 +72,27 @@ class PointAssigner:
         reach = max(buffer_m, ground_ring_m)
         outer = shapely.buffer(polys, ground_ring_m) if ground_ring_m > 0 else None
         self._ring = shapely.difference(outer, polys) if outer is not None else None
-        search = shapely.buffer(polys, reach) if reach > 0 else polys
+        if reach <= 0:
+            search = polys
+        elif outer is not None and reach == ground_ring_m:  # the same buffer, computed once
+            search = outer
+        elif self._band is not None and reach == buffer_m:
+            search = self._band
+        else:
+            search = shapely.buffer(polys, reach)
         self._bounds = shapely.bounds(search)  # (F, 4)
-        self._tree = shapely.STRtree(search)
         for arr in (self._core, self._band, self._ring):
             if arr is not None:
                 shapely.prepare(arr)
-        self._neighbours = self._band_neighbours() if self._band is not None else None
         self._parts = [_Parts() for _ in self.footprints]
-        self._raster = None
+        self._raster = self._tree = self._neighbours = None
         if method == "raster" and self.footprints:
             from .footprint_raster import FootprintRaster
 
             self._raster = FootprintRaster([self._core, self._band, self._ring], self._bounds)
+        elif self.footprints:
+            self._tree = shapely.STRtree(search)
+            self._neighbours = self._band_neighbours() if self._band is not None else None
         self.classified = False  # whether any chunk carried a classification
         self.class_totals: dict[int, int] = {}  # LAS class -> points seen in the whole stream
         self.n_points = 0

@@ -43,7 +43,8 @@ class FootprintRaster:
     each footprint.
     """
 
-    def __init__(self, layers: list[np.ndarray | None], search_bounds: np.ndarray, base_cell_m: float = BASE_CELL_M):
+    def __init__(self, layers: list[np.ndarray | None], search_bounds: np.ndarray,
+                 base_cell_m: float | None = None):
         self.layers = layers
         b = np.asarray(search_bounds, dtype=np.float64).reshape(-1, 4)
         self.bounds = b
@@ -52,7 +53,7 @@ class FootprintRaster:
             raise ValueError("FootprintRaster needs at least one footprint")
         if not np.isfinite(b).all():
             raise ValueError("FootprintRaster: footprint bounds must be finite")
-        self.cell = _choose_cell(b, base_cell_m)
+        self.cell = _choose_cell(b, BASE_CELL_M if base_cell_m is None else base_cell_m)
         c = self.cell
         self.x0 = float(b[:, 0].min()) - (PAD + 1) * c
         self.y0 = float(b[:, 1].min()) - (PAD + 1) * c
@@ -62,8 +63,7 @@ class FootprintRaster:
         j1 = np.floor((b[:, 3] - self.y0) / c).astype(np.int64) + PAD
         self.nx, self.ny = int(i1.max()) + PAD + 1, int(j1.max()) + PAD + 1
         win = _Windows(i0, j0, i1 - i0 + 1, j1 - j0 + 1)
-        boxes = shapely.box(b[:, 0], b[:, 1], b[:, 2], b[:, 3])
-        states = [None if L is None else _layer_states(L, boxes, win, self.x0, self.y0, c) for L in layers]
+        states = [None if L is None else _layer_states(L, b, win, self.x0, self.y0, c) for L in layers]
         present = [s for s in states if s is not None]
         any_state = np.zeros(win.size, bool)
         for s in present:
@@ -111,18 +111,13 @@ class FootprintRaster:
         inside = state == IN
         edge = np.flatnonzero(state == EDGE)
         if edge.size:
-            fi = self.entry_group[entry[edge]]
-            order = np.argsort(fi, kind="stable")
-            edge, fi = edge[order], fi[order].astype(np.int64)
-            cuts = np.flatnonzero(np.diff(fi)) + 1
-            geoms = self.layers[layer]
-            for a, b in zip(np.r_[0, cuts], np.r_[cuts, edge.size]):
-                e = edge[a:b]
-                p = pidx[e]
-                px, py = x[p], y[p]
-                bx0, by0, bx1, by1 = self.bounds[fi[a]]
-                inside[e] = (shapely.contains_xy(geoms[fi[a]], px, py)
-                             & (px >= bx0) & (px <= bx1) & (py >= by0) & (py <= by1))
+            # one vectorised call over (geometry, point) pairs; shapely uses each prepared geometry
+            fi = self.entry_fi[entry[edge]]
+            p = pidx[edge]
+            px, py = x[p], y[p]
+            b = self.bounds[fi]
+            inside[edge] = (shapely.contains_xy(self.layers[layer][fi], px, py)
+                            & (px >= b[:, 0]) & (px <= b[:, 2]) & (py >= b[:, 1]) & (py <= b[:, 3]))
         return inside
 
 
@@ -135,6 +130,17 @@ class _Windows:
         sizes = ni * nj
         self.off = np.concatenate([[0], np.cumsum(sizes)])
         self.size = int(self.off[-1])
+        self._row_ni = np.repeat(ni, nj)  # width of every row, rows in flat order
+        self._row_last = np.cumsum(self._row_ni) - 1  # flat position of every row's last cell
+
+    def row_parity(self, toggles: np.ndarray) -> np.ndarray:
+        """Parity of the toggles at or left of each cell within its row (rows are contiguous)."""
+        run = np.cumsum(toggles, dtype=np.int32)
+        before = np.empty(self._row_last.size, np.int32)
+        before[0] = 0
+        before[1:] = run[self._row_last[:-1]]
+        run -= np.repeat(before, self._row_ni)
+        return (run & 1).astype(bool)
 
     def flat(self, fi, col, row):
         """Flat positions of (window-local) columns/rows, clipped into the window."""
@@ -169,7 +175,9 @@ def _layer_states(geoms: np.ndarray, boxes: np.ndarray, win: _Windows, x0: float
     kind = shapely.get_type_id(geoms)
     empty = shapely.is_empty(geoms)
     # Polygon / MultiPolygon, valid, inside its footprint's search box (the exact test clips to it)
-    ok = np.isin(kind, (3, 6)) & ~empty & shapely.is_valid(geoms) & shapely.covers(boxes, geoms)
+    gb = shapely.bounds(geoms)
+    inbox = (gb[:, 0] >= boxes[:, 0]) & (gb[:, 1] >= boxes[:, 1]) & (gb[:, 2] <= boxes[:, 2]) & (gb[:, 3] <= boxes[:, 3])
+    ok = np.isin(kind, (3, 6)) & ~empty & inbox & shapely.is_valid(geoms)
     odd = np.flatnonzero(~ok & ~empty)
     for fi in odd:  # every cell is tested exactly
         state[win.off[fi]:win.off[fi + 1]] = EDGE
@@ -210,14 +218,7 @@ def _scanline_parity(ax, ay, bx, by, fe, win: _Windows, x0, y0, c) -> np.ndarray
     col = np.floor((xs - x0) / c - 0.5).astype(np.int64) + 1 - win.i0[f]
     beyond = col >= win.ni[f]
     col, row, f = np.maximum(col[~beyond], 0), row[~beyond], f[~beyond]
-    toggles = np.bincount(win.off[f] + row * win.ni[f] + col, minlength=win.size)
-    run = np.cumsum(toggles)
-    # subtract the running count at each row's start: rows are contiguous runs of ni cells
-    rows_per = win.nj
-    row_ni = np.repeat(win.ni, rows_per)
-    row_start = np.concatenate([[0], np.cumsum(row_ni)[:-1]])
-    before = np.where(row_start > 0, run[np.maximum(row_start - 1, 0)], 0)
-    return ((run - np.repeat(before, row_ni)) & 1).astype(bool)
+    return win.row_parity(np.bincount(win.off[f] + row * win.ni[f] + col, minlength=win.size))
 
 
 def _edge_cells(ax, ay, bx, by, fe, win: _Windows, x0, y0, c) -> np.ndarray:
