@@ -125,6 +125,7 @@ def delft_steps(paths, fp, repeats: int) -> dict:
         add(f"laz_decompress_{backend.name}", _best(decode, repeats),
             "laspy chunk_iterator, raw records only (all dimensions: point format 1 is not layered, so "
             "decompression_selection cannot skip any)")
+    steps.update(_layered_decode(repeats))
     chunks: list = []
 
     def read():
@@ -151,8 +152,10 @@ def delft_steps(paths, fp, repeats: int) -> dict:
             box["a"] = a
         t_setup = _best(setup, repeats)
         t_all = _best(assign, repeats)
+        built = "footprint raster" if method == "raster" else "STRtree"
         add(f"assign_{method}", t_all, f"PointAssigner(method={method!r}): setup {t_setup * 1e3:.0f} ms "
-            f"(buffers, STRtree{', footprint raster' if method == 'raster' else ''}) + every chunk")
+            f"(buffers, {built}) + every chunk")
+        steps[f"assign_{method}"]["setup_seconds"] = t_setup
     a = box["a"]
     classes, _ = plan._resolve_classes(a)
     plan.ground = None
@@ -173,6 +176,46 @@ def delft_steps(paths, fp, repeats: int) -> dict:
     add("terrain_csf", _best(terrain, 1), "CloudRaster of every point + CSF terrain model + vegetation mask: the "
         "ground step of a cloud without ground classes (Delft has them, so its pass uses the ring instead)")
     return {"points": n, "chunk_size": opts.chunk_size, "steps": steps}
+
+
+def _layered_decode(repeats: int) -> dict:
+    """LAS 1.4 point format 7 (layered LAZ): all layers vs the reader's selection (x/y/returns, z,
+    classification, intensity, RGB), on a synthetic file of Delft's size (Delft itself is format 1,
+    one stream, where no selection is possible)."""
+    import laspy
+
+    from arcpro_geo.tiling.points import _las_selection
+
+    n = 848_942
+    rng = np.random.default_rng(0)
+    h = laspy.LasHeader(point_format=7, version="1.4")
+    h.scales, h.offsets = [0.001] * 3, [85000, 446000, 0]
+    las = laspy.LasData(h)
+    las.x, las.y, las.z = 85000 + rng.uniform(0, 300, n), 446000 + rng.uniform(0, 300, n), rng.uniform(-2, 30, n)
+    las.classification = rng.integers(0, 10, n).astype(np.uint8)
+    las.intensity = rng.integers(0, 4096, n).astype(np.uint16)
+    las.gps_time = np.sort(rng.uniform(0, 1e5, n))
+    las.return_number = rng.integers(1, 3, n)
+    las.number_of_returns = np.maximum(las.return_number, rng.integers(1, 3, n))
+    las.red, las.green, las.blue = (rng.integers(0, 65535, n) for _ in range(3))
+    las.point_source_id = rng.integers(0, 500, n)
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "format7.laz"
+        las.write(path)
+        out = {}
+        for name, sel in (("all_layers", None), ("reader_selection", _las_selection())):
+            kw = {} if sel is None else {"decompression_selection": sel}
+
+            def decode(kw=kw):
+                with laspy.open(path, laz_backend=laspy.LazBackend.Lazrs, **kw) as r:
+                    for _ in r.chunk_iterator(1_000_000):
+                        pass
+            t = _best(decode, repeats)
+            out[f"laz14_format7_decompress_{name}"] = {
+                "seconds": t, "M_points_per_s": n / t / 1e6,
+                "note": f"synthetic LAS 1.4 format 7, {n:,} random points, lazrs single-threaded, "
+                        + ("every layer" if sel is None else "only the layers LasSource reads")}
+        return out
 
 
 def _refill(p):

@@ -185,3 +185,46 @@ def test_delft_tiles_equal_between_paths():
         assert np.array_equal(ta.origin, tb.origin) and ta.ground == tb.ground and ta.stats == tb.stats
     assert [(s.id, s.status, s.n_points, s.n_candidates) for s in sa.footprints] == \
         [(s.id, s.status, s.n_points, s.n_candidates) for s in sb.footprints]
+
+
+@pytest.mark.parametrize("point_format,version", [(7, "1.4"), (6, "1.4"), (3, "1.2")])
+def test_las_reader_decodes_only_the_needed_layers_with_the_same_chunks(tmp_path, point_format, version):
+    """The reader asks lazrs for x/y/returns, z, classification, intensity and RGB only; every chunk
+    field equals a full decode of the file (LAS 1.4 layered formats and a LAS 1.2 one)."""
+    import laspy
+
+    from arcpro_geo.tiling.points import LasSource
+
+    n = 30_000
+    rng = np.random.default_rng(point_format)
+    h = laspy.LasHeader(point_format=point_format, version=version)
+    h.scales, h.offsets = [0.001] * 3, [85000, 446000, 0]
+    las = laspy.LasData(h)
+    las.x, las.y = 85000 + rng.uniform(0, 200, n), 446000 + rng.uniform(0, 200, n)
+    las.z = rng.uniform(-2, 30, n)
+    las.classification = rng.integers(0, 10 if point_format >= 6 else 31, n).astype(np.uint8)
+    las.intensity = rng.integers(0, 65535, n).astype(np.uint16)
+    las.return_number = rng.integers(1, 4, n)
+    las.number_of_returns = np.maximum(las.return_number, rng.integers(1, 4, n))
+    las.gps_time = np.sort(rng.uniform(0, 1e5, n))
+    las.point_source_id = rng.integers(0, 500, n)
+    las.user_data = rng.integers(0, 255, n)
+    if "red" in las.point_format.dimension_names:
+        las.red, las.green, las.blue = (rng.integers(0, 65535, n) for _ in range(3))
+    path = tmp_path / f"f{point_format}.laz"
+    las.write(path)
+    full = laspy.read(path)
+    src = LasSource(str(path), "drop")
+    chunks = list(src.iter_chunks(7_000, None))
+    assert sum(len(c) for c in chunks) == n and len(chunks) == 5
+    cat = {k: np.concatenate([getattr(c, k) for c in chunks]) for k in
+           ("x", "y", "z", "classification", "intensity", "return_number", "number_of_returns")}
+    assert np.array_equal(cat["x"], np.asarray(full.x)) and np.array_equal(cat["y"], np.asarray(full.y))
+    assert np.array_equal(cat["z"], np.asarray(full.z))
+    for k in ("classification", "intensity", "return_number", "number_of_returns"):
+        assert np.array_equal(cat[k], np.asarray(full[k])), k
+    if "red" in las.point_format.dimension_names:
+        rgb = np.concatenate([c.rgb for c in chunks])
+        assert np.array_equal(rgb, np.column_stack([full.red, full.green, full.blue]))
+    else:
+        assert all(c.rgb is None for c in chunks)

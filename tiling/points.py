@@ -151,7 +151,7 @@ class LasSource(PointSource):
 
         offset = 0
         try:
-            with laspy.open(self.path) as reader:
+            with laspy.open(self.path, decompression_selection=_las_selection()) as reader:
                 for pts in reader.chunk_iterator(chunk_size):
                     n = len(pts)
                     extra = {"classification": np.asarray(pts.classification, dtype=np.uint8),
@@ -170,6 +170,17 @@ class LasSource(PointSource):
         if offset < self.info.count:
             raise PointFileError(f"{self.path}: truncated: header promises {self.info.count} points, "
                                  f"only {offset} could be read", self.path)
+
+
+def _las_selection():
+    """The LAZ layers a chunk is made of: x/y with the return numbers, z, classification, intensity
+    and RGB. In the layered point formats 6-10 (LAS 1.4) lazrs then skips GPS time, scan angle,
+    user data, point source id, flags, NIR, wave packets and extra bytes (those read as zeros, and
+    no chunk field holds them); formats 0-5 are one stream and are decoded whole either way."""
+    import laspy
+
+    S = laspy.DecompressionSelection
+    return S.XY_RETURNS_CHANNEL | S.Z | S.CLASSIFICATION | S.INTENSITY | S.RGB
 
 
 def _check_las_numbers(path: str, header) -> None:
