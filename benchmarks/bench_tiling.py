@@ -226,12 +226,12 @@ def _refill(p):
                   sources=set(range(p.n_files)))
 
 
-def bench_delft(repeats: int, out: str | None) -> None:
+def bench_delft(repeats: int) -> dict | None:
     paths = [DELFT / "ahn3_cropped_1.laz", DELFT / "ahn3_cropped_2.laz"]
     fp = DELFT / "bgt_pand.sqlite"
     if not paths[0].exists():
         print("delft data not found, skipping throughput")
-        return
+        return None
     print("== throughput on delft (848,942 points, 160 footprints), plain path vs fast path ==")
     passes = delft_passes(paths, fp, repeats)
     for name, row in passes["passes"].items():
@@ -242,13 +242,8 @@ def bench_delft(repeats: int, out: str | None) -> None:
     print("per step (each alone, best of", repeats, "):")
     for name, st in steps["steps"].items():
         print(f"  {name:>28}: {st['seconds'] * 1e3:7.1f} ms  {st['M_points_per_s']:7.2f} M points/s")
-    if out:
-        record = {"kind": "bench_tiling", "command": " ".join(["python", "benchmarks/bench_tiling.py"] + sys.argv[1:]),
-                  "data": "../shared/data/delft: ahn3_cropped_1.laz + ahn3_cropped_2.laz, bgt_pand.sqlite",
-                  **passes, **steps, "environment": _environment()}
-        Path(out).parent.mkdir(parents=True, exist_ok=True)
-        Path(out).write_text(json.dumps(record, indent=1, default=float) + "\n")
-        print("wrote", out)
+    return {"data": "../shared/data/delft: ahn3_cropped_1.laz + ahn3_cropped_2.laz, bgt_pand.sqlite",
+            **passes, **steps}
 
 
 def _environment() -> dict:
@@ -264,7 +259,7 @@ def _environment() -> dict:
             "laspy": laspy.__version__, "numpy": numpy.__version__, "shapely": shapely.__version__}
 
 
-def bench_memory(sizes: list[int], keep: str | None) -> None:
+def bench_memory(sizes: list[int], keep: str | None) -> list[dict]:
     from arcpro_geo.tiling.synthetic import make_scene, write_scene_footprints, write_scene_laz
 
     work = Path(keep or tempfile.mkdtemp(prefix="bench_tiling_"))
@@ -272,7 +267,7 @@ def bench_memory(sizes: list[int], keep: str | None) -> None:
     scene = make_scene(n_side=16, spacing_m=30.0, seed=1)  # 256 buildings on 480 m x 480 m
     fp = Path(write_scene_footprints(scene, work / "footprints.gpkg"))
     print(f"\n== peak RSS, synthetic city of {len(scene.buildings)} buildings (files in {work}) ==")
-    results = []
+    results, records = [], []
     for n in sizes:
         laz = work / f"city_{n}.laz"
         if not laz.exists():
@@ -283,6 +278,7 @@ def bench_memory(sizes: list[int], keep: str | None) -> None:
         one = run_child(laz, fp, tile=True)
         cloud_mb = n * 25 / 1e6  # x, y, z float64 + class byte: the cloud held in memory
         results.append((n, full, one, cloud_mb))
+        records.append({"points": n, "all_tiles": full, "one_tile": one, "cloud_in_memory_mb": cloud_mb})
         print(f"{n / 1e6:5.1f} M points: all tiles {full['peak_rss_mb']:5.0f} MB RSS "
               f"(+{full['growth_mb']:.0f} MB while streaming) "
               f"({full['points_read'] / full['seconds'] / 1e6:.2f} M pts/s, {full['buildings']} buildings, "
@@ -298,6 +294,7 @@ def bench_memory(sizes: list[int], keep: str | None) -> None:
         for p in work.iterdir():
             p.unlink()
         work.rmdir()
+    return records
 
 
 def main() -> None:
@@ -315,10 +312,16 @@ def main() -> None:
         child(args.child[0], args.child[1], "first" if args.one_tile else None)
         return
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    record = {"kind": "bench_tiling", "command": " ".join(["python", "benchmarks/bench_tiling.py"] + sys.argv[1:])}
     if not args.skip_delft:
-        bench_delft(args.repeats, args.out)
+        record["delft"] = bench_delft(args.repeats)
     if not args.skip_memory:
-        bench_memory(args.sizes, args.keep)
+        record["memory_synthetic_city"] = bench_memory(args.sizes, args.keep)
+    record["environment"] = _environment()
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(record, indent=1, default=float) + "\n")
+        print("wrote", args.out)
 
 
 if __name__ == "__main__":
