@@ -247,16 +247,17 @@ def bench_delft(repeats: int) -> dict | None:
 
 
 def _environment() -> dict:
-    import platform
+    """The repository's benchmark environment record (package versions, load) plus laspy's version and
+    the 5/15-minute load: the timings depend on what else ran on the machine."""
+    from importlib.metadata import version
 
-    import laspy
-    import numpy
-    import shapely
+    from arcpro_geo.bench.quality import environment
 
-    load = os.getloadavg() if hasattr(os, "getloadavg") else None
-    return {"python": platform.python_version(), "machine": platform.machine(), "cpus": os.cpu_count(),
-            "load_average_1_5_15": load, "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
-            "laspy": laspy.__version__, "numpy": numpy.__version__, "shapely": shapely.__version__}
+    env = environment()
+    env["versions"]["laspy"] = version("laspy")
+    env["versions"]["lazrs"] = version("lazrs")
+    env["load_average_1_5_15"] = [round(v, 2) for v in os.getloadavg()]
+    return env
 
 
 def bench_memory(sizes: list[int], keep: str | None) -> list[dict]:

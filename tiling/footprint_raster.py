@@ -92,6 +92,8 @@ class FootprintRaster:
         fx = (x - self.x0) * inv
         fy = (y - self.y0) * inv
         ok = (fx >= 0) & (fx < self.nx) & (fy >= 0) & (fy < self.ny)
+        np.clip(fx, -1.0, self.nx, out=fx)  # far-away points: no overflow in the cast
+        np.clip(fy, -1.0, self.ny, out=fy)
         key = fy.astype(np.int64) * self.nx + fx.astype(np.int64)  # truncation is floor where ok
         key[~ok] = self.nx * self.ny
         first = self.start[key]
