@@ -228,3 +228,16 @@ def test_las_reader_decodes_only_the_needed_layers_with_the_same_chunks(tmp_path
         assert np.array_equal(rgb, np.column_stack([full.red, full.green, full.blue]))
     else:
         assert all(c.rgb is None for c in chunks)
+
+
+def test_far_away_points_are_outside_without_overflow():
+    import warnings
+
+    polys = np.array([shapely.box(0, 0, 4, 4)], dtype=object)
+    r = FootprintRaster([polys], shapely.bounds(polys))
+    x = np.array([2.0, -1e300, 1e300, 2.0, 1e18])
+    y = np.array([2.0, 2.0, 2.0, -1e300, 1e18])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        pidx, entry = r.lookup(x, y)
+    assert pidx.tolist() == [0] and r.resolve(0, entry, pidx, x, y).tolist() == [True]

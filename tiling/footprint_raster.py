@@ -19,8 +19,14 @@ beyond the rounding of ``floor((x - x0) / cell)``: every point looked up in it l
 cell, on the same side of the boundary as its centre. The centre's side comes from a scanline
 (crossing parity along the row of centres), half a cell from any crossing.
 
-Geometries that are not (Multi)Polygons or not valid are marked ``EDGE`` throughout: exact tests
-for all their points, never a guess.
+Like the plain path, membership is clipped to the footprint's search box (the plain path tests
+only the points inside it): the exact test checks the box too, and a geometry that reaches out of
+its box, is not a (Multi)Polygon or is not valid is marked ``EDGE`` throughout: exact tests for
+all its points, never a guess.
+
+Memory: one state byte per window cell and layer while it is built, then one entry (footprint id,
+state per layer) per cell a footprint's layers touch, and a dense table of the grid's cells
+(``MAX_GRID_CELLS``; the cell grows for larger areas, which only moves more points to exact tests).
 """
 from __future__ import annotations
 
@@ -30,7 +36,7 @@ import shapely
 OUT, IN, EDGE = 0, 1, 2
 BASE_CELL_M = 0.5
 MAX_WINDOW_CELLS = 12_000_000  # sum over footprints of their window cells (one state byte per layer)
-MAX_GRID_CELLS = 8_000_000  # the dense cell -> entries table (int32 per cell)
+MAX_GRID_CELLS = 8_000_000  # the dense cell -> entries table (int64 per cell)
 PAD = 2  # cells of margin around each footprint's bbox (a mark may sit one cell out of it)
 EPS_CELLS = 0.125  # safety margin of the boundary cells, in cells: far beyond any rounding of the lookup
 
@@ -258,9 +264,3 @@ def _cells_of(x, y, fe, win: _Windows, x0, y0, c) -> np.ndarray:
     gx = np.floor((x - x0) / c).astype(np.int64)
     gy = np.floor((y - y0) / c).astype(np.int64)
     return win.flat(fe, gx - win.i0[fe], gy - win.j0[fe])
-
-
-def cell_size_for(bounds: np.ndarray, base_cell_m: float = BASE_CELL_M) -> float:
-    """The cell ``FootprintRaster`` would use for these search bounds (for reports)."""
-    return _choose_cell(np.asarray(bounds, dtype=np.float64).reshape(-1, 4), base_cell_m)
-
