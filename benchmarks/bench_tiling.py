@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from arcpro_geo.bench.speed import _best  # noqa: E402  (best-of-N wall time, shared with arcpro bench speed)
+
 ROOT = Path(__file__).resolve().parents[1]
 DELFT = ROOT.parent / "shared" / "data" / "delft"
 
@@ -55,15 +57,6 @@ def run_child(laz: Path, fp: Path, tile: bool) -> dict:
     cmd = [sys.executable, __file__, "--child", str(laz), str(fp)] + (["--one-tile"] if tile else [])
     out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
-
-
-def _best(fn, repeats: int) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def _pass(paths, fp, **opts):

@@ -56,6 +56,10 @@ def point_fit(points: np.ndarray, mesh: Any, exact: bool = False) -> PointFit:
             d = fast_point_to_surface(pts, m.vertices, m.faces)
     if d is None:
         d = point_to_surface(pts, mesh)
+    return _fit_of(d)
+
+
+def _fit_of(d: np.ndarray) -> PointFit:
     return PointFit(
         rmse_m=float(np.sqrt(np.mean(d**2))),
         p90_m=float(np.percentile(d, 90)),
@@ -88,10 +92,4 @@ def prism_fit(contour, h: float, points: np.ndarray) -> PointFit:
     within = inside & (dz == 0)
     d = np.where(within, np.minimum(d_xy, np.minimum(z, h - z)),
                  np.where(inside, dz, np.hypot(d_xy, dz)))
-    return PointFit(
-        rmse_m=float(np.sqrt(np.mean(d**2))),
-        p90_m=float(np.percentile(d, 90)),
-        mean_m=float(d.mean()),
-        max_m=float(d.max()),
-        n_points=int(len(d)),
-    )
+    return _fit_of(d)
