@@ -68,7 +68,10 @@ def run_once(args: list[str], run_dir: Path, python: str = sys.executable) -> di
     env = dict(os.environ)
     before = os.times()
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # from the run's parent folder: ``python -m`` puts the working directory first on sys.path, and
+    # a checkout's own arcpro_geo/ there would shadow the interpreter's (another checkout's) package
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=run_dir.parent)
     sampled: dict = {}
     th = threading.Thread(target=_tree_sampler, args=(proc, sampled), daemon=True)
     th.start()
