@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -127,6 +126,9 @@ def main() -> None:
     ap.add_argument("-o", "--out", type=Path, default=None)
     ap.add_argument("--plot", type=Path, default=None)
     args = ap.parse_args()
+    from arcpro_geo.bench.quality import environment
+    from arcpro_geo.bench.report import describe_checkpoint
+    from arcpro_geo.processing.predictor import DEFAULT_CHECKPOINT
 
     work = args.work or Path(tempfile.mkdtemp(prefix="bench-scale-"))
     jobs: list[tuple[str, int, list[str]]] = []
@@ -179,8 +181,8 @@ def main() -> None:
         "kind": "scale",
         "command": "python benchmarks/bench_scale.py " + " ".join(sys.argv[1:]),
         "pythons": {label: path for label, path in pythons},
-        "environment": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                        "omp_num_threads": os.environ.get("OMP_NUM_THREADS")},
+        "environment": environment(),
+        "model": describe_checkpoint(str(DEFAULT_CHECKPOINT)),
         "cities": {str(k): v | {"points": None} for k, v in cities.items()},
         "results": results,
         "ratios": ratios,
