@@ -233,24 +233,23 @@ def test_bad_arguments(tmp_path):
         CityConfig(tiles=3)
 
 
-def test_layout_rejects_a_placed_program_whose_roof_cannot_be_built():
-    """A rotated, rounded gable contour the roof construction refuses (it stopped a 150-building
-    city with seed 0) is rejected by the layout, which then tries another program."""
+def test_layout_rejects_a_placed_program_whose_roof_cannot_be_built(monkeypatch):
+    """A placed program whose roof the construction refuses is rejected by the layout, which then
+    tries another program (such a gable stopped a 150-building city with seed 0 before the
+    compiler learnt to build it: tests/test_roofs.py)."""
     from types import SimpleNamespace
 
+    from arcpro_geo.compiler import roofs
     from arcpro_geo.compiler.errors import CompileError
-    from arcpro_geo.compiler.roofs import roof_shape
-    from arcpro_geo.dsl import loads_json
     from arcpro_geo.synth.city_layout import _valid
 
-    bad = loads_json(json.dumps({"ground_z": 3.904, "layers": [{"name": "L2", "parent": None, "h": 4.0039, "contour": [
-        [85096.6255, 447205.5647], [85094.6683, 447205.8524], [85094.5244, 447204.8738], [85088.6529, 447205.7369],
-        [85088.509, 447204.7582], [85087.5304, 447204.9021], [85087.2427, 447202.9449], [85089.2, 447202.6572],
-        [85089.3438, 447203.6358], [85096.194, 447202.6289]], "roof": {"type": "gable", "rise": 2.5301, "edge": 8}}]}))
-    check_program(bad)  # it passes the program checks: only building the roof shows the problem
-    c = np.asarray(bad.layers[0].contour)
-    with pytest.raises(CompileError):
-        roof_shape(c - c[0], bad.layers[0].roof)
-    assert not _valid(SimpleNamespace(program=bad))
     good = Program(0.0, (Layer("L1", None, 4.0, ((0.0, 0.0), (8.0, 0.0), (8.0, 6.0), (0.0, 6.0)), Roof("gable", 2.0, 0)),))
+    flat = Program(0.0, (Layer("L1", None, 4.0, ((0.0, 0.0), (8.0, 0.0), (8.0, 6.0), (0.0, 6.0))),))
     assert _valid(SimpleNamespace(program=good))
+
+    def refuse(contour, roof):
+        raise CompileError("roof_failed", "refused for the test")
+
+    monkeypatch.setattr(roofs, "roof_shape", refuse)
+    assert not _valid(SimpleNamespace(program=good))
+    assert _valid(SimpleNamespace(program=flat))  # no roof to build

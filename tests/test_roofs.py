@@ -311,3 +311,24 @@ def test_roofed_volume_of_side_by_side_parts_is_the_sum_and_equals_the_whole_uni
     grouped = _union_volume([solids[i] for i in (0, 1, 4)])
     assert roofed_volume(p) == pytest.approx(grouped + alone, rel=1e-10)
     assert compile_program(p).volume == pytest.approx(roofed_volume(p), rel=1e-9)
+
+
+def test_gable_split_snaps_ill_conditioned_ridge_crossings():
+    """A rotated, rounded non-convex gable contour (from the demo city's layout) with an edge running
+    nearly along the ridge: GEOS's cut lands 5.7e-7 m off the vertex it means, which the roof
+    construction refused ("unexpected vertex"). It now snaps to that vertex and compiles with an
+    exact volume."""
+    import json
+
+    from arcpro_geo.dsl import loads_json
+
+    p = loads_json(json.dumps({"ground_z": 3.904, "layers": [{"name": "L2", "parent": None, "h": 4.0039, "contour": [
+        [85096.6255, 447205.5647], [85094.6683, 447205.8524], [85094.5244, 447204.8738], [85088.6529, 447205.7369],
+        [85088.509, 447204.7582], [85087.5304, 447204.9021], [85087.2427, 447202.9449], [85089.2, 447202.6572],
+        [85089.3438, 447203.6358], [85096.194, 447202.6289]], "roof": {"type": "gable", "rise": 2.5301, "edge": 8}}]}))
+    c = np.asarray(p.layers[0].contour)
+    shape = roof_shape(c - c[0], p.layers[0].roof)
+    assert len(shape.points) >= len(c)
+    m = compile_program(p)
+    assert m.volume == pytest.approx(roofed_volume(m.program), rel=1e-9)
+    assert m.volume > abs(p.layers[0].area) * p.layers[0].h  # the roof adds volume

@@ -182,6 +182,7 @@ def _finish(c, planes, rings, extra, rise, scale, ridge=None) -> RoofShape:
     """Merge the regions' vertices into one point set (contour vertices exact, then ``extra``),
     put every point lying on a region's edge into that edge (no T-junctions) and lift them."""
     tol = 1e-9 * max(scale, 1e-9)
+    snap = 1e-6 * max(scale, 1e-9)
     cap = len(c) + len(extra) + sum(len(r) for _, r in rings)
     arr = np.empty((cap, 2))
     arr[: len(c)] = c
@@ -197,6 +198,12 @@ def _finish(c, planes, rings, extra, rise, scale, ridge=None) -> RoofShape:
         if dist[k] <= tol:
             return k
         if ridge is not None:  # a gable's pieces may only add points on the ridge line
+            # GEOS cuts the contour with the ridge's half-plane boxes; where a contour edge runs
+            # nearly along the ridge that intersection is ill-conditioned and lands up to ~1e-7 of
+            # the extent off the point it means. Known points are further apart than the weld's
+            # feature length (1e-3 of the extent), so the nearest within 1e-6 is unambiguous.
+            if dist[k] <= snap:
+                return k
             raise CompileError("roof_failed", f"a roof region has an unexpected vertex {tuple(p)}")
         arr[count] = p
         count += 1
