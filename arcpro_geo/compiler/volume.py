@@ -19,6 +19,7 @@ from shapely.geometry import Polygon
 
 from arcpro_geo.dsl import Program
 
+from .merge import _UnionFind
 from .roofs import RoofShape, iso_section, roof_shape
 
 #: Precision grid (m, local frame) of the planar unions. GEOS's floating overlay can lose a whole
@@ -163,26 +164,19 @@ def _plan_groups(solids: list[_Solid]) -> list[list[int]]:
     wall or a corner is not overlapping); solids of different groups have disjoint plans, so
     their union's volume is the sum of the groups' volumes."""
     n = len(solids)
-    parent = list(range(n))
-
-    def find(i: int) -> int:
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
+    uf = _UnionFind(n)
     lo = np.array([s.contour.min(axis=0) for s in solids])
     hi = np.array([s.contour.max(axis=0) for s in solids])
     for i in range(n):
         for j in range(i + 1, n):
-            if find(i) == find(j) or (lo[i] > hi[j]).any() or (lo[j] > hi[i]).any():
+            if uf.find(i) == uf.find(j) or (lo[i] > hi[j]).any() or (lo[j] > hi[i]).any():
                 continue
             a, b = solids[i].poly, solids[j].poly
             if a.intersects(b) and not a.touches(b):
-                parent[find(i)] = find(j)
+                uf.union(i, j)
     groups: dict[int, list[int]] = {}
     for i in range(n):
-        groups.setdefault(find(i), []).append(i)
+        groups.setdefault(uf.find(i), []).append(i)
     return list(groups.values())
 
 
