@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+from .assign import ASSIGN_METHODS
 from .errors import TilingConfigError
 
 #: LAS classes used when ``classes`` is left to auto-detection (ASPRS: 6 = building).
@@ -64,8 +65,8 @@ class TilingOptions:
         if self.ground_model not in GROUND_MODELS:
             raise TilingConfigError(f"tiling: ground_model must be one of {', '.join(GROUND_MODELS)}, "
                                     f"got {self.ground_model!r}")
-        if self.assign not in ("raster", "exact"):
-            raise TilingConfigError(f"tiling: assign must be 'raster' or 'exact', got {self.assign!r}")
+        if self.assign not in ASSIGN_METHODS:
+            raise TilingConfigError(f"tiling: assign must be one of {', '.join(ASSIGN_METHODS)}, got {self.assign!r}")
         if self.nonfinite not in ("drop", "error"):
             raise TilingConfigError(f"tiling: nonfinite must be 'drop' or 'error', got {self.nonfinite!r}")
         if self.multipolygon not in ("largest", "split"):
