@@ -183,21 +183,29 @@ class _Building:
         self._models.append((world, self.timed("compile", compile_program, world, self.tile.id)))
         return world
 
-    def fallback(self, reason: str, message: str) -> BuildingResult:
-        """The prediction is unusable: ``failed`` with ``reason``, and the footprint LOD1 extrusion
-        as its model when that can be built (``fallback="lod1"``)."""
+    def lod1(self, reason: str, message: str):
+        """((world program, fit), None) of the footprint LOD1 extrusion, or (None, the ``failed``
+        result with ``reason`` saying why it cannot be built); the stage is left as it was."""
         stage = self.stage
         local = self.timed("fallback", lod1_program, self.footprint, self.pts, self.opts.lod1_percentile)
         if local is None:
             self.stage = stage
-            return self.result("failed", None, reason=reason, message=f"{message}; {REASONS['no_fallback']}")
+            return None, self.result("failed", None, reason=reason, message=f"{message}; {REASONS['no_fallback']}")
         try:
             world, _, fit = self.compiled(local)
         except CompileError as e:
             self.stage = stage
-            return self.result("failed", None, reason=reason, message=f"{message}; LOD1 fallback: {e}")
+            return None, self.result("failed", None, reason=reason, message=f"{message}; LOD1 fallback: {e}")
         self.stage = stage
-        return self.result("failed", world, fit, reason=reason, message=f"{message}; LOD1 fallback written",
+        return (world, fit), None
+
+    def fallback(self, reason: str, message: str) -> BuildingResult:
+        """The prediction is unusable: ``failed`` with ``reason``, and the footprint LOD1 extrusion
+        as its model when that can be built (``fallback="lod1"``)."""
+        built, failed = self.lod1(reason, message)
+        if failed is not None:
+            return failed
+        return self.result("failed", *built, reason=reason, message=f"{message}; LOD1 fallback written",
                            fallback="lod1")
 
 
@@ -253,15 +261,11 @@ def _few_points(tile, floor: int, opts: PassOptions) -> BuildingResult:
     b = _Building(tile, tile.xyz_local.astype(np.float64), opts, 0.0)
     b.stage = "fallback"
     try:
-        local = b.timed("fallback", lod1_program, b.footprint, b.pts, opts.lod1_percentile)
         message = f"{tile.n_points} points, fewer than the {floor} the model accepts"
-        if local is None:
-            return b.result("failed", None, reason="few_points", message=f"{message}; {REASONS['no_fallback']}")
-        try:
-            world, _, fit = b.compiled(local)
-        except CompileError as e:
-            return b.result("failed", None, reason="few_points", message=f"{message}; LOD1: {e}")
-        return b.result("degraded", world, fit, reason="few_points", fallback="lod1", source="lod1",
+        built, failed = b.lod1("few_points", message)
+        if failed is not None:
+            return failed
+        return b.result("degraded", *built, reason="few_points", fallback="lod1", source="lod1",
                         message=f"{message}: the footprint LOD1 extrusion is kept")
     except Exception as e:  # fault isolation, as in _finish
         log.exception("building %s: unexpected error in stage %s", tile.id, b.stage)
