@@ -37,8 +37,11 @@ from .results import BuildingResult
 
 log = logging.getLogger(__name__)
 
-#: The fitted roof candidate needs at least this many points (fewer cannot fix a pitch).
-MIN_FIT_POINTS = 10
+#: The fitted roof candidate needs at least this many points: with the footprint known, an eave
+#: height and a rise are two numbers, and the choice against the LOD1 extrusion guards the rest.
+#: On Delft thinned to 0.3 points/m2, the 43 buildings with 3-9 points got 0.200 m median RMSE
+#: against their dense points from the fit, 0.434 m from the LOD1 (docs/model_gis.md).
+MIN_FIT_POINTS = 3
 
 #: Reason codes of degraded / failed buildings decided in this pass (docs/run.md).
 REASONS = {
@@ -48,8 +51,9 @@ REASONS = {
     "poor_fit": "(with --no-fit-vs-lod1) the prediction fits its points worse than the LOD1 extrusion, and worse "
                 "than fallback_rmse_m",
     "no_fallback": "the LOD1 fallback could not be built either (unusable footprint or heights)",
-    "few_points": "fewer points than the model accepts (but at least min_points): the model is not asked and the "
-                  "footprint LOD1 extrusion is kept (the roof fit too needs more points)",
+    "few_points": "fewer points than the model accepts (but at least min_points): the model is not asked; the "
+                  "fitted roof is kept where it fits the points better than the footprint LOD1 extrusion (ok), "
+                  "otherwise the extrusion (degraded)",
     "unclassified_points": "(on ok buildings too) the footprint held no (or too few) points of the building classes: "
                            "its unclassified points were selected by height above ground (the message says how)",
     "internal_error": "an unexpected error while processing this building (message has the details)",
@@ -224,44 +228,63 @@ def _fitted_candidate(b: "_Building"):
     return world, fit
 
 
-def _verdict(b: "_Building", world: Program, fit) -> BuildingResult:
+def _verdict(b: "_Building", world: Program | None, fit, few: str | None = None) -> BuildingResult | None:
     """Choose between the model's program, the fitted roof candidate and the footprint LOD1 by how
-    well each fits the building's points (the RMSE of point-to-surface distances)."""
+    well each fits the building's points (the RMSE of point-to-surface distances).
+
+    ``few`` (the model was not asked: fewer points than it accepts; ``world`` and ``fit`` are None)
+    is the message saying so: the reason is then ``few_points`` whatever is kept, and None is
+    returned when there is no fitted candidate either (the caller keeps the LOD1)."""
     opts, source = b.opts, "model"
     if opts.roof_fit:
         cand = _fitted_candidate(b)
-        if cand is not None and cand[1].rmse_m < fit.rmse_m:
+        if cand is not None and (world is None or cand[1].rmse_m < fit.rmse_m):
             world, fit, source = cand[0], cand[1], "roof_fit"
+    if world is None:
+        return None
+    reason = "few_points" if few else None
+
+    def ok(detail: str | None = None):
+        return b.result("ok", world, fit, source=source, reason=reason,
+                        message=None if not few else f"{few}: {detail or 'the fitted roof is kept'}")
+
     if not opts.fit_vs_lod1 and fit.rmse_m <= opts.fallback_rmse_m:
-        return b.result("ok", world, fit, source=source)
+        return ok()
     lod1 = lod1_program(b.footprint, b.pts, opts.lod1_percentile)
     lfit = None
     if lod1 is not None:  # a prism's fit is closed-form: its mesh is only built when it is kept
         top = lod1.layers[0]
         lfit = b.timed("fit", prism_fit, top.contour, top.h, b.pts)
     if lfit is None or fit.rmse_m <= lfit.rmse_m:
-        return b.result("ok", world, fit, source=source)
+        return ok(None if lfit is None else f"the fitted roof is kept (fit RMSE {fit.rmse_m:.2f} m, the footprint "
+                                            f"LOD1 extrusion's {lfit.rmse_m:.2f} m)")
     try:
         lworld = b.compiled_only(lod1)
     except CompileError:
-        return b.result("ok", world, fit, source=source)
+        return ok()
     b.stage = "fit"
     if opts.fit_vs_lod1:
-        return b.result("degraded", lworld, lfit, reason="lod1_fits_better", fallback="lod1", source="lod1",
-                        message=f"best program ({source}) fit RMSE {fit.rmse_m:.2f} m, the footprint LOD1 "
-                                f"extrusion's {lfit.rmse_m:.2f} m: the extrusion is kept")
-    return b.result("degraded", lworld, lfit, reason="poor_fit", fallback="lod1", source="lod1",
-                    message=f"prediction fit RMSE {fit.rmse_m:.2f} m > {opts.fallback_rmse_m:g} m "
-                            f"and worse than the LOD1 extrusion's {lfit.rmse_m:.2f} m")
+        return b.result("degraded", lworld, lfit, reason=reason or "lod1_fits_better", fallback="lod1",
+                        source="lod1", message=(f"{few}; " if few else "") +
+                        f"best program ({source}) fit RMSE {fit.rmse_m:.2f} m, the footprint LOD1 "
+                        f"extrusion's {lfit.rmse_m:.2f} m: the extrusion is kept")
+    return b.result("degraded", lworld, lfit, reason=reason or "poor_fit", fallback="lod1", source="lod1",
+                    message=(f"{few}; " if few else "") +
+                    f"best program ({source}) fit RMSE {fit.rmse_m:.2f} m > {opts.fallback_rmse_m:g} m "
+                    f"and worse than the LOD1 extrusion's {lfit.rmse_m:.2f} m")
 
 
 def _few_points(tile, floor: int, opts: PassOptions) -> BuildingResult:
-    """A building with fewer points than the model accepts: the footprint LOD1 extrusion from its
-    points' heights, ``degraded`` with reason ``few_points`` (``failed`` when not even that builds)."""
+    """A building with fewer points than the model accepts (reason ``few_points``): the fitted roof
+    where it fits the points better than the footprint LOD1 extrusion (``ok``), otherwise that
+    extrusion (``degraded``; ``failed`` when not even that builds)."""
     b = _Building(tile, tile.xyz_local.astype(np.float64), opts, 0.0)
-    b.stage = "fallback"
     try:
         message = f"{tile.n_points} points, fewer than the {floor} the model accepts"
+        kept = _verdict(b, None, None, few=message)
+        if kept is not None:
+            return kept
+        b.stage = "fallback"
         built, failed = b.lod1("few_points", message)
         if failed is not None:
             return failed

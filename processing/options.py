@@ -75,8 +75,9 @@ class RunOptions:
                              "this many points (part of the configuration: batching changes floating-point sums)",
                              group="model")
     # --- the per-building pass ------------------------------------------------------------------
-    min_points: int = _opt(3, "buildings with fewer selected points are skipped (too_few_points); the footprint "
-                           "carries the outline, so a few points give a height (the roof fit needs 10)",
+    min_points: int = _opt(1, "buildings with fewer selected points are skipped (too_few_points); the footprint "
+                           "carries the outline, so one point gives a height (the LOD1 extrusion) and three a "
+                           "fitted roof",
                            group="building")
     footprint_prior: bool = _opt(True, "use the footprint: snap or replace the predicted root outline by the "
                                  "simplified footprint where they agree (see docs/run.md)", kind="flag",
@@ -100,7 +101,7 @@ class RunOptions:
                           group="building")
     roof_fit_parts: int = _opt(4, "most parts of the fitted candidate: 1 = one roof on the whole footprint; more "
                                "splits the footprint by straight cuts where the roof changes (terraces, annexes, "
-                               "eave steps; each part needs 25 points)", group="building")
+                               "eave steps; a cut must lower the robust height cost by at least 15 percent and leave each part 3 points)", group="building")
     # --- tiling ---------------------------------------------------------------------------------
     buffer_m: float = _opt(0.0, "points this far outside a footprint still belong to it", group="tiling")
     classes: tuple[int, ...] | None = _opt(None, "LAS building classes, e.g. 6 (default auto: class 6 if "

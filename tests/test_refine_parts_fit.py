@@ -63,3 +63,29 @@ def test_ranking_cuts_on_a_subset_finds_the_same_parts():
         assert fast.program == plain.program
         assert fast.cost == pytest.approx(plain.cost)
     assert fit_parts(RECT, pts, search_points=len(pts)) == plain
+
+
+def _sparse(parts, n, seed, noise=0.05):
+    """``n`` points (a sparse airborne scan: 40 points on 216 m2 is 0.2 points/m2), 5 % chimneys."""
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform([0, 0], [24, 9], (n, 2))
+    z = np.empty(n)
+    for (x0, x1), eave, roof, rise, edge in parts:
+        m = (xy[:, 0] >= x0) & (xy[:, 0] < x1)
+        z[m] = eave + rise * unit_shape(((x0, 0.0), (x1, 0.0), (x1, 9.0), (x0, 9.0)), roof, edge, xy[m])
+    z += rng.normal(0, noise, n)
+    z[: n // 20] += rng.uniform(1.5, 4, n // 20)
+    return np.column_stack([xy, z])
+
+
+def test_sparse_points_split_two_houses_and_keep_one_roof_whole():
+    """A few points per part are enough to see a party wall (parts need 3 points, not 25), while a
+    single roof fitted to within its noise is not cut to fit the noise (the noise floor): over 20
+    scans of 40 points, the one gable always stays one part and the two houses are found as
+    exactly two parts nearly always (without the floor, further cuts fit the noise in 12 of 20)."""
+    one = [fit_parts(RECT, _sparse([((0, 24), 6.0, "gable", 3.0, 0)], 40, s)) for s in range(20)]
+    assert all(f.parts == 1 and f.kinds[0].startswith("gable") for f in one)
+    two = [fit_parts(RECT, _sparse([((0, 12), 6.0, "gable", 3.0, 0), ((12, 24), 9.0, "shed", 2.0, 0)], 40, s))
+           for s in range(20)]
+    assert all(f.parts >= 2 for f in two)
+    assert sum(f.parts == 2 for f in two) >= 14

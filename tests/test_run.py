@@ -47,7 +47,7 @@ def test_report_and_exports(inputs, finished):
         assert n == sum(l["verdict"] == verdict for l in lines)
     assert set(rep) >= {"config", "versions", "model", "seed", "timings_s", "started_at", "finished_at"}
     assert rep["model"]["hash"] and rep["versions"]["numpy"] == np.__version__
-    assert rep["config"]["min_points"] == 3
+    assert rep["config"]["min_points"] == 1
     assert (out / "city.city.json").is_file() and (out / "index.gpkg").is_file()
     from arcpro_geo.export.run_dir import load_run
 

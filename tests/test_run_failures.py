@@ -147,7 +147,7 @@ def test_option_names_agree_across_commands():
 
     assert "--min-points" in flags["predict"] and "--min-points" in flags["run"]
     assert sub["predict"].get_default("min_points") == PREDICT_MIN_POINTS == 20
-    assert RunOptions.__dataclass_fields__["min_points"].default == 3
+    assert RunOptions.__dataclass_fields__["min_points"].default == 1
 
 
 def test_program_made_invalid_by_the_move_to_crs_coordinates_is_repaired_and_recorded(inputs, tmp_path, monkeypatch):

@@ -1,9 +1,11 @@
 """Buildings with at least ``min_points`` but fewer points than the model accepts: the model is
-not asked (so no batch fails and is retried building by building), the footprint LOD1 extrusion
-is kept with reason ``few_points``, and the run succeeds."""
+not asked (so no batch fails and is retried building by building); the fitted roof is kept where
+it fits the points better than the footprint LOD1 extrusion (ok), the extrusion otherwise
+(degraded), both with reason ``few_points``, and the run succeeds."""
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 
@@ -34,14 +36,66 @@ def test_few_points_get_the_lod1_without_asking_the_model(sparse, tmp_path, monk
     few = [l for l in lines.values() if l["reason"] == "few_points"]
     modelled = [l for l in lines.values() if l["verdict"] in ("ok", "degraded") and l["reason"] != "few_points"]
     assert few and modelled, "the fixture must have both kinds of building"
+    kinds = set()
     for l in few:
         assert 3 <= l["n_points"] < MIN_POINTS
-        assert l["verdict"] == "degraded" and l["fallback"] == "lod1" and l["source"] == "lod1"
         assert l["program"] is not None and l["fit_rmse"] is not None
-        assert len(l["program"]["layers"]) == 1 and l["program"]["layers"][0].get("roof") is None
+        assert l["message"].startswith(f"{l['n_points']} points, fewer than the {MIN_POINTS} the model accepts")
+        ours, lod1 = map(float, re.search(r"fit RMSE ([\d.]+) m, the footprint LOD1 extrusion's ([\d.]+) m",
+                                          l["message"]).groups())
+        if l["verdict"] == "ok":  # the fitted roof, kept because it fits better than the extrusion
+            assert l["source"] == "roof_fit" and l["fallback"] is None and ours <= lod1
+            assert round(l["fit_rmse"], 2) == ours
+        else:
+            assert l["verdict"] == "degraded" and l["fallback"] == "lod1" and l["source"] == "lod1"
+            assert ours > lod1 and round(l["fit_rmse"], 2) == lod1
+            assert len(l["program"]["layers"]) == 1 and l["program"]["layers"][0].get("roof") is None
+        kinds.add(l["verdict"])
+    assert kinds == {"ok", "degraded"}, "the fixture must have both outcomes"
     assert asked and min(asked) >= MIN_POINTS  # the model saw only buildings it accepts
     assert sorted(asked) == sorted(l["n_points"] for l in lines.values() if l["n_points"] and l["n_points"] >= MIN_POINTS)
     rep = report(out)
-    assert rep["counts"]["failed"] == 0 and rep["reasons"]["degraded"]["few_points"] == len(few)
+    assert rep["counts"]["failed"] == 0
+    assert rep["reasons"]["degraded"]["few_points"] == sum(l["verdict"] == "degraded" for l in few)
     city = json.loads((out / "city.city.json").read_text())
     assert all(l["id"] in city["CityObjects"] for l in few)  # exported like any other building
+
+
+def _tile(xyz, bid="b"):
+    """The parts of a tiling BuildingTile the model pass reads: a 12 m x 8 m footprint at a CRS
+    origin, its points in the tile frame."""
+    from types import SimpleNamespace
+
+    import numpy as np
+    from shapely.geometry import box
+
+    origin = np.array([85000.0, 447000.0, 1.0])
+    xyz = np.asarray(xyz, dtype=np.float32)
+    return SimpleNamespace(id=bid, footprint=SimpleNamespace(polygon=box(85000.0, 447000.0, 85012.0, 447008.0)),
+                           origin=origin, xyz_local=xyz,
+                           n_points=len(xyz), stats=SimpleNamespace(note=None), tile=(0, 0))
+
+
+def test_one_point_gives_the_lod1_and_a_few_points_a_fitted_roof():
+    """With the footprint known, one point gives a height (the LOD1 extrusion, degraded) and a
+    dozen points on a gable roof a fitted gable that beats the extrusion (ok); neither asks the
+    model (a floor of 20 points)."""
+    import numpy as np
+
+    from arcpro_geo.dsl.roofgeom import unit_shape
+    from arcpro_geo.processing.modelpass import PassOptions, _few_points
+
+    opts = PassOptions(roof_fit_parts=4)
+    one = _few_points(_tile([[6.0, 4.0, 6.2]]), 20, opts)
+    assert one.status == "degraded" and one.reason == "few_points" and one.source == "lod1"
+    assert one.program["layers"][0]["h"] == pytest.approx(6.2, abs=1e-3) and "roof" not in one.program["layers"][0]
+
+    rng = np.random.default_rng(3)
+    xy = rng.uniform([0.5, 0.5], [11.5, 7.5], (12, 2))
+    ring = ((0.0, 0.0), (12.0, 0.0), (12.0, 8.0), (0.0, 8.0))
+    z = 5.0 + 3.0 * unit_shape(ring, "gable", 0, xy) + rng.normal(0, 0.03, 12)
+    few = _few_points(_tile(np.column_stack([xy, z])), 20, opts)
+    assert few.status == "ok" and few.reason == "few_points" and few.source == "roof_fit", few.message
+    (layer,) = few.program["layers"]
+    assert layer["roof"]["type"] == "gable" and layer["roof"]["rise"] == pytest.approx(3.0, abs=0.3)
+    assert layer["h"] == pytest.approx(5.0, abs=0.3) and few.fit_rmse < 0.1

@@ -26,7 +26,15 @@ from .roof_fit import fit_roofs
 TAU_M = 0.6  # residuals beyond this count as outliers (chimneys, trees, neighbours)
 CUTS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)  # positions along each axis, as shares of its span
 MIN_GAIN = 0.15  # a cut must lower the robust cost by this share
-MIN_PART_POINTS = 25
+#: ... and by at least this squared height (m) per point of the part: once one roof explains the
+#: points to within their noise, lowering the cost further is fitting the noise (with few points, a
+#: cut can always lower it by a share).
+NOISE_FLOOR_M = 0.1
+#: The fewest points a part may keep. Few points still fix an eave and a rise (the cut must pass the
+#: two gains above): on Delft thinned to 0.3 points/m2, 3 instead of 25 took the candidate's median
+#: RMSE against the dense points from 0.641 to 0.443 m, on 0.3 points/m2 synthetic scans from 0.81
+#: to 0.52 m, and no single-roof synthetic building was split (docs/model_gis.md).
+MIN_PART_POINTS = 3
 MIN_PART_AREA_M2 = 12.0
 #: Cuts are ranked on at most this many of a part's points (evenly strided); the chosen parts are
 #: then fitted on all of them. A dense roof's two fitted parameters need far fewer points than
@@ -56,6 +64,11 @@ class _Part:
 
     def __post_init__(self):
         self.split = _UNSEARCHED
+
+
+def _required(cost: float, n: int) -> float:
+    """The cost a split of a part with cost ``cost`` over ``n`` points must get below."""
+    return min(cost * (1.0 - MIN_GAIN), cost - n * NOISE_FLOOR_M ** 2)
 
 
 def _robust_cost(residual: np.ndarray, tau: float) -> float:
@@ -124,7 +137,7 @@ def _best_split(part: _Part, pts: np.ndarray, tau: float,
             return None
         (r1, m1), (r2, m2), _ = found
         p1, p2 = _fit_part(r1, pts, m1, tau), _fit_part(r2, pts, m2, tau)
-        if p1 is None or p2 is None or p1.cost + p2.cost >= part.cost * (1 - MIN_GAIN):
+        if p1 is None or p2 is None or p1.cost + p2.cost >= _required(part.cost, int(part.mask.sum())):
             return None
         return p1, p2
     found = _rank_cuts(part, pts, tau, None, part.cost)
@@ -136,8 +149,8 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
     cut under ``ref_cost * (1 - MIN_GAIN)``, or None."""
     poly = Polygon(part.ring)
     rect = np.asarray(poly.minimum_rotated_rectangle.exterior.coords)[:4]
-    best, best_cost = None, ref_cost * (1 - MIN_GAIN)
     sel = np.nonzero(part.mask)[0]
+    best, best_cost = None, _required(ref_cost, len(sel) if sub is None else int((part.mask & sub).sum()))
     for e in (rect[1] - rect[0], rect[2] - rect[1]):
         span = float(np.hypot(*e))
         if span < 2 * math.sqrt(MIN_PART_AREA_M2) / 2:
