@@ -99,9 +99,9 @@ class RunOptions:
                           "up to roof_fit_parts parts, each with the roof primitive that fits its points best; "
                           "the better-fitting of it and the model's program is kept", kind="flag",
                           group="building")
-    roof_fit_parts: int = _opt(4, "most parts of the fitted candidate: 1 = one roof on the whole footprint; more "
+    roof_fit_parts: int = _opt(6, "most parts of the fitted candidate: 1 = one roof on the whole footprint; more "
                                "splits the footprint by straight cuts where the roof changes (terraces, annexes, "
-                               "eave steps; a cut must lower the robust height cost by at least 15 percent and leave each part 3 points)", group="building")
+                               "eave steps; a cut must lower the robust height cost by at least 15 percent and leave each part 3 points and 4 m2)", group="building")
     # --- tiling ---------------------------------------------------------------------------------
     buffer_m: float = _opt(0.0, "points this far outside a footprint still belong to it", group="tiling")
     classes: tuple[int, ...] | None = _opt(None, "LAS building classes, e.g. 6 (default auto: class 6 if "

@@ -35,7 +35,12 @@ NOISE_FLOOR_M = 0.1
 #: RMSE against the dense points from 0.641 to 0.443 m, on 0.3 points/m2 synthetic scans from 0.81
 #: to 0.52 m, and no single-roof synthetic building was split (docs/model_gis.md).
 MIN_PART_POINTS = 3
-MIN_PART_AREA_M2 = 12.0
+#: The smallest part (m2): a bay, a dormer row, a porch roof. On Delft 4 instead of 12 took the fitted
+#: candidate's median RMSE against the dense points from 0.299 to 0.246 m (8.3 points/m2) and from
+#: 0.318 to 0.265 m (1 point/m2), on synthetic scans of 0.3-8 points/m2 it lowered the median HD at
+#: every density with no single-roof building split; it costs about 2.5x the fit time (more cuts
+#: pass the area test and are fitted). docs/model_gis.md has the measurements.
+MIN_PART_AREA_M2 = 4.0
 #: Cuts are ranked on at most this many of a part's points (evenly strided); the chosen parts are
 #: then fitted on all of them. A dense roof's two fitted parameters need far fewer points than
 #: AHN3's 5,000 per house, and the search is ~28 fits per part (docs/performance.md measures it).
