@@ -17,12 +17,14 @@ which other buildings share its batch, so any engine and any resume give identic
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+import shapely
 import shapely.affinity
 
 from arcpro_geo.compiler import CompileError, compile_program
@@ -32,7 +34,7 @@ from arcpro_geo.refine.outline import simplify_outline
 from arcpro_geo.refine.parts_fit import fit_parts
 
 from .predictor import Predicted, PredictorSpec, get_predictor, predict_with_repairs
-from .prior import apply_footprint_prior, apply_ground_prior, lod1_program
+from .prior import MIN_LAYER_H_M, apply_footprint_prior, apply_ground_prior, lod1_program
 from .results import BuildingResult
 
 log = logging.getLogger(__name__)
@@ -42,6 +44,11 @@ log = logging.getLogger(__name__)
 #: On Delft thinned to 0.3 points/m2, the 43 buildings with 3-9 points got 0.200 m median RMSE
 #: against their dense points from the fit, 0.434 m from the LOD1 (docs/model_gis.md).
 MIN_FIT_POINTS = 3
+
+#: Fit RMSEs this close (m) are equal: a program's fit is measured in CRS coordinates through its
+#: mesh, the LOD1 extrusion's in closed form in the local frame, and the same roof gives both to
+#: within rounding (a flat roof at the LOD1's height must not lose to it by 1e-9 m).
+FIT_TIE_M = 1e-6
 
 #: Reason codes of degraded / failed buildings decided in this pass (docs/run.md).
 REASONS = {
@@ -213,19 +220,46 @@ class _Building:
                            fallback="lod1")
 
 
+def _flats_at_percentile(program: Program, pts: np.ndarray, percentile: float) -> Program | None:
+    """``program`` with every flat part's height at the ``percentile`` of its own points' heights
+    (the LOD1 extrusion's rule, part by part), or None when no flat part changes."""
+    layers, changed = [], False
+    for layer in program.layers:
+        if layer.roof is None and layer.parent is None:
+            inside = shapely.contains_xy(shapely.Polygon(layer.contour), pts[:, 0], pts[:, 1])
+            if inside.any():
+                h = float(np.percentile(pts[inside, 2], percentile))
+                if np.isfinite(h) and h >= MIN_LAYER_H_M and h != layer.h:
+                    layer, changed = dataclasses.replace(layer, h=h), True
+        layers.append(layer)
+    return Program(program.ground_z, tuple(layers)) if changed else None
+
+
 def _fitted_candidate(b: "_Building"):
-    """(world program, fit) of the learning-free roof candidate, or None."""
+    """(world program, fit) of the learning-free roof candidate, or None.
+
+    Two variants of the fitted parts are measured and the better-fitting kept: flat parts at the
+    mean of their points' heights (the least-squares roof), and at the ``lod1_percentile`` of them
+    (the LOD1 extrusion's height, which the point-to-surface RMSE favours: points below a roof but
+    near a wall count by their distance to the wall). So a flat roof on the footprint never fits
+    worse than the LOD1 extrusion, which is that same roof at that height."""
     ring = simplify_outline(b.footprint)
     if ring is None or len(b.pts) < MIN_FIT_POINTS:
         return None
     parts = b.timed("roof_fit", fit_parts, ring, b.pts, b.opts.roof_fit_parts)
     if parts is None:
         return None
-    try:
-        world, _, fit = b.compiled(parts.program)
-    except CompileError:
-        return None
-    return world, fit
+    best = None
+    for program in (parts.program, _flats_at_percentile(parts.program, b.pts, b.opts.lod1_percentile)):
+        if program is None:
+            continue
+        try:
+            world, _, fit = b.compiled(program)
+        except CompileError:
+            continue
+        if best is None or fit.rmse_m < best[1].rmse_m:
+            best = (world, fit)
+    return best
 
 
 def _verdict(b: "_Building", world: Program | None, fit, few: str | None = None) -> BuildingResult | None:
@@ -255,7 +289,7 @@ def _verdict(b: "_Building", world: Program | None, fit, few: str | None = None)
     if lod1 is not None:  # a prism's fit is closed-form: its mesh is only built when it is kept
         top = lod1.layers[0]
         lfit = b.timed("fit", prism_fit, top.contour, top.h, b.pts)
-    if lfit is None or fit.rmse_m <= lfit.rmse_m:
+    if lfit is None or fit.rmse_m <= lfit.rmse_m + FIT_TIE_M:
         return ok(None if lfit is None else f"the fitted roof is kept (fit RMSE {fit.rmse_m:.2f} m, the footprint "
                                             f"LOD1 extrusion's {lfit.rmse_m:.2f} m)")
     try:

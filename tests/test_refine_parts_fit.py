@@ -2,6 +2,8 @@
 import numpy as np
 import pytest
 
+from needs import needs_shared, shared_path
+
 from arcpro_geo.refine.parts_fit import fit_parts
 from arcpro_geo.dsl.roofgeom import unit_shape
 
@@ -89,3 +91,53 @@ def test_sparse_points_split_two_houses_and_keep_one_roof_whole():
            for s in range(20)]
     assert all(f.parts >= 2 for f in two)
     assert sum(f.parts == 2 for f in two) >= 14
+
+
+@needs_shared("delft")
+def test_stepped_delft_buildings_are_cut_where_a_fixed_outlier_threshold_saw_nothing():
+    """Real AHN3 buildings whose parts differ by storeys: with the outlier threshold fixed at 0.6 m
+    every residual of one roof saturates and no cut pays; the threshold that follows the spread of
+    the heights finds the parts, and the fit to the points improves several-fold."""
+    from arcpro_geo.compiler import compile_program
+    from arcpro_geo.metrics.fit import point_fit
+    from arcpro_geo.refine.outline import simplify_outline
+    from arcpro_geo.refine.parts_fit import TAU_M, outlier_tau
+    from arcpro_geo.tiling import TilingOptions, TilingPlan
+    import shapely.affinity
+
+    wanted = ("b31bd3852", "b31bbb1ca", "b31bcc27a")
+    laz = [shared_path("delft/ahn3_cropped_1.laz"), shared_path("delft/ahn3_cropped_2.laz")]
+    plan = TilingPlan.prepare([str(p) for p in laz], str(shared_path("delft/bgt_pand.sqlite")),
+                              TilingOptions(points_crs="EPSG:28992"))
+    tiles = [t for t in plan.iter_building_tiles() if t.id.startswith(wanted)]
+    assert len(tiles) == len(wanted)
+    for t in tiles:
+        pts = t.xyz_local.astype(np.float64)
+        ring = simplify_outline(shapely.affinity.translate(t.footprint.polygon, -t.origin[0], -t.origin[1]))
+        assert outlier_tau(pts[:, 2]) > TAU_M
+        fixed, adaptive = fit_parts(ring, pts, tau=TAU_M), fit_parts(ring, pts)
+        rmse = [point_fit(pts, compile_program(f.program)).rmse_m for f in (fixed, adaptive)]
+        assert fixed.parts == 1 and adaptive.parts >= 3, (t.id, fixed.kinds, adaptive.kinds)
+        assert rmse[1] < 0.55 * rmse[0], (t.id, rmse)
+
+
+def test_a_lit_facade_is_not_fitted_as_a_low_roof(monkeypatch):
+    """A tilted scan puts points on the walls it faces. As heights they look like a low roof
+    along the wall and tilt the roof towards it (or, given room, a cut isolates them as a low part
+    of their own); the facade points (under a higher point close by) are left out of the height
+    fit, so a flat house stays one flat part at its roof's height."""
+    import arcpro_geo.refine.parts_fit as pf
+    from arcpro_geo.refine.parts_fit import facade_points
+
+    rng = np.random.default_rng(5)
+    roof = np.column_stack([rng.uniform([0.1, 0.1], [23.9, 8.9], (900, 2)), 6.0 + rng.normal(0, 0.05, 900)])
+    wall = np.column_stack([rng.uniform(0.02, 0.3, 150), rng.uniform(0.3, 8.7, 150), rng.uniform(0.5, 5.5, 150)])
+    pts = np.vstack([roof, wall])
+    flagged = facade_points(pts)
+    low = wall[:, 2] < 6.0 - pf.FACADE_DROP_M - 0.1  # the top of the wall is within the drop of the roof
+    assert flagged[900:][low].all() and flagged[:900].mean() < 0.01
+    fit = fit_parts(RECT, pts)
+    assert fit.parts == 1 and fit.kinds == ("flat",) and fit.program.layers[0].h == pytest.approx(6.0, abs=0.05)
+    monkeypatch.setattr(pf, "facade_points", lambda p: np.zeros(len(p), dtype=bool))
+    plain = fit_parts(RECT, pts)  # what the facade did before: a tilted roof
+    assert plain.kinds != ("flat",) or abs(plain.program.layers[0].h - 6.0) > 0.1

@@ -1,4 +1,6 @@
 """Learning-free roof candidates recover the primitive that made the points."""
+import math
+
 import numpy as np
 import pytest
 
@@ -96,3 +98,25 @@ def test_inradius_matches_a_linear_programme():
         res = linprog([0, 0, -1], A_ub=np.column_stack([-n, np.ones(len(n))]), b_ub=-np.einsum("ek,ek->e", n, a),
                       bounds=[(None, None), (None, None), (0, None)], method="highs")
         assert inradius(c) == pytest.approx(res.x[2], rel=1e-7, abs=1e-9)
+
+
+@pytest.mark.parametrize("roof_type,edge,run", [("shed", 0, 8.0), ("shed", 1, 12.0), ("gable", 0, 4.0),
+                                                 ("gable", 1, 6.0), ("hip", 0, 4.0), ("pyramid", 0, 4.0)])
+def test_roof_run_is_where_the_shape_rises_from_0_to_1(roof_type, edge, run):
+    from arcpro_geo.dsl.roofgeom import roof_run
+
+    assert roof_run(np.array(RECT), roof_type, edge) == pytest.approx(run)
+    assert roof_run(np.array(RECT), "flat", 0) == float("inf")
+
+
+def test_a_roof_steeper_than_a_mansard_is_not_a_candidate():
+    """A shed of 9 m over a 2 m deep annex (77 degrees) is a wall seen as heights, never a fitted
+    roof; the same shed at 45 degrees is one."""
+    from arcpro_geo.refine.roof_fit import MAX_PITCH_DEG
+
+    annex = [(0.0, 0.0), (8.0, 0.0), (8.0, 2.0), (0.0, 2.0)]
+    steep = fit_roofs(annex, _points(annex, "shed", 0, eave=2.0, rise=9.0, n=300))
+    assert steep and all(f.kind != "shed@0" and f.kind != "shed@2" for f in steep)
+    assert math.degrees(math.atan(9.0 / 2.0)) > MAX_PITCH_DEG
+    ok = fit_roofs(annex, _points(annex, "shed", 0, eave=2.0, rise=2.0, n=300))
+    assert ok[0].kind == "shed@0" and ok[0].program.layers[0].roof.rise == pytest.approx(2.0, abs=0.1)

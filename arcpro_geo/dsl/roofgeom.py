@@ -94,6 +94,25 @@ def shape_from_distances(c: np.ndarray, roof_type: str, edge: int, D: np.ndarray
     raise ValueError(f"unknown roof type {roof_type!r}")
 
 
+def roof_run(c: np.ndarray, roof_type: str, edge: int, DV: np.ndarray | None = None) -> float:
+    """The horizontal distance over which the unit shape rises from 0 to 1 (``rise / run`` is the
+    roof's slope): the depth across edge k for a shed, half of it for a gable, the inradius for a
+    hip, the area centroid's distance from the nearest edge for a pyramid; inf for flat.
+    ``DV = edge_distances(c, c)`` may be passed when it is at hand."""
+    c = np.asarray(c, dtype=np.float64)
+    if roof_type == "flat":
+        return float("inf")
+    if roof_type in ("shed", "gable"):
+        DV = edge_distances(c, c) if DV is None else DV
+        depth = float(DV[:, edge].max() - DV[:, edge].min())
+        return depth if roof_type == "shed" else depth / 2
+    if roof_type == "hip":
+        return inradius(c)
+    if roof_type == "pyramid":
+        return float(edge_distances(c, area_centroid(c)[None])[0].min())
+    raise ValueError(f"unknown roof type {roof_type!r}")
+
+
 def unbounded_shape(contour, roof_type: str, edge: int, xy: np.ndarray) -> np.ndarray:
     """The roof planes of ``roof_type`` on ``contour`` at ``xy``, continued beyond the contour."""
     c = np.asarray(contour, dtype=np.float64)

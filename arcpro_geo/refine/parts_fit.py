@@ -23,7 +23,14 @@ from arcpro_geo.dsl import Layer, Program
 from .outline import simplify_outline
 from .roof_fit import fit_roofs
 
-TAU_M = 0.6  # residuals beyond this count as outliers (chimneys, trees, neighbours)
+#: Residuals beyond ``tau`` count as outliers (chimneys, trees, neighbours): ``tau`` is TAU_SPREAD x
+#: the spread of the building's heights (95th - 5th percentile), within [TAU_M, TAU_MAX_M]. Where the
+#: parts differ by storeys, a residual of a metre is structure, not clutter: a fixed 0.6 m hid such
+#: cuts (every residual of one roof over a stepped building saturated). On Delft this took the mean
+#: RMSE of the fitted candidate against the dense points from 0.292 to 0.266 m (median 0.242 both).
+TAU_M = 0.6
+TAU_MAX_M = 1.5
+TAU_SPREAD = 0.2
 CUTS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)  # positions along each axis, as shares of its span
 MIN_GAIN = 0.15  # a cut must lower the robust cost by this share
 #: ... and by at least this squared height (m) per point of the part: once one roof explains the
@@ -41,6 +48,9 @@ MIN_PART_POINTS = 3
 #: every density with no single-roof building split; it costs about 2.5x the fit time (more cuts
 #: pass the area test and are fitted). docs/model_gis.md has the measurements.
 MIN_PART_AREA_M2 = 4.0
+#: ... and no narrower than this (m) across the cut: a facade's points (the scan's tilt lights walls)
+#: must not become a low roof strip of their own along the wall.
+MIN_PART_WIDTH_M = 1.0
 #: Cuts are ranked on at most this many of a part's points (evenly strided); the chosen parts are
 #: then fitted on all of them. A dense roof's two fitted parameters need far fewer points than
 #: AHN3's 5,000 per house, and the search is ~28 fits per part (docs/performance.md measures it).
@@ -164,6 +174,8 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
         proj = (pts[sel, :2] - rect[0]) @ axis
         lo = float(((rect - rect[0]) @ axis).min())
         for q in CUTS:
+            if min(q, 1.0 - q) * span < MIN_PART_WIDTH_M:
+                continue
             at = lo + q * span
             g1, g2 = _halves(poly, rect[0], axis, at)
             r1, r2 = _as_ring(g1), _as_ring(g2)
@@ -185,13 +197,52 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
     return best
 
 
-def fit_parts(outline, pts_local: np.ndarray, max_parts: int = 4, tau: float = TAU_M,
+#: Facade points: a point with a point more than FACADE_DROP_M higher within about FACADE_CELL_M x 1.5
+#: horizontally (its own and the 8 neighbouring cells of a FACADE_CELL_M grid) lies under something
+#: seen from above: a wall lit by the scan's tilt, not a roof (a roof would be steeper than 55
+#: degrees over that distance). The height fit leaves them out: as heights they look like a low roof
+#: along the wall, and cuts would isolate them as one.
+FACADE_CELL_M = 0.5
+FACADE_DROP_M = 1.5
+
+
+def facade_points(pts: np.ndarray) -> np.ndarray:
+    """(N,) bool: the points that lie under a higher point close by (see ``FACADE_DROP_M``)."""
+    n = len(pts)
+    if n < 2:
+        return np.zeros(n, dtype=bool)
+    ij = np.floor((pts[:, :2] - pts[:, :2].min(axis=0)) / FACADE_CELL_M).astype(np.int64) + 1
+    shape = ij.max(axis=0) + 2
+    top = np.full(tuple(shape), -np.inf)
+    np.maximum.at(top, (ij[:, 0], ij[:, 1]), pts[:, 2])
+    around = top.copy()
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            if di or dj:
+                around[1:-1, 1:-1] = np.maximum(around[1:-1, 1:-1], top[1 + di:shape[0] - 1 + di, 1 + dj:shape[1] - 1 + dj])
+    return around[ij[:, 0], ij[:, 1]] > pts[:, 2] + FACADE_DROP_M
+
+
+def outlier_tau(z: np.ndarray) -> float:
+    """The robust cost's outlier threshold for heights ``z`` (see ``TAU_SPREAD``)."""
+    if len(z) == 0:
+        return TAU_M
+    spread = float(np.percentile(z, 95) - np.percentile(z, 5))
+    return float(np.clip(TAU_SPREAD * spread, TAU_M, TAU_MAX_M))
+
+
+def fit_parts(outline, pts_local: np.ndarray, max_parts: int = 6, tau: float | None = None,
               search_points: int | None = SEARCH_POINTS) -> PartsFit | None:
     """The best program of up to ``max_parts`` touching roofed roots on ``outline`` (local frame),
     or None when not even one part can be fitted. Cuts are ranked on at most ``search_points``
     points of a part (None: on all of them; see :func:`_best_split`)."""
     pts = np.asarray(pts_local, dtype=np.float64)
+    wall = facade_points(pts)
+    if (~wall).sum() >= 3:
+        pts = pts[~wall]
     ring = tuple(map(tuple, np.asarray(outline, dtype=np.float64)))
+    if tau is None:
+        tau = outlier_tau(pts[:, 2])
     whole = _fit_part(ring, pts, np.ones(len(pts), dtype=bool), tau)
     if whole is None:
         return None

@@ -33,7 +33,7 @@ import numpy as np
 
 from arcpro_geo.dsl import Layer, Program, Roof
 from arcpro_geo.dsl.roofcheck import is_convex
-from arcpro_geo.dsl.roofgeom import edge_distances, edge_frames, shape_from_distances
+from arcpro_geo.dsl.roofgeom import edge_distances, edge_frames, roof_run, shape_from_distances
 
 #: Trimming: rounds of refitting, each on the points whose residual is within this quantile.
 TRIM_ROUNDS = 3
@@ -41,6 +41,9 @@ TRIM_KEEP = 0.9
 #: A fitted rise below this (m) is no roof pitch: the candidate is dropped in favour of flat.
 MIN_RISE_M = 0.3
 MIN_EAVE_M = 1.0
+#: A fitted roof steeper than this (degrees; a mansard's lower slope) is no roof: a shed rising at 80 degrees from a wall
+#: is the wall's own points (a tilted scan lights facades), not a roof.
+MAX_PITCH_DEG = 70.0
 #: Edges within this angle (degrees) of an axis of the outline's minimum rectangle orient roofs.
 AXIS_TOL_DEG = 12.0
 
@@ -125,11 +128,13 @@ def fit_roofs(outline, pts_local: np.ndarray, name: str = "L1", keep_shape: bool
     F = _shape_columns(c, kinds, xy)
     pitched = np.array([t != "flat" for t, _ in kinds])
     eave, rise, rmse = _trimmed_lsq(z, F, pitched)
+    DV = edge_distances(c, c)
+    max_slope = math.tan(math.radians(MAX_PITCH_DEG))
     out = []
     for col, ((roof_type, k), e, r, err) in enumerate(zip(kinds, eave, rise, rmse)):
         if e < MIN_EAVE_M or not np.isfinite(err):
             continue
-        if roof_type != "flat" and r < MIN_RISE_M:
+        if roof_type != "flat" and (r < MIN_RISE_M or r > max_slope * roof_run(c, roof_type, k, DV)):
             continue
         roof = None if roof_type == "flat" else Roof(roof_type, float(r), k if roof_type in ("shed", "gable") else 0)
         layer = Layer(name, None, float(e), tuple((float(x), float(y)) for x, y in c), roof)
