@@ -94,14 +94,14 @@ def test_sparse_points_split_two_houses_and_keep_one_roof_whole():
 
 
 @needs_shared("delft")
-def test_stepped_delft_buildings_are_cut_where_a_fixed_outlier_threshold_saw_nothing():
-    """Real AHN3 buildings whose parts differ by storeys: with the outlier threshold fixed at 0.6 m
-    every residual of one roof saturates and no cut pays; the threshold that follows the spread of
-    the heights finds the parts, and the fit to the points improves several-fold."""
+def test_stepped_delft_buildings_are_cut_where_a_tight_outlier_threshold_saw_nothing():
+    """Real AHN3 buildings whose parts differ by storeys: with the outlier threshold at 0.6 m every
+    residual of one roof saturates and no cut pays; the default threshold (a residual of a metre is
+    structure, not clutter) finds the parts, and the fit to the points improves by a third or more."""
     from arcpro_geo.compiler import compile_program
     from arcpro_geo.metrics.fit import point_fit
     from arcpro_geo.refine.outline import simplify_outline
-    from arcpro_geo.refine.parts_fit import TAU_M, outlier_tau
+    from arcpro_geo.refine.parts_fit import TAU_M
     from arcpro_geo.tiling import TilingOptions, TilingPlan
     import shapely.affinity
 
@@ -114,11 +114,11 @@ def test_stepped_delft_buildings_are_cut_where_a_fixed_outlier_threshold_saw_not
     for t in tiles:
         pts = t.xyz_local.astype(np.float64)
         ring = simplify_outline(shapely.affinity.translate(t.footprint.polygon, -t.origin[0], -t.origin[1]))
-        assert outlier_tau(pts[:, 2]) > TAU_M
-        fixed, adaptive = fit_parts(ring, pts, tau=TAU_M), fit_parts(ring, pts)
-        rmse = [point_fit(pts, compile_program(f.program)).rmse_m for f in (fixed, adaptive)]
-        assert fixed.parts == 1 and adaptive.parts >= 3, (t.id, fixed.kinds, adaptive.kinds)
-        assert rmse[1] < 0.55 * rmse[0], (t.id, rmse)
+        assert TAU_M > 0.6
+        fixed, default = fit_parts(ring, pts, tau=0.6), fit_parts(ring, pts)
+        rmse = [point_fit(pts, compile_program(f.program)).rmse_m for f in (fixed, default)]
+        assert fixed.parts == 1 and default.parts >= 3, (t.id, fixed.kinds, default.kinds)
+        assert rmse[1] < 0.65 * rmse[0], (t.id, rmse)
 
 
 def test_a_lit_facade_is_not_fitted_as_a_low_roof(monkeypatch):

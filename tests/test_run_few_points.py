@@ -13,6 +13,7 @@ from arcpro_geo.model.predictor import MIN_POINTS
 from arcpro_geo.processing import predictor as predictor_mod
 from arcpro_geo.processing.cli import main
 
+from needs import needs_shared, shared_path
 from test_run_common import base_args, make_inputs, read_lines, report
 
 
@@ -101,26 +102,29 @@ def test_one_point_gives_the_lod1_and_a_few_points_a_fitted_roof():
     assert layer["h"] == pytest.approx(5.0, abs=0.3) and few.fit_rmse < 0.1
 
 
+@needs_shared("delft")
 def test_a_flat_roof_on_the_footprint_is_ok_not_a_fallback(monkeypatch):
     """A flat roof fitted on the footprint is the LOD1 extrusion's own shape: measured at the
-    LOD1's height as well as at the least-squares one, it never fits worse than the extrusion,
-    so a flat building is ``ok`` (the fitted roof), not ``degraded`` to the extrusion. Here the
-    eaves' gutters (points up to a metre below the roof along two walls) pull the least-squares
-    height down, and without the percentile variant the extrusion wins."""
-    import numpy as np
-
+    LOD1's height as well as at the least-squares one, it never fits worse than the extrusion, so
+    a flat building is ``ok`` (the fitted roof), not ``degraded`` to the extrusion. On these real
+    flat Delft buildings the least-squares height alone loses to the extrusion (by millimetres:
+    points below a roof but near a wall count by their distance to the wall)."""
     from arcpro_geo.processing import modelpass
     from arcpro_geo.processing.modelpass import PassOptions, _few_points
+    from arcpro_geo.tiling import TilingOptions, TilingPlan
 
-    rng = np.random.default_rng(5)
-    xy = rng.uniform([0.1, 0.1], [11.9, 7.9], (300, 2))
-    roof = np.column_stack([xy, 6.0 + rng.normal(0, 0.05, 300)])
-    gutter = np.column_stack([rng.uniform(0.05, 0.4, 40), rng.uniform(0.3, 7.7, 40), rng.uniform(5.0, 5.8, 40)])
-    pts = np.vstack([roof, gutter, gutter[:, [0, 1, 2]] * (-1, 1, 1) + (12, 0, 0)])
+    wanted = ("b31e18915", "b31e1feb1", "b31c59cdc")
+    laz = [shared_path("delft/ahn3_cropped_1.laz"), shared_path("delft/ahn3_cropped_2.laz")]
+    plan = TilingPlan.prepare([str(p) for p in laz], str(shared_path("delft/bgt_pand.sqlite")),
+                              TilingOptions(points_crs="EPSG:28992"))
+    tiles = [t for t in plan.iter_building_tiles() if t.id.startswith(wanted)]
+    assert len(tiles) == len(wanted)
     opts = PassOptions(roof_fit_parts=6)
-    got = _few_points(_tile(pts), 1000, opts)
-    assert got.status == "ok" and got.source == "roof_fit", got.message
-    assert len(got.program["layers"]) == 1 and "roof" not in got.program["layers"][0]
+    for t in tiles:
+        got = _few_points(t, 10 ** 6, opts)
+        assert got.status == "ok" and got.source == "roof_fit", got.message
+        assert all("roof" not in layer for layer in got.program["layers"])
     monkeypatch.setattr(modelpass, "_flats_at_percentile", lambda *a: None)
-    plain = _few_points(_tile(pts), 1000, opts)
-    assert plain.status == "degraded" and plain.source == "lod1", plain.message
+    for t in tiles:
+        plain = _few_points(t, 10 ** 6, opts)
+        assert plain.status == "degraded" and plain.source == "lod1", plain.message

@@ -23,14 +23,13 @@ from arcpro_geo.dsl import Layer, Program
 from .outline import simplify_outline
 from .roof_fit import fit_roofs
 
-#: Residuals beyond ``tau`` count as outliers (chimneys, trees, neighbours): ``tau`` is TAU_SPREAD x
-#: the spread of the building's heights (95th - 5th percentile), within [TAU_M, TAU_MAX_M]. Where the
-#: parts differ by storeys, a residual of a metre is structure, not clutter: a fixed 0.6 m hid such
-#: cuts (every residual of one roof over a stepped building saturated). On Delft this took the mean
-#: RMSE of the fitted candidate against the dense points from 0.292 to 0.266 m (median 0.242 both).
-TAU_M = 0.6
-TAU_MAX_M = 1.5
-TAU_SPREAD = 0.2
+#: Residuals beyond ``tau`` (m) count as outliers (chimneys, trees, neighbours' overhangs). Where a
+#: building's parts differ by storeys a residual of a metre is structure, not clutter: with 0.6 m
+#: every residual of one roof over a stepped building saturated and no cut paid. With the facade
+#: points out of the fit, 1.0 m beat 0.6 m on Delft at every density and on synthetic scans;
+#: 1.5 m was a little better still on Delft's dense cloud but let a sparse roof's chimney points
+#: (a few of 40) pay for cuts of their own (benchmarks/roof_fit_ablation.py, tests).
+TAU_M = 1.0
 CUTS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)  # positions along each axis, as shares of its span
 MIN_GAIN = 0.15  # a cut must lower the robust cost by this share
 #: ... and by at least this squared height (m) per point of the part: once one roof explains the
@@ -223,14 +222,6 @@ def facade_points(pts: np.ndarray) -> np.ndarray:
     return around[ij[:, 0], ij[:, 1]] > pts[:, 2] + FACADE_DROP_M
 
 
-def outlier_tau(z: np.ndarray) -> float:
-    """The robust cost's outlier threshold for heights ``z`` (see ``TAU_SPREAD``)."""
-    if len(z) == 0:
-        return TAU_M
-    spread = float(np.percentile(z, 95) - np.percentile(z, 5))
-    return float(np.clip(TAU_SPREAD * spread, TAU_M, TAU_MAX_M))
-
-
 def fit_parts(outline, pts_local: np.ndarray, max_parts: int = 6, tau: float | None = None,
               search_points: int | None = SEARCH_POINTS) -> PartsFit | None:
     """The best program of up to ``max_parts`` touching roofed roots on ``outline`` (local frame),
@@ -242,7 +233,7 @@ def fit_parts(outline, pts_local: np.ndarray, max_parts: int = 6, tau: float | N
         pts = pts[~wall]
     ring = tuple(map(tuple, np.asarray(outline, dtype=np.float64)))
     if tau is None:
-        tau = outlier_tau(pts[:, 2])
+        tau = TAU_M
     whole = _fit_part(ring, pts, np.ones(len(pts), dtype=bool), tau)
     if whole is None:
         return None
