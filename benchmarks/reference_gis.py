@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from delft_gis import LOD1_PERCENTILE, run_model, sha  # noqa: E402  (one recipe for both benchmarks)
+from delft_gis import LOD1_PERCENTILE, footprint_lod1, run_model, sha  # noqa: E402  (one recipe for both)
 
 CRS = "EPSG:28992"
 STRIP_M = 300.0
@@ -136,21 +136,8 @@ def write_inputs(buildings, density: float, seed: int, folder: Path) -> tuple[Pa
 
 def lod1_mesh(tile, origin_m, percentile: float):
     """The footprint LOD1 of a tile (its points, its ground) in the reference's local frame."""
-    import shapely.affinity
-    import trimesh
-    from shapely.geometry import Polygon
-
-    if tile.n_points == 0:
-        return None
-    z0 = float(tile.ground_z)
-    top = float(np.percentile(tile.xyz_world()[:, 2], percentile))
-    if not top > z0 + 0.5:
-        return None
-    poly = tile.footprint.polygon
-    if not isinstance(poly, Polygon):
-        poly = max(poly.geoms, key=lambda g: g.area)
-    poly = shapely.affinity.translate(poly.buffer(0), -origin_m[0], -origin_m[1])
-    return trimesh.creation.extrude_polygon(poly, top - z0).apply_translation([0, 0, z0 - origin_m[2]])
+    mesh = footprint_lod1(tile, percentile)
+    return None if mesh is None else mesh.apply_translation(-np.asarray(origin_m, dtype=np.float64))
 
 
 def score(mesh, building, pts_local, samples: int):

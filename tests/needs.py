@@ -55,3 +55,15 @@ def needs_tool(name: str, why: str = ""):
     """Skip unless ``name`` is an executable path or on PATH."""
     found = (os.access(name, os.X_OK) if os.sep in name else shutil.which(name) is not None)
     return pytest.mark.skipif(not found, reason=f"{NEEDS_PREFIX} tool {name} not found {why}".rstrip())
+
+
+def delft_tiles(*prefixes: str) -> list:
+    """The tiles (RD New) of the Delft buildings whose ids start with ``prefixes``, one each."""
+    from arcpro_geo.tiling import TilingOptions, TilingPlan
+
+    laz = [shared_path("delft/ahn3_cropped_1.laz"), shared_path("delft/ahn3_cropped_2.laz")]
+    plan = TilingPlan.prepare([str(p) for p in laz], str(shared_path("delft/bgt_pand.sqlite")),
+                              TilingOptions(points_crs="EPSG:28992"))
+    tiles = [t for t in plan.iter_building_tiles() if t.id.startswith(prefixes)]
+    assert len(tiles) == len(prefixes), f"expected one Delft building for each of {prefixes}"
+    return tiles

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from needs import needs_shared, shared_path
+from needs import delft_tiles, needs_shared
 
 from arcpro_geo.refine.parts_fit import fit_parts
 from arcpro_geo.dsl.roofgeom import unit_shape
@@ -102,15 +102,9 @@ def test_stepped_delft_buildings_are_cut_where_a_tight_outlier_threshold_saw_not
     from arcpro_geo.metrics.fit import point_fit
     from arcpro_geo.refine.outline import simplify_outline
     from arcpro_geo.refine.parts_fit import TAU_M
-    from arcpro_geo.tiling import TilingOptions, TilingPlan
     import shapely.affinity
 
-    wanted = ("b31bd3852", "b31bbb1ca", "b31bcc27a")
-    laz = [shared_path("delft/ahn3_cropped_1.laz"), shared_path("delft/ahn3_cropped_2.laz")]
-    plan = TilingPlan.prepare([str(p) for p in laz], str(shared_path("delft/bgt_pand.sqlite")),
-                              TilingOptions(points_crs="EPSG:28992"))
-    tiles = [t for t in plan.iter_building_tiles() if t.id.startswith(wanted)]
-    assert len(tiles) == len(wanted)
+    tiles = delft_tiles("b31bd3852", "b31bbb1ca", "b31bcc27a")
     for t in tiles:
         pts = t.xyz_local.astype(np.float64)
         ring = simplify_outline(shapely.affinity.translate(t.footprint.polygon, -t.origin[0], -t.origin[1]))

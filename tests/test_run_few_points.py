@@ -13,7 +13,7 @@ from arcpro_geo.model.predictor import MIN_POINTS
 from arcpro_geo.processing import predictor as predictor_mod
 from arcpro_geo.processing.cli import main
 
-from needs import needs_shared, shared_path
+from needs import delft_tiles, needs_shared
 from test_run_common import base_args, make_inputs, read_lines, report
 
 
@@ -111,14 +111,8 @@ def test_a_flat_roof_on_the_footprint_is_ok_not_a_fallback(monkeypatch):
     points below a roof but near a wall count by their distance to the wall)."""
     from arcpro_geo.processing import modelpass
     from arcpro_geo.processing.modelpass import PassOptions, _few_points
-    from arcpro_geo.tiling import TilingOptions, TilingPlan
 
-    wanted = ("b31e18915", "b31e1feb1", "b31c59cdc")
-    laz = [shared_path("delft/ahn3_cropped_1.laz"), shared_path("delft/ahn3_cropped_2.laz")]
-    plan = TilingPlan.prepare([str(p) for p in laz], str(shared_path("delft/bgt_pand.sqlite")),
-                              TilingOptions(points_crs="EPSG:28992"))
-    tiles = [t for t in plan.iter_building_tiles() if t.id.startswith(wanted)]
-    assert len(tiles) == len(wanted)
+    tiles = delft_tiles("b31e18915", "b31e1feb1", "b31c59cdc")
     opts = PassOptions(roof_fit_parts=6)
     for t in tiles:
         got = _few_points(t, 10 ** 6, opts)
