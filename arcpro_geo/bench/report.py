@@ -169,7 +169,11 @@ def describe_checkpoint(path: str | Path | None) -> dict:
     meta = read_metadata(p)
     cfg = meta.get("model_config", {})
     train = meta.get("train_config") or {}
-    return {"path": str(p), "name": p.name, "default": path is None, "sha256": sha256_file(p),
+    try:  # a result file names a checkpoint of the checkout by its place in it, not this machine's
+        shown = str(p.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        shown = str(p)
+    return {"path": shown, "name": p.name, "default": path is None, "sha256": sha256_file(p),
             "bytes": p.stat().st_size, "step": meta.get("step"), "samples_seen": meta.get("samples_seen"),
             "config": train.get("model_name", "custom"), "d_model": cfg.get("d_model"),
             "n_layers": cfg.get("n_layers"), "voxel_resolution": cfg.get("voxel_resolution"),
