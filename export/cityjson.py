@@ -49,14 +49,24 @@ def _bounds(records: list[BuildingRecord]) -> tuple[np.ndarray, np.ndarray]:
     return np.zeros(3), np.zeros(3)
 
 
+#: Quantised vertices this close (in units of the scale, per axis) are one vertex: val3dity (and
+#: other readers) snap points within 1 mm, so two distinct vertices 1 mm apart would be
+#: "consecutive points the same" in a face. The first one added stands for its neighbours.
+SNAP_UNITS = 1
+_STEPS = range(-SNAP_UNITS, SNAP_UNITS + 1)
+_NEIGHBOURS = [(a, b, c) for a in _STEPS for b in _STEPS for c in _STEPS if (a, b, c) != (0, 0, 0)]
+
+
 class VertexPool:
-    """Integer vertices under a transform, deduplicated: ``index(xyz)`` returns the position of the
-    quantised point in ``vertices``."""
+    """Integer vertices under a transform, deduplicated: ``add(q)`` returns the position of the
+    quantised point in ``vertices``; a point within ``SNAP_UNITS`` of one already added (on every
+    axis) gets that one's position."""
 
     def __init__(self, transform: dict):
         self.translate = np.asarray(transform["translate"], dtype=np.float64)
         self.scale = np.asarray(transform["scale"], dtype=np.float64)
-        self._index: dict[tuple[int, int, int], int] = {}
+        self._index: dict[tuple[int, int, int], int] = {}  # every point added -> its vertex
+        self._kept: dict[tuple[int, int, int], int] = {}  # the vertices written
         self.vertices: list[list[int]] = []
 
     def quantise(self, xyz: np.ndarray) -> np.ndarray:
@@ -65,8 +75,13 @@ class VertexPool:
     def add(self, q: tuple[int, int, int]) -> int:
         i = self._index.get(q)
         if i is None:
-            i = self._index[q] = len(self.vertices)
-            self.vertices.append(list(q))
+            x, y, z = q
+            i = next((j for j in (self._kept.get((x + a, y + b, z + c)) for a, b, c in _NEIGHBOURS)
+                      if j is not None), None)  # only kept vertices stand for others: no chains
+            if i is None:
+                i = self._kept[q] = len(self.vertices)
+                self.vertices.append(list(q))
+            self._index[q] = i
         return i
 
 

@@ -192,3 +192,18 @@ def test_cjio_reads_our_file(tmp_path):
     assert "Building (9)" in info and "BuildingPart (2)" in info and "LoD = ['2.2']" in info
     assert "semantics surfaces = ['GroundSurface', 'RoofSurface', 'WallSurface']" in info
     np.testing.assert_allclose(rep["computed"], rep["bbox"])
+
+
+def test_vertices_a_millimetre_apart_are_one_vertex():
+    """Readers snap points within 1 mm (val3dity: "consecutive points the same"), so the pool makes
+    quantised vertices one unit apart one vertex, for every face that uses either, and a face whose
+    two corners merge loses the repeated one."""
+    from arcpro_geo.export.cityjson import VertexPool, _ring
+
+    pool = VertexPool({"translate": [0.0, 0.0, 0.0], "scale": [0.001, 0.001, 0.001]})
+    a = pool.add((1000, 2000, 3000))
+    assert pool.add((1001, 2000, 3000)) == a and pool.add((999, 2001, 2999)) == a
+    assert pool.add((1002, 2000, 3000)) != a  # 2 mm: a vertex of its own
+    q = np.array([[0, 0, 0], [5000, 0, 0], [5001, 0, 0], [5000, 4000, 0]])
+    ring = _ring([0, 1, 2, 3], q, pool)
+    assert len(ring) == 3 and len(set(ring)) == 3
