@@ -297,15 +297,14 @@ def _verdict(b: "_Building", world: Program | None, fit, few: str | None = None)
     except CompileError:
         return ok()
     b.stage = "fit"
+    lead = f"{few}; " if few else ""
     if opts.fit_vs_lod1:
         return b.result("degraded", lworld, lfit, reason=reason or "lod1_fits_better", fallback="lod1",
-                        source="lod1", message=(f"{few}; " if few else "") +
-                        f"best program ({source}) fit RMSE {fit.rmse_m:.2f} m, the footprint LOD1 "
-                        f"extrusion's {lfit.rmse_m:.2f} m: the extrusion is kept")
+                        source="lod1", message=f"{lead}best program ({source}) fit RMSE {fit.rmse_m:.2f} m, the "
+                                               f"footprint LOD1 extrusion's {lfit.rmse_m:.2f} m: the extrusion is kept")
     return b.result("degraded", lworld, lfit, reason=reason or "poor_fit", fallback="lod1", source="lod1",
-                    message=(f"{few}; " if few else "") +
-                    f"best program ({source}) fit RMSE {fit.rmse_m:.2f} m > {opts.fallback_rmse_m:g} m "
-                    f"and worse than the LOD1 extrusion's {lfit.rmse_m:.2f} m")
+                    message=f"{lead}best program ({source}) fit RMSE {fit.rmse_m:.2f} m > {opts.fallback_rmse_m:g} m "
+                            f"and worse than the LOD1 extrusion's {lfit.rmse_m:.2f} m")
 
 
 def _few_points(tile, floor: int, opts: PassOptions) -> BuildingResult:

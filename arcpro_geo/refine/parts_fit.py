@@ -160,7 +160,7 @@ def _best_split(part: _Part, pts: np.ndarray, tau: float,
 
 def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None, ref_cost: float):
     """((ring, full mask) of each side, (part, part) fitted on ``sub`` or all points) of the best
-    cut under ``ref_cost * (1 - MIN_GAIN)``, or None."""
+    cut whose cost gets below ``_required(ref_cost, points ranked)``, or None."""
     poly = Polygon(part.ring)
     rect = np.asarray(poly.minimum_rotated_rectangle.exterior.coords)[:4]
     sel = np.nonzero(part.mask)[0]
@@ -226,7 +226,8 @@ def fit_parts(outline, pts_local: np.ndarray, max_parts: int = 6, tau: float | N
               search_points: int | None = SEARCH_POINTS) -> PartsFit | None:
     """The best program of up to ``max_parts`` touching roofed roots on ``outline`` (local frame),
     or None when not even one part can be fitted. Cuts are ranked on at most ``search_points``
-    points of a part (None: on all of them; see :func:`_best_split`)."""
+    points of a part (None: on all of them; see :func:`_best_split`). ``tau`` None is ``TAU_M``
+    as the module has it at the call (so a benchmark can set it)."""
     pts = np.asarray(pts_local, dtype=np.float64)
     wall = facade_points(pts)
     if (~wall).sum() >= 3:
