@@ -102,6 +102,10 @@ class RunOptions:
     roof_fit_parts: int = _opt(6, "most parts of the fitted candidate: 1 = one roof on the whole footprint; more "
                                "splits the footprint by straight cuts where the roof changes (terraces, annexes, "
                                "eave steps; a cut must lower the robust height cost by at least 15 percent and leave each part 3 points and 4 m2)", group="building")
+    footprint_tags: bool = _opt(True, "buildings the cloud does not show (no or too few points) are modelled from "
+                                "their footprint's OpenStreetMap tags where these give a height (height, "
+                                "building:levels, roof:shape/height/levels/angle/orientation/direction): degraded, "
+                                "source osm_tags", kind="flag", group="building")
     # --- tiling ---------------------------------------------------------------------------------
     buffer_m: float = _opt(0.0, "points this far outside a footprint still belong to it", group="tiling")
     classes: tuple[int, ...] | None = _opt(None, "LAS building classes, e.g. 6 (default auto: class 6 if "

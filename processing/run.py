@@ -32,6 +32,7 @@ from .progress import Progress
 from .report import (PROGRAMS, REPORT, atomic_write_text, counts_of, failures, now_iso, repair_counts, source_counts,
                      stage_sums, versions, write_programs)
 from .results import BuildingResult
+from .tags import tags_result
 
 log = logging.getLogger(__name__)
 
@@ -192,9 +193,15 @@ def _model_pass(opts, spec: PredictorSpec, plan, manifest, done: set[str], pendi
                         models[r.id] = r.model
                     bar.update(1)  # per building: a reader of the JSON stream sees each one recorded
         summary = plan.summary
+        by_id = {f.id: f for f in plan.footprints} if opts.footprint_tags else {}
         for s in summary.footprints:
             if s.status != "ok" and s.id not in done:
-                manifest.record(_skipped_from_tiling(s))
+                r = _skipped_from_tiling(s)
+                if s.id in by_id and s.status in ("no_points", "too_few_points"):
+                    r = tags_result(r, by_id[s.id], s.ground_z)  # the OSM tags' model, where they give a height
+                manifest.record(r)
+                if r.model is not None:
+                    models[r.id] = r.model
                 bar.update(1)
         engine.close()
         return False

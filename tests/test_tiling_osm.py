@@ -48,7 +48,8 @@ def _osm_fixture(scene, path: Path) -> dict:
     for k in range(6):
         tags = {"building": "yes"}
         if k == 0:
-            tags.update({"height": "12 m", "building:levels": "4", "roof:shape": "gabled"})
+            tags.update({"height": "12 m", "building:levels": "4", "roof:shape": "gabled", "roof:angle": "40°",
+                         "roof:orientation": "across", "roof:direction": "SE", "roof:levels": "1"})
         expect[f"w{way(rect(b[k].x0, b[k].y0, b[k].x1, b[k].y1), tags)}"] = b[k]
     h = b[6]
     cx, cy, qx, qy = (h.x0 + h.x1) / 2, (h.y0 + h.y1) / 2, (h.x1 - h.x0) / 4, (h.y1 - h.y0) / 4
@@ -106,6 +107,8 @@ def test_osm_fixture_buildings_only_with_osm_ids_holes_parts_and_priors(osm_scen
     assert len(got["r77"].polygon.interiors) == 1 and got["r77"].attributes["osm_levels"] == 5.0
     a0 = got[next(iter(expect["buildings"]))].attributes
     assert (a0["osm_height_m"], a0["osm_levels"], a0["osm_roof_shape"]) == (12.0, 4.0, "gabled")
+    assert (a0["osm_roof_angle_deg"], a0["osm_roof_orientation"], a0["osm_roof_direction_deg"],
+            a0["osm_roof_levels"]) == (40.0, "across", 135.0, 1.0)
     left, right = (got[k].attributes for k in expect["parts"])
     assert left["osm_part_of"] == right["osm_part_of"] == expect["outline"]
     assert left["osm_kind"] == "building:part" and left["osm_roof_shape"] == "flat"
@@ -207,7 +210,9 @@ def test_run_on_osm_footprints_keeps_osm_ids_and_priors(osm_scene, tmp_path):
     first = next(iter(expect["buildings"]))
     assert rows[first]["footprint_attributes"] == {"osm_kind": "building", "osm_building": "yes",
                                                    "osm_height_m": 12.0, "osm_levels": 4.0,
-                                                   "osm_roof_shape": "gabled"}
+                                                   "osm_roof_shape": "gabled", "osm_roof_angle_deg": 40.0,
+                                                   "osm_roof_orientation": "across",
+                                                   "osm_roof_direction_deg": 135.0, "osm_roof_levels": 1.0}
     city = json.loads((out / "city.city.json").read_text())
     attrs = city["CityObjects"]["r77"]["attributes"]
     assert attrs["osm_levels"] == 5.0 and attrs["osm_building"] == "apartments"

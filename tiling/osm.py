@@ -17,8 +17,12 @@ Priors, kept as attributes (``None`` where the tag is missing or unreadable):
 ``osm_height_m`` (``height``, metres: ``12``, ``12 m``, ``40 ft``, ``40'``),
 ``osm_min_height_m`` (``min_height``), ``osm_levels`` (``building:levels``, float),
 ``osm_roof_shape`` (``roof:shape``: ``flat``, ``gabled``, ``hipped``, ...),
-``osm_roof_height_m`` (``roof:height``), ``osm_building`` (the building value) and
-``osm_kind`` (``building`` or ``building:part``).
+``osm_roof_height_m`` (``roof:height``), ``osm_roof_levels`` (``roof:levels``),
+``osm_roof_angle_deg`` (``roof:angle``), ``osm_roof_orientation`` (``roof:orientation``: ``along`` /
+``across``), ``osm_roof_direction_deg`` (``roof:direction``: degrees or a compass point, the bearing
+the roof slopes down towards), ``osm_building`` (the building value) and ``osm_kind``
+(``building`` or ``building:part``). A building the cloud does not show is modelled from them
+(:mod:`processing.tags`).
 
 The geometry is in WGS 84 (EPSG:4326, as every OSM file is); ``read_footprints`` reprojects it
 to the points' CRS like any other footprint file.
@@ -64,6 +68,28 @@ def _levels(value) -> float | None:
     except (TypeError, ValueError):
         return None
     return v if math.isfinite(v) and v >= 0 else None
+
+
+#: roof:direction given as a compass point: its bearing in degrees
+COMPASS = {name: i * 22.5 for i, name in enumerate(
+    "N NNE NE ENE E ESE SE SSE S SSW SW WSW W WNW NW NNW".split())}
+
+
+def _bearing(value) -> float | None:
+    """A ``roof:direction`` in degrees clockwise from north (``135``, ``SE``); None if unreadable."""
+    if value is None:
+        return None
+    text = str(value).strip().upper()
+    if text in COMPASS:
+        return COMPASS[text]
+    v = _levels(text)
+    return None if v is None else v % 360.0
+
+
+def _angle(value) -> float | None:
+    """A ``roof:angle`` in degrees, within (0, 90); None if unreadable."""
+    v = _levels(str(value).strip().rstrip("°")) if value is not None else None
+    return v if v is not None and 0 < v < 90 else None
 
 
 def _kind(tags) -> str | None:
@@ -122,12 +148,17 @@ def _attributes(oid: str, kind: str, tags: dict) -> dict:
         "osm_levels": _levels(tags.get("building:levels")),
         "osm_roof_shape": tags.get("roof:shape"),
         "osm_roof_height_m": parse_length_m(tags.get("roof:height")),
+        "osm_roof_levels": _levels(tags.get("roof:levels")),
+        "osm_roof_angle_deg": _angle(tags.get("roof:angle")),
+        "osm_roof_orientation": tags.get("roof:orientation"),
+        "osm_roof_direction_deg": _bearing(tags.get("roof:direction")),
         "osm_part_of": None,
         "name": tags.get("name"),
     }
 
 
-PRIOR_KEYS = ("osm_height_m", "osm_min_height_m", "osm_levels", "osm_roof_shape", "osm_roof_height_m")
+PRIOR_KEYS = ("osm_height_m", "osm_min_height_m", "osm_levels", "osm_roof_shape", "osm_roof_height_m",
+              "osm_roof_levels", "osm_roof_angle_deg", "osm_roof_orientation", "osm_roof_direction_deg")
 
 
 def _replace_outlines_by_parts(rows: list[dict], geoms: list):
