@@ -31,7 +31,7 @@ from arcpro_geo.compiler import CompileError, compile_program
 from arcpro_geo.dsl import Program, program_to_json, repair_program_report
 from arcpro_geo.metrics.fit import point_fit, prism_fit
 from arcpro_geo.refine.outline import simplify_outline
-from arcpro_geo.refine.parts_fit import fit_parts
+from arcpro_geo.refine.parts_fit import fit_parts, level_heights
 
 from .predictor import Predicted, PredictorSpec, get_predictor, predict_with_repairs
 from .prior import MIN_LAYER_H_M, apply_footprint_prior, apply_ground_prior, lod1_program
@@ -49,6 +49,10 @@ MIN_FIT_POINTS = 3
 #: mesh, the LOD1 extrusion's in closed form in the local frame, and the same roof gives both to
 #: within rounding (a flat roof at the LOD1's height must not lose to it by 1e-9 m).
 FIT_TIE_M = 1e-6
+
+#: Whether the fitted parts are also measured with their flat parts at the LOD1 percentile
+#: (:func:`_fitted_candidate`); off only to measure what it buys (benchmarks/roof_fit_ablation.py).
+FLATS_VARIANT = True
 
 #: Reason codes of degraded / failed buildings decided in this pass (docs/run.md).
 REASONS = {
@@ -222,17 +226,20 @@ class _Building:
 
 def _flats_at_percentile(program: Program, pts: np.ndarray, percentile: float) -> Program | None:
     """``program`` with every flat part's height at the ``percentile`` of its own points' heights
-    (the LOD1 extrusion's rule, part by part), or None when no flat part changes."""
-    layers, changed = [], False
-    for layer in program.layers:
+    (the LOD1 extrusion's rule, part by part; heights then within ``parts_fit.LEVEL_TOL_M`` of each
+    other levelled, as the parts fit does), or None when no part changes."""
+    heights, weights = [l.h for l in program.layers], [0] * len(program.layers)
+    for k, layer in enumerate(program.layers):
         if layer.roof is None and layer.parent is None:
             inside = shapely.contains_xy(shapely.Polygon(layer.contour), pts[:, 0], pts[:, 1])
             if inside.any():
                 h = float(np.percentile(pts[inside, 2], percentile))
-                if np.isfinite(h) and h >= MIN_LAYER_H_M and h != layer.h:
-                    layer, changed = dataclasses.replace(layer, h=h), True
-        layers.append(layer)
-    return Program(program.ground_z, tuple(layers)) if changed else None
+                if np.isfinite(h) and h >= MIN_LAYER_H_M:
+                    heights[k], weights[k] = h, int(inside.sum())
+    # heights within the parts fit's tolerance get one (parts_fit.LEVEL_TOL_M: no sliver walls)
+    heights = level_heights(heights, [w or 1 for w in weights])
+    layers = tuple(dataclasses.replace(l, h=h) if h != l.h else l for l, h in zip(program.layers, heights))
+    return Program(program.ground_z, layers) if any(h != l.h for l, h in zip(program.layers, heights)) else None
 
 
 def _fitted_candidate(b: "_Building"):
@@ -250,7 +257,8 @@ def _fitted_candidate(b: "_Building"):
     if parts is None:
         return None
     best = None
-    for program in (parts.program, _flats_at_percentile(parts.program, b.pts, b.opts.lod1_percentile)):
+    variant = _flats_at_percentile(parts.program, b.pts, b.opts.lod1_percentile) if FLATS_VARIANT else None
+    for program in (parts.program, variant):
         if program is None:
             continue
         try:

@@ -94,10 +94,13 @@ def test_sparse_points_split_two_houses_and_keep_one_roof_whole():
 
 
 @needs_shared("delft")
-def test_stepped_delft_buildings_are_cut_where_a_tight_outlier_threshold_saw_nothing():
-    """Real AHN3 buildings whose parts differ by storeys: with the outlier threshold at 0.6 m every
-    residual of one roof saturates and no cut pays; the default threshold (a residual of a metre is
-    structure, not clutter) finds the parts, and the fit to the points improves by a third or more."""
+def test_stepped_delft_buildings_are_cut_where_a_tight_outlier_threshold_saw_nothing(monkeypatch):
+    """Real AHN3 buildings whose parts differ by storeys: with the outlier threshold at 0.6 m and
+    the fixed cut positions only, every residual of one roof saturates and no cut pays; the default
+    threshold (a residual of a metre is structure, not clutter) finds the parts, and the fit to the
+    points improves by a third or more."""
+    import arcpro_geo.refine.parts_fit as pf
+
     from arcpro_geo.compiler import compile_program
     from arcpro_geo.metrics.fit import point_fit
     from arcpro_geo.refine.outline import simplify_outline
@@ -109,7 +112,10 @@ def test_stepped_delft_buildings_are_cut_where_a_tight_outlier_threshold_saw_not
         pts = t.xyz_local.astype(np.float64)
         ring = simplify_outline(shapely.affinity.translate(t.footprint.polygon, -t.origin[0], -t.origin[1]))
         assert TAU_M > 0.6
-        fixed, default = fit_parts(ring, pts, tau=0.6), fit_parts(ring, pts)
+        default = fit_parts(ring, pts)
+        with monkeypatch.context() as m:
+            m.setattr(pf, "STEP_JUMP_M", float("inf"))
+            fixed = fit_parts(ring, pts, tau=0.6)
         rmse = [point_fit(pts, compile_program(f.program)).rmse_m for f in (fixed, default)]
         assert fixed.parts == 1 and default.parts >= 3, (t.id, fixed.kinds, default.kinds)
         assert rmse[1] < 0.65 * rmse[0], (t.id, rmse)
@@ -135,3 +141,53 @@ def test_a_lit_facade_is_not_fitted_as_a_low_roof(monkeypatch):
     monkeypatch.setattr(pf, "facade_points", lambda p: np.zeros(len(p), dtype=bool))
     plain = fit_parts(RECT, pts)  # what the facade did before: a tilted roof
     assert plain.kinds != ("flat",) or abs(plain.program.layers[0].h - 6.0) > 0.1
+
+
+def test_step_positions_find_a_party_wall_between_the_fixed_shares():
+    from arcpro_geo.refine.parts_fit import step_positions
+
+    for n, tol in ((600, 0.1), (80, 1.0)):  # ~2.5 and ~0.3 points/m2
+        rng = np.random.default_rng(n)
+        xy = rng.uniform([0, 0], [30, 8], (n, 2))
+        z = np.where(xy[:, 0] < 10.5, 8.0, 12.0) + rng.normal(0, 0.05, n)
+        (at,) = step_positions(xy[:, 0], z, 0.0, 30.0)
+        assert at * 30 == pytest.approx(10.5, abs=tol)
+    flat = rng.normal(8.0, 0.05, 600)
+    assert step_positions(rng.uniform(0, 30, 600), flat, 0.0, 30.0) == []
+
+
+def test_a_cut_lands_on_the_step_not_on_the_nearest_fixed_share(monkeypatch):
+    import arcpro_geo.refine.parts_fit as pf
+
+    rng = np.random.default_rng(0)
+    xy = rng.uniform([0, 0], [30, 8], (600, 2))
+    pts = np.column_stack([xy, np.where(xy[:, 0] < 10.5, 8.0, 12.0) + rng.normal(0, 0.05, 600)])
+    ring = ((0.0, 0.0), (30.0, 0.0), (30.0, 8.0), (0.0, 8.0))
+
+    def wall(fit):
+        assert fit.parts == 2
+        return max(x for x, _ in fit.program.layers[0].contour)
+
+    with_steps = fit_parts(ring, pts)
+    assert wall(with_steps) == pytest.approx(10.5, abs=0.1)
+    assert [layer.h for layer in with_steps.program.layers] == [pytest.approx(8.0, abs=0.05), pytest.approx(12.0, abs=0.05)]
+    monkeypatch.setattr(pf, "STEP_JUMP_M", float("inf"))  # the fixed shares only: 9 m (0.3) is the nearest
+    without = fit_parts(ring, pts)
+    assert wall(without) == pytest.approx(9.0, abs=1e-6) and without.cost > 5 * with_steps.cost
+
+
+def test_parts_of_one_level_get_one_height():
+    """Touching parts whose heights differ by less than the points' noise are levelled (weighted by
+    their points): a sliver wall a fraction of a millimetre high between them is a collapsed face
+    once the city file rounds it (val3dity 104)."""
+    from arcpro_geo.refine.parts_fit import LEVEL_TOL_M, level_heights
+
+    assert level_heights([10.0, 10.0002, 14.0], [100, 300, 50]) == [pytest.approx(10.00015)] * 2 + [14.0]
+    assert level_heights([10.0, 10.0 + 2 * LEVEL_TOL_M], [1, 1]) == [10.0, 10.0 + 2 * LEVEL_TOL_M]
+    rng = np.random.default_rng(1)
+    xy = rng.uniform([0, 0], [30, 8], (900, 2))
+    # a tall middle block between two wings whose roofs are the same height (to 0.2 mm)
+    z = np.where((xy[:, 0] > 10) & (xy[:, 0] < 20), 16.0, np.where(xy[:, 0] <= 10, 10.0, 10.0002))
+    fit = fit_parts(((0.0, 0.0), (30.0, 0.0), (30.0, 8.0), (0.0, 8.0)), np.column_stack([xy, z + rng.normal(0, 0.01, 900)]))
+    hs = sorted(layer.h for layer in fit.program.layers)
+    assert fit.parts == 3 and hs[0] == hs[1] and hs[2] == pytest.approx(16.0, abs=0.01)

@@ -19,6 +19,7 @@ import numpy as np
 from shapely.geometry import Polygon
 
 from arcpro_geo.dsl import Layer, Program
+from arcpro_geo.dsl.roofgeom import unit_shape
 
 from .outline import simplify_outline
 from .roof_fit import fit_roofs
@@ -31,6 +32,23 @@ from .roof_fit import fit_roofs
 #: (a few of 40) pay for cuts of their own (benchmarks/roof_fit_ablation.py, tests).
 TAU_M = 1.0
 CUTS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)  # positions along each axis, as shares of its span
+#: Cuts are also tried where the heights step: along each axis the points are binned in strips
+#: STEP_BIN_M wide, and between neighbouring strips (empty ones skipped) whose upper heights (the
+#: STEP_QUANTILE of their points' heights: the roof, not the facade points below it) differ by more
+#: than STEP_JUMP_M a cut is tried at their border, the STEP_CUTS largest steps per axis. A party
+#: wall between two eave heights rarely lies on one of the fixed shares above; without a cut on it
+#: the fit imitates the step with a steep shed or a sliver part.
+#: Strips are wider where the points are sparse, so that a strip holds about STEP_POINTS of them
+#: (the upper height of one or two points is noise, and every spurious step is one more cut that
+#: may fit noise); strips with fewer than 2 points are skipped.
+STEP_BIN_M = 1.0
+STEP_POINTS = 5
+STEP_QUANTILE = 0.8
+STEP_JUMP_M = 1.0
+STEP_CUTS = 3
+#: A step this close (m) to a corner of the outline is cut through the corner: party walls stand at
+#: the outline's jogs, and a cut a few centimetres beside a corner would leave a sliver edge.
+STEP_SNAP_M = 0.5
 MIN_GAIN = 0.15  # a cut must lower the robust cost by this share
 #: ... and by at least this squared height (m) per point of the part: once one roof explains the
 #: points to within their noise, lowering the cost further is fitting the noise (with few points, a
@@ -158,6 +176,41 @@ def _best_split(part: _Part, pts: np.ndarray, tau: float,
     return None if found is None else found[2]
 
 
+def step_positions(proj: np.ndarray, z: np.ndarray, lo: float, span: float) -> list[float]:
+    """Shares of ``span`` (from ``lo``) where the points' upper heights step between neighbouring
+    strips (see ``STEP_JUMP_M``), the largest steps first, at most ``STEP_CUTS``. Each position is
+    placed by the points of the two strips: where it best separates those above the middle of the
+    two heights from those below it (a party wall inside a strip is found to within the points'
+    spacing, not the strip's width)."""
+    if len(z) < 2 or not math.isfinite(STEP_JUMP_M):
+        return []
+    nb = int(span // max(STEP_BIN_M, STEP_POINTS * span / len(z)))
+    if nb < 2:
+        return []
+    width = span / nb
+    b = np.clip(((proj - lo) / width).astype(np.int64), 0, nb - 1)
+    order = np.lexsort((z, b))
+    counts = np.bincount(b, minlength=nb)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    full = np.nonzero(counts >= 2)[0]
+    upper = z[order][starts[full] + np.floor(STEP_QUANTILE * (counts[full] - 1)).astype(np.int64)]
+    jump = np.abs(np.diff(upper))
+    steps = np.nonzero(jump > STEP_JUMP_M)[0]
+    out = []
+    for k in steps[np.argsort(-jump[steps], kind="stable")][:STEP_CUTS]:
+        i, j = full[k], full[k + 1]
+        inside = (b >= i) & (b <= j)
+        order_w = np.argsort(proj[inside], kind="stable")
+        pw = proj[inside][order_w]
+        high = z[inside][order_w] > (upper[k] + upper[k + 1]) / 2
+        wrong = high if upper[k] < upper[k + 1] else ~high  # on the left: the points of the other side
+        err = np.concatenate([[0], np.cumsum(wrong)]) + (np.count_nonzero(~wrong) - np.concatenate([[0], np.cumsum(~wrong)]))
+        cut = int(np.argmin(err))
+        at = (pw[cut - 1] + pw[cut]) / 2 if 0 < cut < len(pw) else lo + (i + 1 + j) / 2 * width
+        out.append(float((at - lo) / span))
+    return out
+
+
 def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None, ref_cost: float):
     """((ring, full mask) of each side, (part, part) fitted on ``sub`` or all points) of the best
     cut whose cost gets below ``_required(ref_cost, points ranked)``, or None."""
@@ -172,7 +225,16 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
         axis = e / span
         proj = (pts[sel, :2] - rect[0]) @ axis
         lo = float(((rect - rect[0]) @ axis).min())
-        for q in CUTS:
+        shares = list(CUTS)
+        corners = (np.asarray(part.ring) - rect[0]) @ axis
+        for q in step_positions(proj, pts[sel, 2], lo, span):
+            at = lo + q * span
+            near = corners[np.argmin(np.abs(corners - at))]
+            if abs(near - at) <= STEP_SNAP_M:  # a step at a jog of the outline is cut through its corner
+                q = float((near - lo) / span)
+            if all(abs(q - c) * span > STEP_BIN_M / 2 for c in shares):  # not where a cut is tried already
+                shares.append(q)
+        for q in shares:
             if min(q, 1.0 - q) * span < MIN_PART_WIDTH_M:
                 continue
             at = lo + q * span
@@ -251,5 +313,45 @@ def fit_parts(outline, pts_local: np.ndarray, max_parts: int = 6, tau: float | N
             break
         i, (a, b) = min(options, key=lambda o: o[1][0].cost + o[1][1].cost - parts[o[0]].cost)
         parts[i:i + 1] = [a, b]
-    layers = tuple(Layer(f"L{k + 1}", None, p.layer.h, p.ring, p.layer.roof) for k, p in enumerate(parts))
-    return PartsFit(Program(0.0, layers), sum(p.cost for p in parts), len(parts), tuple(p.kind for p in parts))
+    heights = _level_heights(parts)
+    layers = tuple(Layer(f"L{k + 1}", None, h, p.ring, p.layer.roof) for k, (p, h) in enumerate(zip(parts, heights)))
+    cost = sum(p.cost if h == p.layer.h else _robust_cost(pts[p.mask, 2] - _surface(layer, pts[p.mask]), tau)
+               for p, h, layer in zip(parts, heights, layers))
+    return PartsFit(Program(0.0, layers), cost, len(parts), tuple(p.kind for p in parts))
+
+
+#: Parts whose wall (or eave) heights differ by less than this (m) get one height, their
+#: point-weighted mean: the difference is below the points' noise, and where such parts touch, a
+#: sliver of wall a fraction of a millimetre high stood between them (rounded away in the city
+#: files, it left a collapsed face: val3dity 104 on a six-part demo building).
+LEVEL_TOL_M = 0.05
+
+
+def level_heights(heights, weights) -> list[float]:
+    """``heights`` with each run of them within ``LEVEL_TOL_M`` of the next in height order replaced
+    by the run's ``weights``-weighted mean."""
+    h = np.asarray(heights, dtype=np.float64)
+    w = np.maximum(np.asarray(weights, dtype=np.float64), 1e-12)
+    out = h.copy()
+    if len(h) < 2:
+        return [float(v) for v in out]
+    order = np.argsort(h, kind="stable")
+    group = [order[0]]
+    for k in list(order[1:]) + [None]:
+        if k is not None and h[k] - h[group[-1]] < LEVEL_TOL_M:
+            group.append(k)
+            continue
+        if len(group) > 1:
+            out[group] = float(np.average(h[group], weights=w[group]))
+        group = [k]
+    return [float(v) for v in out]
+
+
+def _level_heights(parts: list) -> list[float]:
+    return level_heights([p.layer.h for p in parts], [int(p.mask.sum()) for p in parts])
+
+
+def _surface(layer: Layer, pts: np.ndarray) -> np.ndarray:
+    if layer.roof is None:
+        return np.full(len(pts), layer.h)
+    return layer.h + layer.roof.rise * unit_shape(layer.contour, layer.roof.type, layer.roof.edge, pts[:, :2])
