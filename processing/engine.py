@@ -32,6 +32,11 @@ log = logging.getLogger(__name__)
 
 WINDOW_PER_WORKER = 2
 
+#: Imported once by the pool's forkserver, before it forks the workers: each worker then starts with
+#: torch and the model pass already imported (copy-on-write pages shared between workers) instead of
+#: importing them itself. Only modules that start no threads on import: a fork copies no threads.
+FORKSERVER_PRELOAD = ("torch", "arcpro_geo.model", "arcpro_geo.processing.modelpass")
+
 
 def _one_torch_thread() -> int | None:
     """Set torch to one intra-op thread unless ``OMP_NUM_THREADS`` says otherwise; returns the
@@ -129,10 +134,13 @@ class PoolEngine:
 
         self.spec, self.opts, self.workers = spec, opts, workers
         method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+        ctx = multiprocessing.get_context(method)
+        if method == "forkserver" and os.environ.get("ARCPRO_FORKSERVER_PRELOAD", "1") != "0":
+            ctx.set_forkserver_preload(["__main__", *FORKSERVER_PRELOAD])  # no effect once the forkserver runs
         # one torch thread per worker (see _one_torch_thread) unless OMP_NUM_THREADS says otherwise
         env = os.environ.get("OMP_NUM_THREADS", "")
         threads = int(env) if env.isdigit() and int(env) > 0 else 1
-        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method),
+        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
                                         initializer=_init_worker, initargs=(spec, threads, os.getpid()))
 
     def map(self, batches: Iterable[list]) -> Iterator[tuple[int, list]]:
