@@ -86,11 +86,13 @@ class PassOptions:
     fit_vs_lod1: bool = True
     roof_fit: bool = True
     roof_fit_parts: int = 1
+    #: the model is not asked where the fitted roof already fits the points to this RMSE (m); 0: always
+    model_skip_rmse_m: float = 0.0
 
     @classmethod
     def from_run(cls, o) -> "PassOptions":
         return cls(o.footprint_prior, o.prior_iou, o.prior_snap_m, o.fallback_rmse_m, o.lod1_percentile,
-                   o.fit_vs_lod1, o.roof_fit, o.roof_fit_parts)
+                   o.fit_vs_lod1, o.roof_fit, o.roof_fit_parts, o.model_skip_rmse_m)
 
 
 def tile_name(key) -> str:
@@ -103,7 +105,17 @@ def run_batch(tiles: Sequence, spec: PredictorSpec, opts: PassOptions) -> list[B
     floor = int(getattr(predictor, "min_points", 1))
     order = list(tiles)
     few = [t for t in order if t.n_points < floor]  # the model would refuse them: not asked
-    tiles = [t for t in order if t.n_points >= floor]
+    done = {id(t): _few_points(t, floor, opts) for t in few}
+    fitted = {}  # the fitted roof first where it may spare the model: id(tile) -> (_Building, candidate)
+    if opts.roof_fit and opts.model_skip_rmse_m > 0:
+        for t in order:
+            if t.n_points >= floor:
+                got = _fit_first(t, opts)
+                if isinstance(got, BuildingResult):
+                    done[id(t)] = got
+                else:
+                    fitted[id(t)] = got
+    tiles = [t for t in order if id(t) not in done]
     points = [t.xyz_local.astype(np.float64) for t in tiles]
     rings = None
     if getattr(predictor, "uses_footprints", False):  # the footprint in each tile's local frame
@@ -116,10 +128,28 @@ def run_batch(tiles: Sequence, spec: PredictorSpec, opts: PassOptions) -> list[B
                                f"the same error ({errors[0]}; first building {tiles[0].id}): the model or its "
                                "environment is broken, not the buildings")
     per_building = (time.perf_counter() - t0) / max(len(tiles), 1)
-    done = {id(t): _few_points(t, floor, opts) for t in few}
     for tile, pts, pred, err in zip(tiles, points, predicted, errors):
-        done[id(tile)] = _finish(tile, pts, pred, err, per_building, opts)
+        done[id(tile)] = _finish(tile, pts, pred, err, per_building, opts, fitted.get(id(tile)))
     return [done[id(t)] for t in order]  # in the batch's order
+
+
+def _fit_first(tile, opts: PassOptions):
+    """The fitted roof candidate of a building before the model is asked: the building's result
+    when that candidate fits its points to ``model_skip_rmse_m`` or better (the model is then not
+    asked: on Delft, dense and thinned, and the demo city, it never beat such a candidate), else
+    (the building's state, the candidate) for :func:`_finish`."""
+    b = _Building(tile, tile.xyz_local.astype(np.float64), opts, 0.0)
+    b.stage = "roof_fit"
+    try:
+        cand = _fitted_candidate(b)
+        if cand is None or cand[1].rmse_m > opts.model_skip_rmse_m:
+            return b, cand
+        return _verdict(b, None, None, cand=cand,
+                        skipped=f"the fitted roof fits the points to {cand[1].rmse_m:.2f} m RMSE (model_skip_rmse_m "
+                                f"{opts.model_skip_rmse_m:g}): the model was not asked")
+    except Exception as e:  # fault isolation, as in _finish
+        log.exception("building %s: unexpected error in stage %s", tile.id, b.stage)
+        return b.result("failed", None, reason="internal_error", message=f"{type(e).__name__}: {e}")
 
 
 def _predict(predictor, points, rings=None) -> tuple[list[Predicted | None], list[str | None]]:
@@ -270,16 +300,23 @@ def _fitted_candidate(b: "_Building"):
     return best
 
 
-def _verdict(b: "_Building", world: Program | None, fit, few: str | None = None) -> BuildingResult | None:
+_UNFITTED = object()
+
+
+def _verdict(b: "_Building", world: Program | None, fit, few: str | None = None, cand=_UNFITTED,
+             skipped: str | None = None) -> BuildingResult | None:
     """Choose between the model's program, the fitted roof candidate and the footprint LOD1 by how
     well each fits the building's points (the RMSE of point-to-surface distances).
 
     ``few`` (the model was not asked: fewer points than it accepts; ``world`` and ``fit`` are None)
     is the message saying so: the reason is then ``few_points`` whatever is kept, and None is
-    returned when there is no fitted candidate either (the caller keeps the LOD1)."""
+    returned when there is no fitted candidate either (the caller keeps the LOD1). ``cand`` is the
+    fitted candidate where it was fitted already; ``skipped`` (no model program either: it was not
+    asked) the message saying why."""
     opts, source = b.opts, "model"
     if opts.roof_fit:
-        cand = _fitted_candidate(b)
+        if cand is _UNFITTED:
+            cand = _fitted_candidate(b)
         if cand is not None and (world is None or cand[1].rmse_m < fit.rmse_m):
             world, fit, source = cand[0], cand[1], "roof_fit"
     if world is None:
@@ -288,7 +325,7 @@ def _verdict(b: "_Building", world: Program | None, fit, few: str | None = None)
 
     def ok(detail: str | None = None):
         return b.result("ok", world, fit, source=source, reason=reason,
-                        message=None if not few else f"{few}: {detail or 'the fitted roof is kept'}")
+                        message=skipped if not few else f"{few}: {detail or 'the fitted roof is kept'}")
 
     if not opts.fit_vs_lod1 and fit.rmse_m <= opts.fallback_rmse_m:
         return ok()
@@ -305,7 +342,7 @@ def _verdict(b: "_Building", world: Program | None, fit, few: str | None = None)
     except CompileError:
         return ok()
     b.stage = "fit"
-    lead = f"{few}; " if few else ""
+    lead = f"{few}; " if few else (f"{skipped}; " if skipped else "")
     if opts.fit_vs_lod1:
         return b.result("degraded", lworld, lfit, reason=reason or "lod1_fits_better", fallback="lod1",
                         source="lod1", message=f"{lead}best program ({source}) fit RMSE {fit.rmse_m:.2f} m, the "
@@ -336,8 +373,13 @@ def _few_points(tile, floor: int, opts: PassOptions) -> BuildingResult:
         return b.result("failed", None, reason="internal_error", message=f"{type(e).__name__}: {e}")
 
 
-def _finish(tile, pts, predicted: Predicted | None, error, predict_s, opts: PassOptions) -> BuildingResult:
-    b = _Building(tile, pts, opts, predict_s)
+def _finish(tile, pts, predicted: Predicted | None, error, predict_s, opts: PassOptions,
+            fitted=None) -> BuildingResult:
+    """The building's result from the model's prediction; ``fitted`` is ``(_Building, candidate)``
+    where :func:`_fit_first` fitted the roof before the model was asked."""
+    b, cand = (_Building(tile, pts, opts, predict_s), _UNFITTED) if fitted is None else fitted
+    b.timings["predict"] = predict_s
+    b.stage = "predict"
     try:
         if predicted is None:
             return b.fallback("predict_failed", error or "no program")
@@ -358,7 +400,7 @@ def _finish(tile, pts, predicted: Predicted | None, error, predict_s, opts: Pass
             except CompileError as e2:
                 return b.fallback("compile_failed", str(e2))
         b.repairs += b.world_repairs
-        return _verdict(b, world, fit)
+        return _verdict(b, world, fit, cand=cand)
     except Exception as e:  # fault isolation: one building's unexpected error never stops the run
         log.exception("building %s: unexpected error in stage %s", tile.id, b.stage)
         return b.result("failed", None, reason="internal_error", message=f"{type(e).__name__}: {e}")

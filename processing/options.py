@@ -102,6 +102,9 @@ class RunOptions:
     roof_fit_parts: int = _opt(6, "most parts of the fitted candidate: 1 = one roof on the whole footprint; more "
                                "splits the footprint by straight cuts where the roof changes (terraces, annexes, "
                                "eave steps; a cut must lower the robust height cost by at least 15 percent and leave each part 3 points and 4 m2)", group="building")
+    model_skip_rmse_m: float = _opt(0.3, "the model is not asked for a building whose fitted roof already fits its "
+                                    "points to this RMSE (m) or better: on Delft (dense and thinned) and the demo "
+                                    "city it never beat such a fit. 0 asks it for every building", group="building")
     footprint_tags: bool = _opt(True, "buildings the cloud does not show (no or too few points) are modelled from "
                                 "their footprint's OpenStreetMap tags where these give a height (height, "
                                 "building:levels, roof:shape/height/levels/angle/orientation/direction): degraded, "
@@ -158,6 +161,8 @@ class RunOptions:
                 _fail(name, f"must be a finite number >= 0, got {getattr(self, name)}")
         if not 0.0 < self.prior_iou <= 1.0:
             _fail("prior_iou", f"must be in (0, 1], got {self.prior_iou}")
+        if not (math.isfinite(self.model_skip_rmse_m) and self.model_skip_rmse_m >= 0):
+            _fail("model_skip_rmse_m", f"must be a finite number >= 0, got {self.model_skip_rmse_m}")
         if not 1 <= self.roof_fit_parts <= 8:
             _fail("roof_fit_parts", f"must be in 1..8, got {self.roof_fit_parts}")
         if not 0.0 <= self.lod1_percentile <= 100.0:

@@ -54,7 +54,8 @@ def test_few_points_get_the_lod1_without_asking_the_model(sparse, tmp_path, monk
         kinds.add(l["verdict"])
     assert kinds == {"ok", "degraded"}, "the fixture must have both outcomes"
     assert asked and min(asked) >= MIN_POINTS  # the model saw only buildings it accepts
-    assert sorted(asked) == sorted(l["n_points"] for l in lines.values() if l["n_points"] and l["n_points"] >= MIN_POINTS)
+    assert sorted(asked) == sorted(l["n_points"] for l in lines.values() if l["n_points"] and l["n_points"] >= MIN_POINTS
+                                   and "the model was not asked" not in (l["message"] or ""))  # model_skip_rmse_m
     rep = report(out)
     assert rep["counts"]["failed"] == 0
     assert rep["reasons"]["degraded"]["few_points"] == sum(l["verdict"] == "degraded" for l in few)
