@@ -279,25 +279,30 @@ def _fitted_candidate(b: "_Building"):
     mean of their points' heights (the least-squares roof), and at the ``lod1_percentile`` of them
     (the LOD1 extrusion's height, which the point-to-surface RMSE favours: points below a roof but
     near a wall count by their distance to the wall). So a flat roof on the footprint never fits
-    worse than the LOD1 extrusion, which is that same roof at that height."""
+    worse than the LOD1 extrusion, which is that same roof at that height. Where the compiler
+    refuses both (a part's sliver edge), the parts of the search's step before are tried, and so on.
+    """
     ring = simplify_outline(b.footprint)
     if ring is None or len(b.pts) < MIN_FIT_POINTS:
         return None
     parts = b.timed("roof_fit", fit_parts, ring, b.pts, b.opts.roof_fit_parts)
     if parts is None:
         return None
-    best = None
-    variant = _flats_at_percentile(parts.program, b.pts, b.opts.lod1_percentile) if FLATS_VARIANT else None
-    for program in (parts.program, variant):
-        if program is None:
-            continue
-        try:
-            world, _, fit = b.compiled(program)
-        except CompileError:
-            continue
-        if best is None or fit.rmse_m < best[1].rmse_m:
-            best = (world, fit)
-    return best
+    for fitted in (parts.program, *parts.earlier):  # where the compiler refuses the parts, one split fewer
+        best = None
+        variant = _flats_at_percentile(fitted, b.pts, b.opts.lod1_percentile) if FLATS_VARIANT else None
+        for program in (fitted, variant):
+            if program is None:
+                continue
+            try:
+                world, _, fit = b.compiled(program)
+            except CompileError:
+                continue
+            if best is None or fit.rmse_m < best[1].rmse_m:
+                best = (world, fit)
+        if best is not None:
+            return best
+    return None
 
 
 _UNFITTED = object()

@@ -191,3 +191,20 @@ def test_parts_of_one_level_get_one_height():
     fit = fit_parts(((0.0, 0.0), (30.0, 0.0), (30.0, 8.0), (0.0, 8.0)), np.column_stack([xy, z + rng.normal(0, 0.01, 900)]))
     hs = sorted(layer.h for layer in fit.program.layers)
     assert fit.parts == 3 and hs[0] == hs[1] and hs[2] == pytest.approx(16.0, abs=0.01)
+
+
+def test_a_cut_through_a_corner_leaves_no_repeated_vertex():
+    from shapely.geometry import Polygon
+
+    from arcpro_geo.refine.parts_fit import _as_ring
+
+    ell = Polygon([(0, 0), (10, 0), (10, 4), (4, 4), (4 + 1e-9, 4 + 1e-9), (4, 10), (0, 10)])
+    ring = _as_ring(ell)
+    assert len(ring) == 6 and all(np.hypot(*np.subtract(ring[k], ring[k - 1])) > 1e-3 for k in range(len(ring)))
+
+
+def test_the_search_keeps_its_earlier_steps():
+    pts = _pts([((0, 12), 6.0, "gable", 3.0, 0), ((12, 24), 9.0, "shed", 2.0, 0)])
+    fit = fit_parts(RECT, pts)
+    assert fit.parts >= 2 and len(fit.earlier) == fit.parts - 1
+    assert [len(p.layers) for p in fit.earlier] == list(range(fit.parts - 1, 0, -1))

@@ -123,3 +123,26 @@ def test_a_flat_roof_on_the_footprint_is_ok_not_a_fallback(monkeypatch):
     for t in tiles:
         plain = _few_points(t, 10 ** 6, opts)
         assert plain.status == "degraded" and plain.source == "lod1", plain.message
+
+
+def test_where_the_compiler_refuses_the_parts_one_split_fewer_is_kept(monkeypatch):
+    """A fitted program the compiler refuses (a part's sliver edge) does not cost the building its
+    fitted roof: the parts of the search's step before are compiled instead."""
+    import numpy as np
+
+    import arcpro_geo.processing.modelpass as mp
+    from arcpro_geo.compiler import CompileError
+
+    real = mp.compile_program
+
+    def refuse_three(program, *a, **k):
+        if len(program.layers) >= 3:
+            raise CompileError("roof_failed", "the shed roof solid is not closed")
+        return real(program, *a, **k)
+
+    monkeypatch.setattr(mp, "compile_program", refuse_three)
+    rng = np.random.default_rng(5)
+    xy = rng.uniform([0.2, 0.2], [11.8, 7.8], (400, 2))
+    z = np.select([xy[:, 0] < 4, xy[:, 0] < 8], [4.0, 9.0], 6.0) + rng.normal(0, 0.03, 400)  # three flat parts
+    got = mp._few_points(_tile(np.column_stack([xy, z])), 10 ** 6, mp.PassOptions(roof_fit_parts=6))
+    assert got.source == "roof_fit" and len(got.program["layers"]) == 2, got.message

@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 from shapely.geometry import Polygon
 
 from arcpro_geo.dsl import Layer, Program
@@ -80,6 +81,9 @@ class PartsFit:
     cost: float  # robust cost of the height residuals over all points
     parts: int
     kinds: tuple[str, ...]
+    #: the programs of the greedy search's earlier steps, the one before the last split first (down
+    #: to the single part): a caller whose compiler refuses ``program`` can fall back on them
+    earlier: tuple[Program, ...] = ()
 
 
 _UNSEARCHED = object()
@@ -131,6 +135,10 @@ def _halves(poly: Polygon, origin: np.ndarray, axis: np.ndarray, at: float):
     return poly.intersection(left), poly.intersection(right)
 
 
+#: Vertices of a part closer than this (m) are one.
+REPEATED_M = 1e-3
+
+
 def _as_ring(geom):
     if geom.is_empty or geom.area < MIN_PART_AREA_M2:
         return None
@@ -139,7 +147,8 @@ def _as_ring(geom):
         if len(parts) != 1:
             return None  # a cut that leaves a part in pieces is not a party wall
         geom = parts[0]
-    return simplify_outline(geom)
+    # a cut through a corner of the outline leaves that corner twice (to rounding): one vertex
+    return simplify_outline(shapely.remove_repeated_points(geom, tolerance=REPEATED_M))
 
 
 def _search_subset(mask: np.ndarray, search_points: int | None) -> np.ndarray | None:
@@ -307,17 +316,26 @@ def fit_parts(outline, pts_local: np.ndarray, max_parts: int = 6, tau: float | N
             p.split = _best_split(p, pts, tau, search_points) if p.mask.sum() >= 2 * MIN_PART_POINTS else None
         return p.split
 
+    steps = []
     while len(parts) < max_parts:
         options = [(i, s) for i, p in enumerate(parts) if (s := split_of(p)) is not None]
         if not options:
             break
         i, (a, b) = min(options, key=lambda o: o[1][0].cost + o[1][1].cost - parts[o[0]].cost)
+        steps.append(list(parts))
         parts[i:i + 1] = [a, b]
+    layers, cost = _program(parts, pts, tau)
+    earlier = tuple(_program(s, pts, tau)[0] for s in reversed(steps))
+    return PartsFit(Program(0.0, layers), cost, len(parts), tuple(p.kind for p in parts), tuple(Program(0.0, e) for e in earlier))
+
+
+def _program(parts: list, pts: np.ndarray, tau: float) -> tuple[tuple[Layer, ...], float]:
+    """The layers of ``parts`` (heights levelled) and their robust cost."""
     heights = _level_heights(parts)
     layers = tuple(Layer(f"L{k + 1}", None, h, p.ring, p.layer.roof) for k, (p, h) in enumerate(zip(parts, heights)))
     cost = sum(p.cost if h == p.layer.h else _robust_cost(pts[p.mask, 2] - _surface(layer, pts[p.mask]), tau)
                for p, h, layer in zip(parts, heights, layers))
-    return PartsFit(Program(0.0, layers), cost, len(parts), tuple(p.kind for p in parts))
+    return layers, cost
 
 
 #: Parts whose wall (or eave) heights differ by less than this (m) get one height, their
