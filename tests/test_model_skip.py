@@ -6,24 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from arcpro_geo.processing import predictor as predictor_mod
 from arcpro_geo.processing.modelpass import PassOptions, run_batch
 from arcpro_geo.processing.predictor import resolve_spec
 
 from needs import needs_shared
+from test_run_common import spy_predictions
 from test_run_few_points import _tile
-
-
-def _spy(monkeypatch) -> list[int]:
-    asked: list[int] = []
-    real = predictor_mod._Wrapped.predict_with_repairs
-
-    def spy(self, points, ground_z=None, footprints=None):
-        asked.extend(len(p) for p in points)
-        return real(self, points, ground_z, footprints)
-
-    monkeypatch.setattr(predictor_mod._Wrapped, "predict_with_repairs", spy)
-    return asked
 
 
 def _gable(n: int, seed: int, noise: float, bid: str):
@@ -37,7 +25,7 @@ def _gable(n: int, seed: int, noise: float, bid: str):
 
 
 def test_a_well_fitted_roof_spares_the_model_and_a_poor_one_asks_it(monkeypatch):
-    asked = _spy(monkeypatch)
+    asked = spy_predictions(monkeypatch)
     spec = resolve_spec(None, "cpu", "greedy", 4, 0, 1, False)
     clean, noisy = _gable(300, 1, 0.03, "clean"), _gable(300, 2, 1.5, "noisy")
     fast = run_batch([clean, noisy], spec, PassOptions(roof_fit_parts=6, model_skip_rmse_m=0.3))
@@ -66,7 +54,7 @@ def test_delft_programs_are_the_same_with_and_without_the_skip(monkeypatch):
                               TilingOptions(points_crs="EPSG:28992"))
     tiles = [t for _, t in zip(range(40), plan.iter_building_tiles())]
     spec = resolve_spec(None, "cpu", "greedy", 4, 0, 1, False)
-    asked = _spy(monkeypatch)
+    asked = spy_predictions(monkeypatch)
     got = {}
     for skip in (0.0, 0.3):
         asked.clear()

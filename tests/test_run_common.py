@@ -70,3 +70,19 @@ def manifest_count(run_dir: Path) -> int:
             return c.execute("SELECT COUNT(*) FROM results").fetchone()[0]
     except sqlite3.OperationalError:
         return 0
+
+
+def spy_predictions(monkeypatch) -> list[int]:
+    """The point counts of every building the model is asked about, in order (the predictor still
+    answers)."""
+    from arcpro_geo.processing import predictor as predictor_mod
+
+    asked: list[int] = []
+    real = predictor_mod._Wrapped.predict_with_repairs
+
+    def spy(self, points, ground_z=None, footprints=None):
+        asked.extend(len(p) for p in points)
+        return real(self, points, ground_z, footprints)
+
+    monkeypatch.setattr(predictor_mod._Wrapped, "predict_with_repairs", spy)
+    return asked

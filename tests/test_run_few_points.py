@@ -10,11 +10,10 @@ import re
 import pytest
 
 from arcpro_geo.model.predictor import MIN_POINTS
-from arcpro_geo.processing import predictor as predictor_mod
 from arcpro_geo.processing.cli import main
 
 from needs import delft_tiles, needs_shared
-from test_run_common import base_args, make_inputs, read_lines, report
+from test_run_common import base_args, make_inputs, read_lines, report, spy_predictions
 
 
 @pytest.fixture(scope="module")
@@ -23,14 +22,7 @@ def sparse(tmp_path_factory):
 
 
 def test_few_points_get_the_lod1_without_asking_the_model(sparse, tmp_path, monkeypatch):
-    asked: list[int] = []
-    real = predictor_mod._Wrapped.predict_with_repairs
-
-    def spy(self, points, ground_z=None, footprints=None):
-        asked.extend(len(p) for p in points)
-        return real(self, points, ground_z, footprints)
-
-    monkeypatch.setattr(predictor_mod._Wrapped, "predict_with_repairs", spy)
+    asked = spy_predictions(monkeypatch)
     out = tmp_path / "run"
     assert main(base_args(sparse, out)) == 0
     lines = {l["id"]: l for l in read_lines(out)}
