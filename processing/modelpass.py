@@ -116,7 +116,7 @@ def run_batch(tiles: Sequence, spec: PredictorSpec, opts: PassOptions) -> list[B
                 else:
                     fitted[id(t)] = got
     tiles = [t for t in order if id(t) not in done]
-    points = [t.xyz_local.astype(np.float64) for t in tiles]
+    points = [fitted[id(t)][0].pts if id(t) in fitted else t.xyz_local.astype(np.float64) for t in tiles]
     rings = None
     if getattr(predictor, "uses_footprints", False):  # the footprint in each tile's local frame
         rings = [simplify_outline(shapely.affinity.translate(t.footprint.polygon, -float(t.origin[0]),
@@ -147,9 +147,8 @@ def _fit_first(tile, opts: PassOptions):
         return _verdict(b, None, None, cand=cand,
                         skipped=f"the fitted roof fits the points to {cand[1].rmse_m:.2f} m RMSE (model_skip_rmse_m "
                                 f"{opts.model_skip_rmse_m:g}): the model was not asked")
-    except Exception as e:  # fault isolation, as in _finish
-        log.exception("building %s: unexpected error in stage %s", tile.id, b.stage)
-        return b.result("failed", None, reason="internal_error", message=f"{type(e).__name__}: {e}")
+    except Exception as e:  # fault isolation: one building's unexpected error never stops the run
+        return b.internal_error(e)
 
 
 def _predict(predictor, points, rings=None) -> tuple[list[Predicted | None], list[str | None]]:
@@ -194,6 +193,12 @@ class _Building:
             tile=tile_name(self.tile.tile), n_points=self.tile.n_points, fallback=fallback, repairs=self.repairs,
             source=source if source is not None else ("lod1" if fallback == "lod1" else None),
             model=next((m for w, m in self._models if w is program), None) if program is not None else None)
+
+    def internal_error(self, e: Exception) -> BuildingResult:
+        """``failed`` with ``internal_error``: an unexpected error in this building (logged with its
+        stage), which never stops the run."""
+        log.exception("building %s: unexpected error in stage %s", self.tile.id, self.stage)
+        return self.result("failed", None, reason="internal_error", message=f"{type(e).__name__}: {e}")
 
     def timed(self, stage: str, fn, *args):
         self.stage = stage
@@ -373,9 +378,8 @@ def _few_points(tile, floor: int, opts: PassOptions) -> BuildingResult:
             return failed
         return b.result("degraded", *built, reason="few_points", fallback="lod1", source="lod1",
                         message=f"{message}: the footprint LOD1 extrusion is kept")
-    except Exception as e:  # fault isolation, as in _finish
-        log.exception("building %s: unexpected error in stage %s", tile.id, b.stage)
-        return b.result("failed", None, reason="internal_error", message=f"{type(e).__name__}: {e}")
+    except Exception as e:  # fault isolation: one building's unexpected error never stops the run
+        return b.internal_error(e)
 
 
 def _finish(tile, pts, predicted: Predicted | None, error, predict_s, opts: PassOptions,
@@ -407,5 +411,4 @@ def _finish(tile, pts, predicted: Predicted | None, error, predict_s, opts: Pass
         b.repairs += b.world_repairs
         return _verdict(b, world, fit, cand=cand)
     except Exception as e:  # fault isolation: one building's unexpected error never stops the run
-        log.exception("building %s: unexpected error in stage %s", tile.id, b.stage)
-        return b.result("failed", None, reason="internal_error", message=f"{type(e).__name__}: {e}")
+        return b.internal_error(e)

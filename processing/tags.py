@@ -28,17 +28,20 @@ points are modelled from them (``degraded``, with the tiling stage's reason and 
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any, Mapping
 
 import numpy as np
 
-from arcpro_geo.dsl import Layer, Program, ProgramError, Roof, Tolerance, check_program
+from arcpro_geo.dsl import Layer, Program, ProgramError, Roof, Tolerance, check_program, program_to_json
 from arcpro_geo.dsl.grammar import MAX_RISE_RATIO
 from arcpro_geo.dsl.roofcheck import extent, is_convex
 from arcpro_geo.dsl.roofgeom import roof_run
 from arcpro_geo.refine.outline import simplify_outline
 from arcpro_geo.refine.roof_fit import orienting_edges
+
+from .results import BuildingResult
 
 #: Storey height (m) for ``building:levels`` and ``roof:levels`` (the usual OSM 3D renderers' value).
 LEVEL_M = 3.0
@@ -175,14 +178,9 @@ def tags_result(skipped, footprint, ground_z: float):
     footprint's OSM tags where they give a height: ``degraded`` with the skip's reason and
     ``source`` ``osm_tags``; otherwise ``skipped`` itself, its message saying why the tags did not
     serve where the footprint has some."""
-    import dataclasses
-
     import shapely.affinity
 
-    from arcpro_geo.compiler import CompileError, compile_program
-    from arcpro_geo.dsl import program_to_json
-
-    from .results import BuildingResult
+    from arcpro_geo.compiler import CompileError, compile_program  # manifold3d: not at the run's start-up
 
     attrs = footprint.attributes or {}
 

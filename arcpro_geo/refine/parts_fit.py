@@ -324,18 +324,17 @@ def fit_parts(outline, pts_local: np.ndarray, max_parts: int = 6, tau: float | N
         i, (a, b) = min(options, key=lambda o: o[1][0].cost + o[1][1].cost - parts[o[0]].cost)
         steps.append(list(parts))
         parts[i:i + 1] = [a, b]
-    layers, cost = _program(parts, pts, tau)
-    earlier = tuple(_program(s, pts, tau)[0] for s in reversed(steps))
-    return PartsFit(Program(0.0, layers), cost, len(parts), tuple(p.kind for p in parts), tuple(Program(0.0, e) for e in earlier))
+    layers = _layers(parts)
+    cost = sum(p.cost if layer.h == p.layer.h else _robust_cost(pts[p.mask, 2] - _surface(layer, pts[p.mask]), tau)
+               for p, layer in zip(parts, layers))
+    earlier = tuple(Program(0.0, _layers(s)) for s in reversed(steps))
+    return PartsFit(Program(0.0, layers), cost, len(parts), tuple(p.kind for p in parts), earlier)
 
 
-def _program(parts: list, pts: np.ndarray, tau: float) -> tuple[tuple[Layer, ...], float]:
-    """The layers of ``parts`` (heights levelled) and their robust cost."""
-    heights = _level_heights(parts)
-    layers = tuple(Layer(f"L{k + 1}", None, h, p.ring, p.layer.roof) for k, (p, h) in enumerate(zip(parts, heights)))
-    cost = sum(p.cost if h == p.layer.h else _robust_cost(pts[p.mask, 2] - _surface(layer, pts[p.mask]), tau)
-               for p, h, layer in zip(parts, heights, layers))
-    return layers, cost
+def _layers(parts: list) -> tuple[Layer, ...]:
+    """The layers of ``parts``, their heights levelled (``LEVEL_TOL_M``)."""
+    heights = level_heights([p.layer.h for p in parts], [int(p.mask.sum()) for p in parts])
+    return tuple(Layer(f"L{k + 1}", None, h, p.ring, p.layer.roof) for k, (p, h) in enumerate(zip(parts, heights)))
 
 
 #: Parts whose wall (or eave) heights differ by less than this (m) get one height, their
@@ -363,10 +362,6 @@ def level_heights(heights, weights) -> list[float]:
             out[group] = float(np.average(h[group], weights=w[group]))
         group = [k]
     return [float(v) for v in out]
-
-
-def _level_heights(parts: list) -> list[float]:
-    return level_heights([p.layer.h for p in parts], [int(p.mask.sum()) for p in parts])
 
 
 def _surface(layer: Layer, pts: np.ndarray) -> np.ndarray:
