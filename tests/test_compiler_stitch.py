@@ -203,3 +203,57 @@ def test_a_stitch_that_fails_falls_back_to_the_boolean_union(monkeypatch):
     m = compile_program(p)
     assert m.volume == pytest.approx(6.0 * 90 + 4.0 * 72, rel=1e-9)
     assert_no_folds(m)
+
+
+def _corner_annexes(seed: int, n: int):
+    """``n`` rotated buildings of two roots meeting along an L-shaped party wall: a rectangle cut
+    out of one corner of a block (a lower wing, a taller corner house) and the L-shaped rest, each
+    flat or roofed (the L only with roofs that a reflex corner allows), eave heights often equal."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        w, d = rng.uniform(8, 25), rng.uniform(6, 15)
+        a, b = rng.uniform(0.25, 0.75) * w, rng.uniform(0.25, 0.75) * d
+        cx, cy = (0.0, w - a)[int(rng.integers(0, 2))], (0.0, d - b)[int(rng.integers(0, 2))]
+        box = Polygon([(cx, cy), (cx + a, cy), (cx + a, cy + b), (cx, cy + b)])
+        rest = Polygon([(0, 0), (w, 0), (w, d), (0, d)]).difference(box)
+        rings = [tuple((float(x), float(y)) for x, y in LinearRing(g.exterior.coords).coords[:-1])
+                 for g in (rest, box)]
+        rings = [r if LinearRing(r).is_ccw else r[::-1] for r in rings]
+        h1 = float(rng.uniform(3, 9))
+        h2 = h1 if rng.random() < 0.4 else float(rng.uniform(3, 9))
+        layers = (Layer("L1", None, h1, rings[0], _roof(rng, ("flat", "gable", "shed"), (0.5, 4))),
+                  Layer("L2", None, h2, rings[1], _roof(rng, ("flat", "gable", "hip", "shed", "pyramid"), (0.5, 4))))
+        p = Program(0.0, _rotated(layers, rng.uniform(0, 2 * np.pi), X0 + rng.uniform(0, 100), Y0 + rng.uniform(0, 100)))
+        try:
+            check_program(p)
+        except ValueError:
+            continue
+        out.append(p)
+    return out
+
+
+def test_roots_meeting_along_an_l_shaped_wall_are_stitched_and_valid(val3dity, tmp_path, caplog):
+    """Both walls of an L contact are cut; where the two cuts meet (the L's inner corner) the
+    pieces share the welded corner vertex. The stitch looked cut corners up by position among
+    every vertex, welded duplicates included, and could take a duplicate a few picometres nearer
+    than the one the neighbouring triangles used: the solid was open, the boolean fallback kept a
+    fold (val3dity 303) on 1 to 3 in 432 such programs at small rotations."""
+    from arcpro_geo.export.cityjson import write_cityjson
+    from arcpro_geo.export.records import BuildingRecord, CityMeta
+
+    l1 = Layer("L1", None, 5.0, ((10.0, 0.0), (10.0, 3.0), (4.0, 3.0), (4.0, 8.0), (0.0, 8.0), (0.0, 0.0)), Roof("gable", 2.5, 2))
+    l2 = Layer("L2", None, 5.0, ((4.0, 3.0), (10.0, 3.0), (10.0, 8.0), (4.0, 8.0)), Roof("shed", 2.0, 2))
+    # one of the failing cases: the gable's end wall and the shed's high side cross on one wall
+    programs = [Program(0.0, _rotated((l1, l2), 1.1, 85_000.0, 446_000.0))] + _corner_annexes(3, 120)
+    with caplog.at_level(logging.DEBUG, logger="arcpro_geo.compiler.compile"):
+        records = [BuildingRecord(id=f"b{i}", program=p, model=compile_program(p, f"b{i}")) for i, p in enumerate(programs)]
+    fell_back = [r.getMessage() for r in caplog.records if "stitching" in r.getMessage()]
+    assert not fell_back, fell_back[:3]
+    for r in records:
+        assert r.model.volume == pytest.approx(expected_volume(r.model.program), rel=1e-9)
+        assert_rings_simple(r.model)
+        assert_no_folds(r.model)
+    path = tmp_path / "annexes.city.json"
+    write_cityjson(records, CityMeta(crs="EPSG:7415"), path)
+    assert invalid_features(run_val3dity(val3dity, path, tmp_path)) == {}

@@ -75,8 +75,12 @@ class _Assembly:
         uf = _UnionFind(len(v))
         for a, b in cKDTree(v - v.min(axis=0)).query_pairs(snap, output_type="ndarray").tolist():
             uf.union(a, b)
-        rep = np.array([uf.find(k) for k in range(len(v))])
-        self.vertices = v.copy()
+        root = np.array([uf.find(k) for k in range(len(v))])
+        # only the welded vertices stay: a cut's corner looked up by position (:meth:`vertex`) must
+        # find the one its neighbours' triangles use, not a duplicate the weld replaced (which may
+        # lie nearer to it by a few picometres and left the stitched solid open)
+        kept, rep = np.unique(root, return_inverse=True)
+        self.vertices = v[kept].copy()
         self.tris: list[tuple[int, int, int, int, int]] = []  # a, b, c, layer, group
         n = 0
         for g, (raw, to_full) in enumerate(zip(raws, layer_maps)):
