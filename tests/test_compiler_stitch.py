@@ -257,3 +257,28 @@ def test_roots_meeting_along_an_l_shaped_wall_are_stitched_and_valid(val3dity, t
     path = tmp_path / "annexes.city.json"
     write_cityjson(records, CityMeta(crs="EPSG:7415"), path)
     assert invalid_features(run_val3dity(val3dity, path, tmp_path)) == {}
+
+
+def test_a_flat_triangle_in_a_shared_wall_is_dropped_not_split(val3dity, tmp_path, caplog):
+    """Five fitted parts of a real Delft building (a corner box among straight cuts, outline jogs of
+    a few centimetres): one triangle of the stitched walls had its third vertex on one of its own
+    edges. Splitting that edge there gave an edge of no length, the stitch gave up and the boolean
+    union kept a fold (val3dity 303); the flat triangle is dropped instead and the edge of the
+    neighbour across it is split, which closes the solid."""
+    import json
+    from pathlib import Path
+
+    from arcpro_geo.dsl import program_from_json
+    from arcpro_geo.export.cityjson import write_cityjson
+    from arcpro_geo.export.records import BuildingRecord, CityMeta
+
+    doc = json.loads((Path(__file__).parent / "fixtures" / "delft_five_parts_flat_triangle.json").read_text())
+    program = program_from_json(doc)
+    with caplog.at_level(logging.DEBUG, logger="arcpro_geo.compiler.compile"):
+        model = compile_program(program, "b")
+    assert not [r for r in caplog.records if "stitching" in r.getMessage()], "the stitched union fell back"
+    assert model.volume == pytest.approx(expected_volume(model.program), rel=1e-9)
+    assert_no_folds(model)
+    path = tmp_path / "five.city.json"
+    write_cityjson([BuildingRecord(id="b", program=model.program, model=model)], CityMeta(crs="EPSG:28992"), path)
+    assert invalid_features(run_val3dity(val3dity, path, tmp_path)) == {}

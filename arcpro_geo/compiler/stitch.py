@@ -178,6 +178,11 @@ def _split_t_junctions(asm: _Assembly, eps: float) -> None:
             dist = np.linalg.norm(v - v[x] - s[:, None] * d, axis=1)
             inner = np.flatnonzero((dist <= eps) & (s * np.sqrt(length2) > eps) & ((1 - s) * np.sqrt(length2) > eps))
             if len(inner):
+                if z in inner.tolist():
+                    # flat: its third vertex lies on this edge. Dropped, it leaves the edge x-y of
+                    # the neighbour across it with z inside, which this pass splits there: the
+                    # neighbours across x-z and z-y then meet it (a split would give x-z-z)
+                    break
                 m = int(inner[np.argmin(np.abs(s[inner] - 0.5))])
                 work += [(x, m, z, layer, g), (m, y, z, layer, g)]
                 break
