@@ -42,7 +42,7 @@ from delft_gis import LOD1_PERCENTILE, thin  # noqa: E402
 STEPS = [
     ("before", {"MIN_PART_POINTS": 25, "NOISE_FLOOR_M": 0.0, "MIN_PART_AREA_M2": 12.0, "max_parts": 4,
                 "FACADE_DROP_M": math.inf, "TAU_M": 0.6, "MIN_PART_WIDTH_M": 0.0, "MAX_PITCH_DEG": 89.9,
-                "flats_variant": False, "min_fit_points": 10, "STEP_JUMP_M": math.inf}),
+                "flats_variant": False, "min_fit_points": 10, "STEP_JUMP_M": math.inf, "BOX_CANDIDATES": 0}),
     ("+ parts of 3 points, noise floor, fit from 3 points", {"MIN_PART_POINTS": 3, "NOISE_FLOOR_M": 0.1,
                                                              "min_fit_points": 3}),
     ("+ parts of 4 m2, up to 6", {"MIN_PART_AREA_M2": 4.0, "max_parts": 6}),
@@ -50,7 +50,8 @@ STEPS = [
     ("+ outlier threshold 1.0 m (was 0.6)", {"TAU_M": 1.0}),
     ("+ parts >= 1 m wide, roofs <= 70 deg", {"MIN_PART_WIDTH_M": 1.0, "MAX_PITCH_DEG": 70.0}),
     ("+ flat parts at the LOD1 percentile too, ties to 1e-6 m", {"flats_variant": True}),
-    ("+ cuts where the heights step (default)", {"STEP_JUMP_M": 1.0}),
+    ("+ cuts where the heights step", {"STEP_JUMP_M": 1.0}),
+    ("+ corner boxes (default)", {"BOX_CANDIDATES": 2}),
 ]
 
 

@@ -1,6 +1,7 @@
 """Several roofed parts on one footprint: cuts only where the roof changes."""
 import numpy as np
 import pytest
+from shapely.geometry import Polygon
 
 from needs import delft_tiles, needs_shared
 
@@ -114,7 +115,8 @@ def test_stepped_delft_buildings_are_cut_where_a_tight_outlier_threshold_saw_not
         assert TAU_M > 0.6
         default = fit_parts(ring, pts)
         with monkeypatch.context() as m:
-            m.setattr(pf, "STEP_JUMP_M", float("inf"))
+            m.setattr(pf, "STEP_JUMP_M", float("inf"))  # the cuts of that time: no steps, no corner boxes
+            m.setattr(pf, "BOX_CANDIDATES", 0)
             fixed = fit_parts(ring, pts, tau=0.6)
         rmse = [point_fit(pts, compile_program(f.program)).rmse_m for f in (fixed, default)]
         assert fixed.parts == 1 and default.parts >= 3, (t.id, fixed.kinds, default.kinds)
@@ -172,6 +174,7 @@ def test_a_cut_lands_on_the_step_not_on_the_nearest_fixed_share(monkeypatch):
     assert wall(with_steps) == pytest.approx(10.5, abs=0.1)
     assert [layer.h for layer in with_steps.program.layers] == [pytest.approx(8.0, abs=0.05), pytest.approx(12.0, abs=0.05)]
     monkeypatch.setattr(pf, "STEP_JUMP_M", float("inf"))  # the fixed shares only: 9 m (0.3) is the nearest
+    monkeypatch.setattr(pf, "BOX_CANDIDATES", 0)
     without = fit_parts(ring, pts)
     assert wall(without) == pytest.approx(9.0, abs=1e-6) and without.cost > 5 * with_steps.cost
 
@@ -208,3 +211,61 @@ def test_the_search_keeps_its_earlier_steps():
     fit = fit_parts(RECT, pts)
     assert fit.parts >= 2 and len(fit.earlier) == fit.parts - 1
     assert [len(p.layers) for p in fit.earlier] == list(range(fit.parts - 1, 0, -1))
+
+
+def test_a_lower_wing_in_a_corner_is_one_box_not_two_cuts(monkeypatch):
+    """A lower wing in one corner of the footprint: no straight cut separates it, two would (and
+    leave the main roof in two pieces). The corner box cuts it out as one part; the L-shaped rest
+    keeps one roof, and the program compiles into one valid solid."""
+    import arcpro_geo.refine.parts_fit as pf
+    from arcpro_geo.compiler import compile_program, expected_volume
+
+    rng = np.random.default_rng(4)
+    xy = rng.uniform([0, 0], [20, 12], (2000, 2))
+    in_wing = (xy[:, 0] > 12) & (xy[:, 1] < 5)
+    pts = np.column_stack([xy, np.where(in_wing, 4.0, 10.0) + rng.normal(0, 0.05, len(xy))])
+    ring = ((0.0, 0.0), (20.0, 0.0), (20.0, 12.0), (0.0, 12.0))
+    fit = fit_parts(ring, pts)
+    assert fit.parts == 2, fit.kinds
+    wing = Polygon([(12, 0), (20, 0), (20, 5), (12, 5)])
+    low = min(fit.program.layers, key=lambda l: l.h)
+    got = Polygon(low.contour)
+    assert got.intersection(wing).area / got.union(wing).area > 0.95
+    assert sorted(l.h for l in fit.program.layers) == [pytest.approx(4.0, abs=0.05), pytest.approx(10.0, abs=0.05)]
+    model = compile_program(fit.program)
+    assert model.volume == pytest.approx(expected_volume(model.program), rel=1e-9)
+    monkeypatch.setattr(pf, "BOX_CANDIDATES", 0)
+    assert fit_parts(ring, pts).parts == 3  # straight cuts only: the wing, and the main roof in two
+
+
+def test_the_ablations_last_row_is_the_shipped_default():
+    """benchmarks/roof_fit_ablation.py adds one rule per row; its last row must be what a run
+    uses, or the published table measures something else."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    import arcpro_geo.processing.modelpass as mp
+    import arcpro_geo.refine.parts_fit as pf
+    import arcpro_geo.refine.roof_fit as rf
+    from arcpro_geo.processing.options import RunOptions
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "roof_fit_ablation.py"
+    spec = importlib.util.spec_from_file_location("roof_fit_ablation", path)
+    bench = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(path.parent))
+    try:
+        spec.loader.exec_module(bench)
+    finally:
+        sys.path.remove(str(path.parent))
+    cfg = {}
+    for _, change in bench.STEPS:
+        cfg.update(change)
+    assert bench.STEPS[-1][0].endswith("(default)")
+    for key, value in cfg.items():
+        if key == "MAX_PITCH_DEG":
+            assert rf.MAX_PITCH_DEG == value
+        elif key.isupper():
+            assert getattr(pf, key) == value, key
+    assert cfg["min_fit_points"] == mp.MIN_FIT_POINTS and cfg["flats_variant"] == mp.FLATS_VARIANT
+    assert cfg["max_parts"] == RunOptions.__dataclass_fields__["roof_fit_parts"].default

@@ -50,6 +50,18 @@ STEP_CUTS = 3
 #: A step this close (m) to a corner of the outline is cut through the corner: party walls stand at
 #: the outline's jogs, and a cut a few centimetres beside a corner would leave a sliver edge.
 STEP_SNAP_M = 0.5
+#: Corner boxes: a rectangle cut out of one corner of a part (a lower wing, a taller corner house,
+#: a terrace), i.e. two cuts neither of which pays alone. Boxes are ranked cheaply on the part's own
+#: fit: the points' height residuals, clipped to +-BOX_CLIP_M, summed in cells of the part's minimum
+#: rectangle (about STEP_POINTS points each, at least STEP_BIN_M wide); for every corner and box size
+#: (in cells) the gain of one height offset inside the box and one outside is read off 2D prefix
+#: sums. The BOX_CANDIDATES best boxes (at most one per corner) are then fitted as parts like any
+#: cut. 0 turns corner boxes off.
+BOX_CANDIDATES = 2
+BOX_CLIP_M = 3.0
+BOX_MIN_POINTS = 3
+BOX_CELL_M = 0.25
+BOX_CELL_POINTS = 0.25
 MIN_GAIN = 0.15  # a cut must lower the robust cost by this share
 #: ... and by at least this squared height (m) per point of the part: once one roof explains the
 #: points to within their noise, lowering the cost further is fitting the noise (with few points, a
@@ -220,13 +232,103 @@ def step_positions(proj: np.ndarray, z: np.ndarray, lo: float, span: float) -> l
     return out
 
 
+def _snap_to_corner(at: float, corners: np.ndarray) -> float:
+    """``at`` moved onto the nearest of ``corners`` (positions along an axis) within STEP_SNAP_M."""
+    near = corners[np.argmin(np.abs(corners - at))]
+    return float(near) if abs(near - at) <= STEP_SNAP_M else at
+
+
+def box_candidates(part: _Part, pts: np.ndarray, rect: np.ndarray, sel: np.ndarray, k: int | None = None):
+    """Up to ``k`` corner boxes of ``part`` worth fitting, best first: each a (4, 2) rectangle in
+    the frame of ``pts`` (see ``BOX_CANDIDATES``). ``sel`` indexes the part's points the ranking may
+    read; ``rect`` is the part's minimum rectangle; ``k`` None is ``BOX_CANDIDATES`` as the module
+    has it at the call."""
+    k = BOX_CANDIDATES if k is None else k
+    if k <= 0 or len(sel) < 2 * MIN_PART_POINTS:
+        return []
+    e1, e2 = rect[1] - rect[0], rect[3] - rect[0]
+    span1, span2 = float(np.hypot(*e1)), float(np.hypot(*e2))
+    if min(span1, span2) < 2 * MIN_PART_WIDTH_M:
+        return []
+    a1, a2 = e1 / span1, e2 / span2
+    xy = pts[sel, :2] - rect[0]
+    s, t = xy @ a1, xy @ a2
+    res = np.clip(pts[sel, 2] - _surface(part.layer, pts[sel]), -BOX_CLIP_M, BOX_CLIP_M)
+    cell = max(BOX_CELL_M, math.sqrt(span1 * span2 * BOX_CELL_POINTS / len(sel)))
+    n1, n2 = int(span1 // cell), int(span2 // cell)
+    if n1 < 2 or n2 < 2:
+        return []
+    c1, c2 = span1 / n1, span2 / n2
+    i = np.clip((s / c1).astype(np.int64), 0, n1 - 1)
+    j = np.clip((t / c2).astype(np.int64), 0, n2 - 1)
+    total, count = np.zeros((n1, n2)), np.zeros((n1, n2))
+    np.add.at(total, (i, j), res)
+    np.add.at(count, (i, j), 1.0)
+    s_all, n_all = float(total.sum()), float(count.sum())
+    ring = np.asarray(part.ring) - rect[0]
+    corners1, corners2 = ring @ a1, ring @ a2
+    found = []
+    for flip1 in (False, True):
+        for flip2 in (False, True):
+            tt, cc = total[::-1 if flip1 else 1, ::-1 if flip2 else 1], count[::-1 if flip1 else 1, ::-1 if flip2 else 1]
+            s_in, n_in = tt.cumsum(0).cumsum(1), cc.cumsum(0).cumsum(1)  # box of (p+1) x (q+1) cells from this corner
+            n_out = n_all - n_in
+            with np.errstate(divide="ignore", invalid="ignore"):
+                gain = s_in ** 2 / n_in + (s_all - s_in) ** 2 / n_out - s_all ** 2 / n_all
+            p_idx, q_idx = np.meshgrid(np.arange(n1), np.arange(n2), indexing="ij")
+            w1, w2 = (p_idx + 1) * c1, (q_idx + 1) * c2
+            ok = ((n_in >= max(MIN_PART_POINTS, BOX_MIN_POINTS)) & (n_out >= MIN_PART_POINTS) & (w1 >= MIN_PART_WIDTH_M) & (w2 >= MIN_PART_WIDTH_M)
+                  & (span1 - w1 >= MIN_PART_WIDTH_M) & (span2 - w2 >= MIN_PART_WIDTH_M) & (w1 * w2 >= MIN_PART_AREA_M2))
+            gain = np.where(ok, gain, -np.inf)
+            best = int(np.argmax(gain))
+            g = float(gain.flat[best])
+            if not math.isfinite(g) or g <= 0:
+                continue
+            p, q = np.unravel_index(best, gain.shape)
+            w1, w2 = float((p + 1) * c1), float((q + 1) * c2)
+            lo1, hi1 = (span1 - w1, span1) if flip1 else (0.0, w1)
+            lo2, hi2 = (span2 - w2, span2) if flip2 else (0.0, w2)
+            # the inner edges through an outline corner close by (a jog where the wing starts)
+            if flip1:
+                lo1 = _snap_to_corner(lo1, corners1)
+            else:
+                hi1 = _snap_to_corner(hi1, corners1)
+            if flip2:
+                lo2 = _snap_to_corner(lo2, corners2)
+            else:
+                hi2 = _snap_to_corner(hi2, corners2)
+            box = np.array([rect[0] + lo1 * a1 + lo2 * a2, rect[0] + hi1 * a1 + lo2 * a2,
+                            rect[0] + hi1 * a1 + hi2 * a2, rect[0] + lo1 * a1 + hi2 * a2])
+            found.append((g, box))
+    found.sort(key=lambda f: -f[0])
+    return [box for _, box in found[:k]]
+
+
 def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None, ref_cost: float):
     """((ring, full mask) of each side, (part, part) fitted on ``sub`` or all points) of the best
-    cut whose cost gets below ``_required(ref_cost, points ranked)``, or None."""
+    cut (straight, or a corner box) whose cost gets below ``_required(ref_cost, points ranked)``, or
+    None."""
     poly = Polygon(part.ring)
     rect = np.asarray(poly.minimum_rotated_rectangle.exterior.coords)[:4]
     sel = np.nonzero(part.mask)[0]
     best, best_cost = None, _required(ref_cost, len(sel) if sub is None else int((part.mask & sub).sum()))
+
+    def consider(r1, r2, m1):
+        nonlocal best, best_cost
+        if r1 is None or r2 is None:
+            return
+        m2 = part.mask & ~m1
+        if m1.sum() < MIN_PART_POINTS or m2.sum() < MIN_PART_POINTS:
+            return
+        if sub is None:
+            p1, p2 = _fit_part(r1, pts, m1, tau), _fit_part(r2, pts, m2, tau)
+        else:
+            p1, p2 = _fit_part(r1, pts, m1 & sub, tau), _fit_part(r2, pts, m2 & sub, tau)
+        if p1 is None or p2 is None:
+            return
+        if p1.cost + p2.cost < best_cost:
+            best, best_cost = ((r1, m1), (r2, m2), (p1, p2)), p1.cost + p2.cost
+
     for e in (rect[1] - rect[0], rect[2] - rect[1]):
         span = float(np.hypot(*e))
         if span < 2 * math.sqrt(MIN_PART_AREA_M2) / 2:
@@ -237,10 +339,8 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
         shares = list(CUTS)
         corners = (np.asarray(part.ring) - rect[0]) @ axis
         for q in step_positions(proj, pts[sel, 2], lo, span):
-            at = lo + q * span
-            near = corners[np.argmin(np.abs(corners - at))]
-            if abs(near - at) <= STEP_SNAP_M:  # a step at a jog of the outline is cut through its corner
-                q = float((near - lo) / span)
+            # a step at a jog of the outline is cut through its corner
+            q = (_snap_to_corner(lo + q * span, corners) - lo) / span
             if all(abs(q - c) * span > STEP_BIN_M / 2 for c in shares):  # not where a cut is tried already
                 shares.append(q)
         for q in shares:
@@ -248,22 +348,18 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
                 continue
             at = lo + q * span
             g1, g2 = _halves(poly, rect[0], axis, at)
-            r1, r2 = _as_ring(g1), _as_ring(g2)
-            if r1 is None or r2 is None:
-                continue
             m1 = np.zeros(len(pts), dtype=bool)
             m1[sel[proj < at]] = True
-            m2 = part.mask & ~m1
-            if m1.sum() < MIN_PART_POINTS or m2.sum() < MIN_PART_POINTS:
-                continue
-            if sub is None:
-                p1, p2 = _fit_part(r1, pts, m1, tau), _fit_part(r2, pts, m2, tau)
-            else:
-                p1, p2 = _fit_part(r1, pts, m1 & sub, tau), _fit_part(r2, pts, m2 & sub, tau)
-            if p1 is None or p2 is None:
-                continue
-            if p1.cost + p2.cost < best_cost:
-                best, best_cost = ((r1, m1), (r2, m2), (p1, p2)), p1.cost + p2.cost
+            consider(_as_ring(g1), _as_ring(g2), m1)
+    ranked = sel if sub is None else np.nonzero(part.mask & sub)[0]
+    for box in box_candidates(part, pts, rect, ranked):
+        inside = Polygon(box)
+        xy = pts[sel, :2] - box[0]
+        u, v = box[1] - box[0], box[3] - box[0]
+        su, sv = xy @ u / (u @ u), xy @ v / (v @ v)
+        m1 = np.zeros(len(pts), dtype=bool)
+        m1[sel[(su >= 0) & (su < 1) & (sv >= 0) & (sv < 1)]] = True
+        consider(_as_ring(poly.intersection(inside)), _as_ring(poly.difference(inside)), m1)
     return best
 
 
