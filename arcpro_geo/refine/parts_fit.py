@@ -3,10 +3,11 @@
 Real buildings under one registered footprint are often several houses (terraces split by party
 walls), a main house with an annex, or one roof with a change of eave height. One primitive on
 the whole outline cannot follow that. :func:`fit_parts` searches, greedily, for straight cuts
-across the outline (perpendicular to either axis of its minimum rectangle, at a few positions)
-that split it into parts whose own best primitive (:func:`arcpro_geo.refine.roof_fit.fit_roofs`)
-explains the points' heights much better, and returns the program of touching roots with one
-roof each. A cut is kept only if it lowers the robust cost ``sum(min(r_i^2, tau^2))`` of the
+across the outline (perpendicular to either axis of its minimum rectangle, at a few positions and
+where the heights step) and for corner boxes (a rectangle cut out of one corner: a lower wing, a
+taller corner house) that split it into parts whose own best primitive
+(:func:`arcpro_geo.refine.roof_fit.fit_roofs`) explains the points' heights much better, and
+returns the program of touching roots with one roof each. A cut is kept only if it lowers the robust cost ``sum(min(r_i^2, tau^2))`` of the
 height residuals by at least ``min_gain`` and every part keeps enough points and area, so a
 building that one roof explains stays one part.
 """
