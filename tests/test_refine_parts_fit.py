@@ -269,3 +269,23 @@ def test_the_ablations_last_row_is_the_shipped_default():
             assert getattr(pf, key) == value, key
     assert cfg["min_fit_points"] == mp.MIN_FIT_POINTS and cfg["flats_variant"] == mp.FLATS_VARIANT
     assert cfg["max_parts"] == RunOptions.__dataclass_fields__["roof_fit_parts"].default
+
+
+def test_cut_ranking_puts_the_step_first_and_all_candidates_equal_the_plain_search(monkeypatch):
+    """The straight cuts' ranking from prefix sums (``CUT_CANDIDATES``): the cut at a party wall
+    explains most of one roof's residuals; fitting only the best few finds the same two houses,
+    and with as many candidates as there are cuts the search is the plain one."""
+    import arcpro_geo.refine.parts_fit as pf
+    from arcpro_geo.refine.parts_fit import _fit_part, cut_gains
+
+    pts = _pts([((0, 12), 6.0, "gable", 3.0, 0), ((12, 24), 9.0, "shed", 2.0, 0)])
+    whole = _fit_part(RECT, pts, np.ones(len(pts), dtype=bool), 1.0)
+    at = [3.0, 6.0, 9.0, 12.0, 15.0, 18.0, 21.0]
+    gains = cut_gains(whole, pts, np.arange(len(pts)), np.zeros(2), [(np.array([1.0, 0.0]), a) for a in at])
+    assert at[int(np.argmax(gains))] == 12.0
+    plain = fit_parts(RECT, pts)
+    monkeypatch.setattr(pf, "CUT_CANDIDATES", 4)
+    ranked = fit_parts(RECT, pts)
+    assert ranked.parts == plain.parts == 2 and ranked.program == plain.program
+    monkeypatch.setattr(pf, "CUT_CANDIDATES", 100)
+    assert fit_parts(RECT, pts).program == plain.program

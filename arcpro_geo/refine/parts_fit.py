@@ -52,17 +52,30 @@ STEP_CUTS = 3
 #: the outline's jogs, and a cut a few centimetres beside a corner would leave a sliver edge.
 STEP_SNAP_M = 0.5
 #: Corner boxes: a rectangle cut out of one corner of a part (a lower wing, a taller corner house,
-#: a terrace), i.e. two cuts neither of which pays alone. Boxes are ranked cheaply on the part's own
-#: fit: the points' height residuals, clipped to +-BOX_CLIP_M, summed in cells of the part's minimum
-#: rectangle (about STEP_POINTS points each, at least STEP_BIN_M wide); for every corner and box size
-#: (in cells) the gain of one height offset inside the box and one outside is read off 2D prefix
-#: sums. The BOX_CANDIDATES best boxes (at most one per corner) are then fitted as parts like any
-#: cut. 0 turns corner boxes off.
+#: a terrace), i.e. two cuts neither of which pays alone. They are ranked without fitting them, on
+#: the part's own fit: its points' height residuals (clipped to +-BOX_CLIP_M) are summed, with
+#: their moments, in cells of the part's minimum rectangle (BOX_CELL_M, or wider so that a cell holds
+#: about BOX_CELL_POINTS points), and for every corner and box size 2D prefix sums give how much
+#: a plane inside the box and one outside explain of the residuals beyond one plane on all of them.
+#: The best box of each corner is a candidate and the BOX_CANDIDATES best candidates are fitted as
+#: parts like any cut (0: no corner boxes). A box must hold BOX_MIN_POINTS points and lower the
+#: cost by BOX_MIN_GAIN outliers' worth (tau^2 each) besides the cut rules below: with few points,
+#: a box can always be drawn round a chimney's point or two and its roof bent to them.
+#: Measured one setting against the other (docs/run.md, "What each rule of the roof fit buys"):
+#: planes beat one height offset per side on synthetic scans and matched it on Delft; placing the
+#: box edges by the points instead of the cells lost on Delft, whose wings end at the outline's
+#: corners (where the edges are snapped, STEP_SNAP_M); 1 and 3 candidates instead of 2 differed by
+#: noise.
 BOX_CANDIDATES = 2
 BOX_CLIP_M = 3.0
-BOX_MIN_POINTS = 3
 BOX_CELL_M = 0.25
 BOX_CELL_POINTS = 0.25
+BOX_MIN_POINTS = 10
+BOX_MIN_GAIN = 2.0
+#: Straight cuts can be ranked the same way before any is fitted (:func:`cut_gains`: a plane on
+#: either side of the cut): with CUT_CANDIDATES > 0 only that many of them are fitted. 0 fits every
+#: straight cut (the default).
+CUT_CANDIDATES = 0
 MIN_GAIN = 0.15  # a cut must lower the robust cost by this share
 #: ... and by at least this squared height (m) per point of the part: once one roof explains the
 #: points to within their noise, lowering the cost further is fitting the noise (with few points, a
@@ -262,30 +275,45 @@ def box_candidates(part: _Part, pts: np.ndarray, rect: np.ndarray, sel: np.ndarr
     c1, c2 = span1 / n1, span2 / n2
     i = np.clip((s / c1).astype(np.int64), 0, n1 - 1)
     j = np.clip((t / c2).astype(np.int64), 0, n2 - 1)
-    total, count = np.zeros((n1, n2)), np.zeros((n1, n2))
-    np.add.at(total, (i, j), res)
-    np.add.at(count, (i, j), 1.0)
-    s_all, n_all = float(total.sum()), float(count.sum())
+    uv = xy - xy.mean(axis=0)
+    cells = np.bincount(i * n2 + j, minlength=n1 * n2)
+    mom = np.stack([np.bincount(i * n2 + j, weights=w, minlength=n1 * n2)
+                    for w in _moments(uv[:, 0], uv[:, 1], res).T]).reshape(10, n1, n2)
+    mom[0] = cells.reshape(n1, n2)
+    # prefix[:, a, b]: the cells below a along the first axis and below b along the second
+    prefix = np.zeros((10, n1 + 1, n2 + 1))
+    prefix[:, 1:, 1:] = mom.cumsum(1).cumsum(2)
+    m_all = prefix[:, -1, -1]
+    n_all, sse_all = m_all[0], float(_plane_sse(m_all))
+    k1, k2 = np.arange(1, n1 + 1), np.arange(1, n2 + 1)  # a box's size in cells
+    w1, w2 = np.meshgrid(k1 * c1, k2 * c2, indexing="ij")
+    fits = ((w1 >= MIN_PART_WIDTH_M) & (w2 >= MIN_PART_WIDTH_M) & (span1 - w1 >= MIN_PART_WIDTH_M)
+            & (span2 - w2 >= MIN_PART_WIDTH_M) & (w1 * w2 >= MIN_PART_AREA_M2))
     ring = np.asarray(part.ring) - rect[0]
     corners1, corners2 = ring @ a1, ring @ a2
     found = []
     for flip1 in (False, True):
         for flip2 in (False, True):
-            tt, cc = total[::-1 if flip1 else 1, ::-1 if flip2 else 1], count[::-1 if flip1 else 1, ::-1 if flip2 else 1]
-            s_in, n_in = tt.cumsum(0).cumsum(1), cc.cumsum(0).cumsum(1)  # box of (p+1) x (q+1) cells from this corner
+            # the moments of the box of (p+1) x (q+1) cells from this corner, from the one prefix table
+            rows = (prefix[:, -1:, :] - prefix[:, n1 - k1, :]) if flip1 else prefix[:, k1, :]
+            m_in = (rows[:, :, -1:] - rows[:, :, n2 - k2]) if flip2 else rows[:, :, k2]
+            n_in = m_in[0]
             n_out = n_all - n_in
-            with np.errstate(divide="ignore", invalid="ignore"):
-                gain = s_in ** 2 / n_in + (s_all - s_in) ** 2 / n_out - s_all ** 2 / n_all
-            p_idx, q_idx = np.meshgrid(np.arange(n1), np.arange(n2), indexing="ij")
-            w1, w2 = (p_idx + 1) * c1, (q_idx + 1) * c2
-            ok = ((n_in >= max(MIN_PART_POINTS, BOX_MIN_POINTS)) & (n_out >= MIN_PART_POINTS) & (w1 >= MIN_PART_WIDTH_M) & (w2 >= MIN_PART_WIDTH_M)
-                  & (span1 - w1 >= MIN_PART_WIDTH_M) & (span2 - w2 >= MIN_PART_WIDTH_M) & (w1 * w2 >= MIN_PART_AREA_M2))
+            gain = sse_all - _plane_sse(m_in) - _plane_sse(m_all[:, None, None] - m_in)
+            ok = fits & (n_in >= max(MIN_PART_POINTS, BOX_MIN_POINTS)) & (n_out >= MIN_PART_POINTS)
             gain = np.where(ok, gain, -np.inf)
             best = int(np.argmax(gain))
             g = float(gain.flat[best])
             if not math.isfinite(g) or g <= 0:
                 continue
             p, q = np.unravel_index(best, gain.shape)
+            if m_in[3, p, q] / n_in[p, q] < (m_all[3] - m_in[3, p, q]) / n_out[p, q]:
+                # a lower box: the boxes that hold the same points as the best (they end in cells
+                # without points, where the facade rule took a lower roof's points along the taller
+                # wall) reach to that wall; the largest of them does
+                tied = np.argwhere(gain >= g - 1e-9 * max(abs(g), 1.0))
+                p = int(tied[:, 0].max())
+                q = int(tied[tied[:, 0] == p, 1].max())
             w1, w2 = float((p + 1) * c1), float((q + 1) * c2)
             lo1, hi1 = (span1 - w1, span1) if flip1 else (0.0, w1)
             lo2, hi2 = (span2 - w2, span2) if flip2 else (0.0, w2)
@@ -305,6 +333,57 @@ def box_candidates(part: _Part, pts: np.ndarray, rect: np.ndarray, sel: np.ndarr
     return [box for _, box in found[:k]]
 
 
+def _moments(u: np.ndarray, v: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """(N, 10) per-point moments [1, u, v, r, uu, uv, vv, ur, vr, rr] (see :func:`_plane_sse`)."""
+    return np.column_stack([np.ones_like(r), u, v, r, u * u, u * v, v * v, u * r, v * r, r * r])
+
+
+def _plane_sse(m: np.ndarray) -> np.ndarray:
+    """(10, ...) moments [n, u, v, r, uu, uv, vv, ur, vr, rr] -> the squared residual of the best
+    plane r = a + b u + c v through them (0 where fewer than 3 points): ``rr - b' A^-1 b`` with
+    A's inverse by its adjugate (elementwise, for every box or cut at once)."""
+    n, su, sv, sr, suu, suv, svv, sur, svr, srr = m
+    eps = 1e-9 * (n + suu + svv + 1.0)  # a ridge: collinear points give the best line's residual
+    a00, a11, a22 = n + eps, suu + eps, svv + eps
+    c00 = a11 * a22 - suv * suv
+    c01 = sv * suv - su * a22
+    c02 = su * suv - sv * a11
+    c11 = a00 * a22 - sv * sv
+    c12 = su * sv - a00 * suv
+    c22 = a00 * a11 - su * su
+    det = a00 * c00 + su * c01 + sv * c02
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fit = (sr * (c00 * sr + c01 * sur + c02 * svr) + sur * (c01 * sr + c11 * sur + c12 * svr)
+               + svr * (c02 * sr + c12 * sur + c22 * svr)) / det
+    return np.where(n >= 3, np.maximum(srr - np.nan_to_num(fit), 0.0), 0.0)
+
+
+def cut_gains(part: _Part, pts: np.ndarray, ranked: np.ndarray, origin: np.ndarray, cuts) -> np.ndarray:
+    """For each straight cut ``(axis, position)`` (positions along ``axis`` from ``origin``), how
+    much a plane on either side explains of the part's height residuals (clipped to
+    +-``BOX_CLIP_M``) beyond one plane on all of them: a ranking of cuts from prefix sums of the
+    residuals' moments, no fit per cut (see ``CUT_CANDIDATES``)."""
+    xy = pts[ranked, :2] - pts[ranked, :2].mean(axis=0)
+    r = np.clip(pts[ranked, 2] - _surface(part.layer, pts[ranked]), -BOX_CLIP_M, BOX_CLIP_M)
+    out = np.zeros(len(cuts))
+    by_axis: dict[tuple, list[int]] = {}
+    for k, (axis, _) in enumerate(cuts):
+        by_axis.setdefault(tuple(np.round(axis, 12)), []).append(k)
+    for key, ks in by_axis.items():
+        axis = np.asarray(key)
+        u, v = xy @ axis, xy @ np.array([-axis[1], axis[0]])
+        proj = (pts[ranked, :2] - origin) @ axis
+        order = np.argsort(proj, kind="stable")
+        f = _moments(u, v, r)[order]
+        cum = np.vstack([np.zeros(10), np.cumsum(f, axis=0)])
+        total = cum[-1]
+        idx = np.searchsorted(proj[order], [cuts[k][1] for k in ks], side="left")
+        left = cum[idx]
+        gain = _plane_sse(total) - _plane_sse(left.T) - _plane_sse((total - left).T)
+        out[ks] = gain
+    return out
+
+
 def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None, ref_cost: float):
     """((ring, full mask) of each side, (part, part) fitted on ``sub`` or all points) of the best
     cut (straight, or a corner box) whose cost gets below ``_required(ref_cost, points ranked)``, or
@@ -314,7 +393,7 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
     sel = np.nonzero(part.mask)[0]
     best, best_cost = None, _required(ref_cost, len(sel) if sub is None else int((part.mask & sub).sum()))
 
-    def consider(r1, r2, m1):
+    def consider(r1, r2, m1, below=math.inf):
         nonlocal best, best_cost
         if r1 is None or r2 is None:
             return
@@ -327,9 +406,10 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
             p1, p2 = _fit_part(r1, pts, m1 & sub, tau), _fit_part(r2, pts, m2 & sub, tau)
         if p1 is None or p2 is None:
             return
-        if p1.cost + p2.cost < best_cost:
+        if p1.cost + p2.cost < min(best_cost, below):
             best, best_cost = ((r1, m1), (r2, m2), (p1, p2)), p1.cost + p2.cost
 
+    straight = []  # (axis, the part's points along it, position of the cut)
     for e in (rect[1] - rect[0], rect[2] - rect[1]):
         span = float(np.hypot(*e))
         if span < 2 * math.sqrt(MIN_PART_AREA_M2) / 2:
@@ -345,14 +425,18 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
             if all(abs(q - c) * span > STEP_BIN_M / 2 for c in shares):  # not where a cut is tried already
                 shares.append(q)
         for q in shares:
-            if min(q, 1.0 - q) * span < MIN_PART_WIDTH_M:
-                continue
-            at = lo + q * span
-            g1, g2 = _halves(poly, rect[0], axis, at)
-            m1 = np.zeros(len(pts), dtype=bool)
-            m1[sel[proj < at]] = True
-            consider(_as_ring(g1), _as_ring(g2), m1)
+            if min(q, 1.0 - q) * span >= MIN_PART_WIDTH_M:
+                straight.append((axis, proj, lo + q * span))
     ranked = sel if sub is None else np.nonzero(part.mask & sub)[0]
+    if 0 < CUT_CANDIDATES < len(straight):
+        gains = cut_gains(part, pts, ranked, rect[0], [(axis, at) for axis, _, at in straight])
+        keep = set(np.argsort(-gains, kind="stable")[:CUT_CANDIDATES].tolist())
+        straight = [c for k, c in enumerate(straight) if k in keep]  # tried in their own order, as all would be
+    for axis, proj, at in straight:
+        g1, g2 = _halves(poly, rect[0], axis, at)
+        m1 = np.zeros(len(pts), dtype=bool)
+        m1[sel[proj < at]] = True
+        consider(_as_ring(g1), _as_ring(g2), m1)
     for box in box_candidates(part, pts, rect, ranked):
         inside = Polygon(box)
         xy = pts[sel, :2] - box[0]
@@ -360,7 +444,8 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
         su, sv = xy @ u / (u @ u), xy @ v / (v @ v)
         m1 = np.zeros(len(pts), dtype=bool)
         m1[sel[(su >= 0) & (su < 1) & (sv >= 0) & (sv < 1)]] = True
-        consider(_as_ring(poly.intersection(inside)), _as_ring(poly.difference(inside)), m1)
+        consider(_as_ring(poly.intersection(inside)), _as_ring(poly.difference(inside)), m1,
+                 below=ref_cost - BOX_MIN_GAIN * tau ** 2)
     return best
 
 
