@@ -276,10 +276,8 @@ def box_candidates(part: _Part, pts: np.ndarray, rect: np.ndarray, sel: np.ndarr
     i = np.clip((s / c1).astype(np.int64), 0, n1 - 1)
     j = np.clip((t / c2).astype(np.int64), 0, n2 - 1)
     uv = xy - xy.mean(axis=0)
-    cells = np.bincount(i * n2 + j, minlength=n1 * n2)
     mom = np.stack([np.bincount(i * n2 + j, weights=w, minlength=n1 * n2)
                     for w in _moments(uv[:, 0], uv[:, 1], res).T]).reshape(10, n1, n2)
-    mom[0] = cells.reshape(n1, n2)
     # prefix[:, a, b]: the cells below a along the first axis and below b along the second
     prefix = np.zeros((10, n1 + 1, n2 + 1))
     prefix[:, 1:, 1:] = mom.cumsum(1).cumsum(2)
