@@ -35,8 +35,9 @@ ROOT = Path(__file__).resolve().parents[1]
 DELFT = ROOT.parent / "shared" / "data" / "delft"
 
 
-def _tree_sampler(proc: subprocess.Popen, out: dict) -> None:
-    """Peak summed RSS and the CPU seconds of ``proc`` and its descendants until it exits."""
+def _tree_sampler(proc: subprocess.Popen, out: dict, every_s: float = 0.0) -> None:
+    """Peak summed RSS and the CPU seconds of ``proc`` and its descendants until it exits; with
+    ``every_s`` also the tree's RSS every ``every_s`` seconds (``out["timeline"]``: [s, MB])."""
     import psutil
 
     try:
@@ -44,6 +45,7 @@ def _tree_sampler(proc: subprocess.Popen, out: dict) -> None:
     except psutil.NoSuchProcess:
         return
     cpu: dict[int, float] = {}
+    t0, next_t = time.perf_counter(), 0.0
     while proc.poll() is None:
         total = 0
         try:
@@ -58,11 +60,14 @@ def _tree_sampler(proc: subprocess.Popen, out: dict) -> None:
             except psutil.NoSuchProcess:
                 pass
         out["peak_rss_mb"] = max(out.get("peak_rss_mb", 0.0), total / 2**20)
+        if every_s and time.perf_counter() - t0 >= next_t:
+            out.setdefault("timeline", []).append([round(time.perf_counter() - t0, 1), round(total / 2**20, 1)])
+            next_t += every_s
         out["cpu_s_sampled"] = sum(cpu.values())
         time.sleep(0.05)
 
 
-def run_once(args: list[str], run_dir: Path, python: str = sys.executable) -> dict:
+def run_once(args: list[str], run_dir: Path, python: str = sys.executable, timeline_s: float = 0.0) -> dict:
     cmd = [python, "-m", "arcpro_geo.processing", "run", *args, "--out", str(run_dir), "--quiet"]
     env = dict(os.environ)
     before = os.times()
@@ -72,7 +77,7 @@ def run_once(args: list[str], run_dir: Path, python: str = sys.executable) -> di
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             cwd=run_dir.parent)
     sampled: dict = {}
-    th = threading.Thread(target=_tree_sampler, args=(proc, sampled), daemon=True)
+    th = threading.Thread(target=_tree_sampler, args=(proc, sampled, timeline_s), daemon=True)
     th.start()
     stdout, stderr = proc.communicate()
     wall = time.perf_counter() - t0
@@ -93,6 +98,7 @@ def run_once(args: list[str], run_dir: Path, python: str = sys.executable) -> di
         "timings_s": report.get("timings_s"),
         "load_average": [round(x, 2) for x in os.getloadavg()],
         "exit_code": proc.returncode,
+        **({"rss_timeline_mb": sampled.get("timeline", [])} if timeline_s else {}),
     }
 
 
@@ -122,6 +128,11 @@ def main() -> None:
     ap.add_argument("--small", type=int, default=0, help="also a job of this many buildings (start-up)")
     ap.add_argument("--python", action="append", default=[], metavar="LABEL=PATH",
                     help="also run every job with this interpreter (e.g. an older checkout's venv)")
+    ap.add_argument("--no-current", action="store_true",
+                    help="run the jobs only with the --python interpreters (e.g. the code before a change, "
+                         "measured from a snapshot while this checkout is being edited)")
+    ap.add_argument("--timeline", type=float, default=0.0, metavar="S",
+                    help="also record the process tree's RSS every S seconds (rss_timeline_mb: [s, MB])")
     ap.add_argument("--work", type=Path, default=None)
     ap.add_argument("-o", "--out", type=Path, default=None)
     ap.add_argument("--plot", type=Path, default=None)
@@ -148,12 +159,14 @@ def main() -> None:
             jobs.append(("delft", w, ["--points", str(DELFT / "ahn3_cropped_1.laz"), str(DELFT / "ahn3_cropped_2.laz"),
                                       "--footprints", str(DELFT / "bgt_pand.sqlite"), "--points-crs", "EPSG:28992",
                                       "--workers", str(w)]))
-    pythons = [("current", sys.executable)] + [tuple(p.split("=", 1)) for p in args.python]
+    pythons = [("current", sys.executable)] * (not args.no_current) + [tuple(p.split("=", 1)) for p in args.python]
+    if not pythons:
+        raise SystemExit("--no-current needs at least one --python LABEL=PATH")
     results = []
     print("| job | buildings | wall s | buildings/s | CPU s | peak RSS MB | stages (wall s) |\n|---|---|---|---|---|---|---|")
     for name, w, a in jobs:
         for label, python in pythons:
-            r = run_once(a, work / f"run-{label}-{name.replace(' ', '')}-{w}", python)
+            r = run_once(a, work / f"run-{label}-{name.replace(' ', '')}-{w}", python, args.timeline)
             r.update(code=label, job=name, workers=w,
                      size=cities[int(name.split()[1])]["n_buildings"] if name.startswith("city") else 160)
             results.append(r)
@@ -168,7 +181,7 @@ def main() -> None:
                     ratios.append({"code": label, "job": name, "workers": w, "kind": "workers",
                                    "ratio": round(by_w[1]["wall_s"] / r["wall_s"], 3)})
                     print(f"{name} ({label}): {w} workers / 1 worker = {ratios[-1]['ratio']:.2f}x")
-    for label, _ in pythons[1:]:
+    for label, _ in pythons[1:] if not args.no_current else []:
         for r in results:
             if r["code"] == label:
                 cur = next(c for c in results if c["code"] == "current" and c["job"] == r["job"] and c["workers"] == r["workers"])

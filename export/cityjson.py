@@ -18,6 +18,8 @@ Why the details are as they are:
 from __future__ import annotations
 
 import json
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +28,7 @@ from arcpro_geo.compiler.types import CITY_SURFACE, BuildingModel
 from arcpro_geo.dsl import program_to_json
 
 from .records import BuildingRecord, CityMeta, crs_url, record_attributes
+from .stream import CitySummary, prepared
 
 CITYJSON_VERSION = "2.0"
 SCALE = 0.001
@@ -194,8 +197,8 @@ def city_objects(record: BuildingRecord, pool: VertexPool) -> dict[str, dict]:
     return out
 
 
-def _metadata(records: list[BuildingRecord], meta: CityMeta) -> dict:
-    lo, hi = _bounds(records)
+def _metadata(records: list[BuildingRecord], meta: CityMeta, bounds=None) -> dict:
+    lo, hi = _bounds(records) if bounds is None else bounds
     md: dict = {"title": meta.title, "geographicalExtent": [float(v) for v in (*lo, *hi)]}
     url = crs_url(meta.crs)
     if url:
@@ -239,27 +242,152 @@ def _write_atomic(path: Path, text_chunks) -> Path:
     return path
 
 
-def write_cityjson(records: list[BuildingRecord], meta: CityMeta, path) -> Path:
-    """Write ``path`` (conventionally ``*.city.json``)."""
-    doc = build_cityjson(records, meta)
-    return _write_atomic(path, [json.dumps(doc, separators=(",", ":"), ensure_ascii=False)])
+class _EvictingPool(VertexPool):
+    """The city's ``VertexPool``, kept small: a building's points are looked up only among those
+    of earlier buildings whose boxes come within a few millimetres of its own (no other point can
+    be within ``SNAP_UNITS`` of one of its vertices), so each building's entries are dropped once
+    the last building near it has been written; the vertices written go to ``sink`` as they are
+    kept. Gives the vertex indices of the whole-city pool exactly."""
+
+    MARGIN_UNITS = 3  # > the 2 units (snap + rounding) by which two merged points can differ
+
+    def __init__(self, transform: dict, summary: CitySummary, sink):
+        super().__init__(transform)
+        self._sink = sink
+        self.n_vertices = 0
+        self._owned: dict[int, list] = {}  # record index -> its keys in _index and _kept
+        self._owner: int | None = None
+        self._expire: dict[int, list[int]] = {}  # record index k -> buildings to drop after k
+        self._last = _last_neighbours(summary, self.MARGIN_UNITS * float(self.scale.max()))
+        for i, last in self._last.items():
+            self._expire.setdefault(last, []).append(i)
+
+    def begin(self, k: int) -> None:
+        self._owner = k
+        self._owned[k] = []
+
+    def end(self, k: int) -> None:
+        for i in self._expire.pop(k, ()):
+            for key, kept in self._owned.pop(i, ()):
+                if kept:
+                    self._kept.pop(key, None)
+                else:
+                    self._index.pop(key, None)
+        if k not in self._last:
+            self._owned.pop(k, None)
+
+    def add(self, q: tuple[int, int, int]) -> int:
+        i = self._index.get(q)
+        if i is None:
+            x, y, z = q
+            i = next((j for j in (self._kept.get((x + a, y + b, z + c)) for a, b, c in _NEIGHBOURS)
+                      if j is not None), None)
+            owned = self._owned.get(self._owner)
+            if i is None:
+                i = self._kept[q] = self.n_vertices
+                self.n_vertices += 1
+                self._sink(q)
+                if owned is not None:
+                    owned.append((q, True))
+            self._index[q] = i
+            if owned is not None:
+                owned.append((q, False))
+        return i
 
 
-def cityjsonseq_lines(records: list[BuildingRecord], meta: CityMeta):
+def _last_neighbours(summary: CitySummary, margin: float) -> dict[int, int]:
+    """Record index of every modelled building -> the index of the last modelled building whose
+    box, grown by ``margin``, meets its own (itself at least)."""
+    if not summary.boxes:
+        return {}
+    import shapely
+
+    b = np.asarray(summary.boxes)
+    idx = np.asarray(summary.box_index)
+    boxes = shapely.box(b[:, 0] - margin, b[:, 1] - margin, b[:, 3] + margin, b[:, 4] + margin)
+    tree = shapely.STRtree(boxes)
+    a, c = tree.query(boxes, predicate="intersects")
+    zok = (b[a, 2] - margin <= b[c, 5] + margin) & (b[c, 2] - margin <= b[a, 5] + margin)
+    last = idx.copy()
+    np.maximum.at(last, a[zok], idx[c[zok]])
+    return {int(i): int(j) for i, j in zip(idx, last)}
+
+
+def _dumps(obj) -> str:
+    return json.dumps(obj, separators=(",", ":"), ensure_ascii=False)
+
+
+def cityjson_chunks(records, meta: CityMeta, summary: CitySummary | None = None, tmp_dir=None):
+    """The text of the CityJSON document of ``records``, written as the records come: the header
+    (from the summary), one city object at a time, then the vertices (spooled to a temporary file
+    as they are made). Equal to ``json.dumps(build_cityjson(records, meta))`` with the writer's
+    separators."""
+    records, summary, spool = prepared(records, summary, tmp_dir)
+    try:
+        summary.check_unique()
+        lo = summary.bounds()[0]
+        transform = {"scale": [SCALE, SCALE, SCALE], "translate": [float(v) for v in lo]}
+        fd, vpath = tempfile.mkstemp(prefix=".vertices-", suffix=".json", dir=tmp_dir)
+        with os.fdopen(fd, "w+", encoding="utf-8") as vf:
+            first = [True]
+
+            def sink(q):
+                vf.write(("[" if first[0] else ",[") + f"{q[0]},{q[1]},{q[2]}]")
+                first[0] = False
+
+            pool = _EvictingPool(transform, summary, sink)
+            head = {"type": "CityJSON", "version": CITYJSON_VERSION, "transform": transform,
+                    "metadata": _metadata([], meta, summary.bounds())}
+            yield _dumps(head)[:-1] + ',"CityObjects":{'
+            sep = ""
+            for k, r in enumerate(records):
+                pool.begin(k)
+                for oid, obj in city_objects(r, pool).items():
+                    yield sep + _dumps(oid) + ":" + _dumps(obj)
+                    sep = ","
+                pool.end(k)
+            yield '},"vertices":['
+            vf.seek(0)
+            while chunk := vf.read(1 << 20):
+                yield chunk
+            yield "]}"
+        os.unlink(vpath)
+    finally:
+        if spool is not None:
+            spool.close()
+
+
+def write_cityjson(records: list[BuildingRecord], meta: CityMeta, path, *, summary: CitySummary | None = None) -> Path:
+    """Write ``path`` (conventionally ``*.city.json``), one building at a time (``records``: a
+    list or any iterable in footprint order; ``summary``: their :class:`~.stream.CitySummary`,
+    when the caller has it)."""
+    path = Path(path)
+    return _write_atomic(path, cityjson_chunks(records, meta, summary, tmp_dir=path.parent))
+
+
+def cityjsonseq_lines(records: list[BuildingRecord], meta: CityMeta, summary: CitySummary | None = None,
+                      tmp_dir=None):
     """The CityJSONSeq stream: the header object, then one ``CityJSONFeature`` per building with
-    its own vertex list (same transform as the header)."""
-    _check_unique(records)
-    transform = city_transform(records)
-    header = {"type": "CityJSON", "version": CITYJSON_VERSION, "transform": transform,
-              "metadata": _metadata(records, meta), "CityObjects": {}, "vertices": []}
-    yield json.dumps(header, separators=(",", ":"), ensure_ascii=False) + "\n"
-    for r in records:
-        pool = VertexPool(transform)
-        feature = {"type": "CityJSONFeature", "id": r.id, "CityObjects": city_objects(r, pool),
-                   "vertices": pool.vertices}
-        yield json.dumps(feature, separators=(",", ":"), ensure_ascii=False) + "\n"
+    its own vertex list (same transform as the header); one building in memory at a time."""
+    records, summary, spool = prepared(records, summary, tmp_dir)
+    try:
+        summary.check_unique()
+        transform = {"scale": [SCALE, SCALE, SCALE], "translate": [float(v) for v in summary.bounds()[0]]}
+        header = {"type": "CityJSON", "version": CITYJSON_VERSION, "transform": transform,
+                  "metadata": _metadata([], meta, summary.bounds()), "CityObjects": {}, "vertices": []}
+        yield json.dumps(header, separators=(",", ":"), ensure_ascii=False) + "\n"
+        for r in records:
+            pool = VertexPool(transform)
+            feature = {"type": "CityJSONFeature", "id": r.id, "CityObjects": city_objects(r, pool),
+                       "vertices": pool.vertices}
+            yield json.dumps(feature, separators=(",", ":"), ensure_ascii=False) + "\n"
+    finally:
+        if spool is not None:
+            spool.close()
 
 
-def write_cityjsonseq(records: list[BuildingRecord], meta: CityMeta, path) -> Path:
-    """Write ``path`` (conventionally ``*.city.jsonl``)."""
-    return _write_atomic(path, cityjsonseq_lines(records, meta))
+def write_cityjsonseq(records: list[BuildingRecord], meta: CityMeta, path, *,
+                      summary: CitySummary | None = None) -> Path:
+    """Write ``path`` (conventionally ``*.city.jsonl``), one building at a time."""
+    path = Path(path)
+    return _write_atomic(path, cityjsonseq_lines(records, meta, summary, tmp_dir=path.parent))

@@ -67,11 +67,54 @@ def record_from_line(doc: dict, where: str, compile_models: bool = True, compile
     )
 
 
-def load_run(run_dir, compile_models: bool = True, models=None) -> tuple[list[BuildingRecord], CityMeta]:
-    """Records and city metadata of the finished run in ``run_dir``; ``models`` maps building ids
-    to the models the run compiled of their programs (``arcpro run`` passes them, so its export
-    does not compile every building again)."""
-    models = models or {}
+class RunRecords:
+    """The records of a run directory as a stream: each iteration reads ``programs.jsonl`` again,
+    one line at a time, in its (footprint) order, and yields one ``BuildingRecord``; nothing is
+    kept between records, so writers can take several passes (a cheap one for the city's extent,
+    then the writing one) at a memory cost of one building.
+
+    ``models`` gives a building's compiled model of its program: a mapping or a callable of the
+    building id returning a ``BuildingModel``, a stored mesh blob (:mod:`.meshblob`) or None;
+    where it gives None the program is compiled (``compile_models``)."""
+
+    def __init__(self, path: Path, compile_models: bool = True, models=None):
+        self.path = Path(path)
+        self.compile_models = compile_models
+        self._models = models
+
+    def _compiled(self, bid: str, program_json):
+        if self._models is None or program_json is None or not self.compile_models:
+            return None
+        got = self._models(bid) if callable(self._models) else self._models.get(bid)
+        if isinstance(got, (bytes, bytearray, memoryview)):
+            from .meshblob import decode_model
+
+            return decode_model(bytes(got), bid, program_from_json(program_json))
+        return got
+
+    def lines(self):
+        """``(where, doc)`` of every non-empty line."""
+        with open(self.path, encoding="utf-8") as f:
+            for n, line in enumerate(f, start=1):
+                if not line.strip():
+                    continue
+                where = f"{self.path}:{n}"
+                try:
+                    doc = json.loads(line)
+                except json.JSONDecodeError as e:
+                    raise RunDirError(f"{where}: not valid JSON ({e.msg}, column {e.colno})") from e
+                yield where, doc
+
+    def __iter__(self):
+        for where, doc in self.lines():
+            bid = str(doc.get("id")) if isinstance(doc, dict) else None
+            compiled = self._compiled(bid, doc.get("program")) if bid is not None else None
+            yield record_from_line(doc, where, self.compile_models, compiled)
+
+
+def iter_run(run_dir, compile_models: bool = True, models=None) -> tuple[RunRecords, CityMeta]:
+    """:func:`load_run` as a stream: the records (a :class:`RunRecords`, read again at every
+    iteration) and the city metadata of the run in ``run_dir``."""
     run_dir = Path(run_dir)
     path = run_dir / PROGRAMS
     if not path.is_file():
@@ -82,22 +125,22 @@ def load_run(run_dir, compile_models: bool = True, models=None) -> tuple[list[Bu
             report = json.loads((run_dir / REPORT).read_text(encoding="utf-8"))
         except json.JSONDecodeError as e:
             raise RunDirError(f"{run_dir / REPORT}: not valid JSON ({e})") from e
-    records, crs = [], report.get("crs")
-    with open(path, encoding="utf-8") as f:
-        for n, line in enumerate(f, start=1):
-            if not line.strip():
-                continue
-            where = f"{path}:{n}"
-            try:
-                doc = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise RunDirError(f"{where}: not valid JSON ({e.msg}, column {e.colno})") from e
-            crs = crs or doc.get("crs")
-            records.append(record_from_line(doc, where, compile_models, models.get(str(doc.get("id")))))
+    records = RunRecords(path, compile_models, models)
+    crs = report.get("crs")
+    if not crs:  # the first line that names one (every line of a run does)
+        crs = next((doc.get("crs") for _, doc in records.lines() if isinstance(doc, dict) and doc.get("crs")), None)
     model = report.get("model")
     model_id = report.get("model_id") or (model.get("id") or model.get("hash") if isinstance(model, dict) else None)
     meta = CityMeta(crs=crs, title=report.get("title", run_dir.name), model_id=model_id, source=str(run_dir))
     return records, meta
+
+
+def load_run(run_dir, compile_models: bool = True, models=None) -> tuple[list[BuildingRecord], CityMeta]:
+    """Records and city metadata of the finished run in ``run_dir``, as a list (see
+    :func:`iter_run` for the stream the exports use); ``models`` maps building ids to the models
+    the run compiled of their programs (or is a callable, see :class:`RunRecords`)."""
+    records, meta = iter_run(run_dir, compile_models, models)
+    return list(records), meta
 
 
 def write_run_programs(records: list[BuildingRecord], meta: CityMeta, path) -> Path:

@@ -35,6 +35,7 @@ from arcpro_geo.dsl import attributes, format_program, program_to_json
 from arcpro_geo.resources import usd_schema_dir
 
 from .records import ROOF_ATTRIBUTES, BuildingRecord, CityMeta, record_attributes
+from .stream import CitySummary, building_origin, prepared
 
 SCHEMA_DIR = usd_schema_dir()
 SCHEMA_NAME = "ArcProProgramAPI"
@@ -75,17 +76,6 @@ def tile_file_name(tile: str, taken: dict[str, str]) -> str:
         name, k = f"{base}_{k}", k + 1
     taken[tile] = name
     return name
-
-
-def building_origin(record: BuildingRecord) -> np.ndarray:
-    """The building's local origin: the floor (whole CRS units) of its minimum corner."""
-    if record.has_geometry:
-        return np.floor(record.model.vertices.min(0))
-    if record.footprint is not None:
-        x0, y0 = record.footprint.bounds[:2]
-        gz = record.program.ground_z if record.program is not None else 0.0
-        return np.floor([x0, y0, gz])
-    return np.zeros(3)
 
 
 def program_values(record: BuildingRecord) -> dict:
@@ -214,19 +204,11 @@ def _new_stage(path: Path) -> Usd.Stage:
     return stage
 
 
-def write_usd(records: list[BuildingRecord], meta: CityMeta, path, tiles: bool | None = None) -> Path:
-    """Write the city stage ``path`` (``.usda`` or ``.usdc``). ``tiles``: put meshes in per-tile
-    payload layers under ``<path's folder>/tiles/`` (default: when any record names a tile)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if tiles is None:
-        tiles = any(r.tile for r in records)
-    stage = _new_stage(path)
+def _city_skeleton(stage: Usd.Stage, meta: CityMeta, city_origin: np.ndarray) -> None:
+    """``/City`` (default prim, CRS and origin) and its empty ``Buildings`` scope."""
     city = UsdGeom.Xform.Define(stage, "/City")
     stage.SetDefaultPrim(city.GetPrim())
     UsdGeom.Scope.Define(stage, "/City/Buildings")
-    origins = [building_origin(r) for r in records]
-    city_origin = np.min(origins, axis=0) if origins else np.zeros(3)
     layer_data = {"arcpro:title": meta.title, "arcpro:origin": Gf.Vec3d(*map(float, city_origin))}
     if meta.crs:
         layer_data["arcpro:crs"] = meta.crs
@@ -236,33 +218,131 @@ def write_usd(records: list[BuildingRecord], meta: CityMeta, path, tiles: bool |
     stage.GetRootLayer().customLayerData = layer_data
     city.GetPrim().CreateAttribute("arcpro:origin", Sdf.ValueTypeNames.Double3, custom=True).Set(
         Gf.Vec3d(*map(float, city_origin)))
-    tile_stages: dict[str, Usd.Stage] = {}
-    tile_names: dict[str, str] = {}
-    taken: set[str] = set()
-    for rec, origin in zip(records, origins):
-        name = prim_name(rec.id, taken)
-        bpath = Sdf.Path("/City/Buildings").AppendChild(name)
-        xf = UsdGeom.Xform.Define(stage, bpath)
-        xf.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble).Set(Gf.Vec3d(*map(float, origin)))
-        _author_program(xf.GetPrim(), rec)
-        if not rec.has_geometry:
-            continue
-        if not tiles:
-            _author_mesh(stage, bpath.AppendChild(name), rec, origin)
-            continue
-        tname = tile_file_name(rec.tile or "untiled", tile_names)
-        if tname not in tile_stages:
-            (path.parent / "tiles").mkdir(exist_ok=True)
-            tile_stages[tname] = _new_stage(path.parent / "tiles" / f"{tname}.usdc")
-        ts = tile_stages[tname]
+
+
+class _TileLayers:
+    """The per-tile payload layers (``tiles/<tile>.usdc``), each saved and let go as soon as the
+    last building of its tile is written (``CitySummary.last_modelled_in_tile``)."""
+
+    def __init__(self, folder: Path, summary: CitySummary):
+        self.folder = folder
+        self.last = summary.last_modelled_in_tile
+        self.names: dict[str, str] = {}
+        self.open: dict[str, Usd.Stage] = {}
+
+    def author(self, k: int, rec: BuildingRecord, name: str, origin: np.ndarray) -> str:
+        tname = tile_file_name(rec.tile or "untiled", self.names)
+        if tname not in self.open:
+            self.folder.mkdir(exist_ok=True)
+            self.open[tname] = _new_stage(self.folder / f"{tname}.usdc")
+        ts = self.open[tname]
         holder = Sdf.Path("/").AppendChild(name)
         UsdGeom.Xform.Define(ts, holder)
         _author_mesh(ts, holder.AppendChild(name), rec, origin)
-        xf.GetPrim().GetPayloads().AddPayload(Sdf.Payload(f"./tiles/{tname}.usdc", holder))
-    for ts in tile_stages.values():
-        ts.GetRootLayer().Save()
-    stage.GetRootLayer().Save()
-    return path
+        if self.last.get(rec.tile) == k:
+            self.open.pop(tname).GetRootLayer().Save()
+        return tname
+
+    def close(self) -> None:
+        for ts in self.open.values():
+            ts.GetRootLayer().Save()
+        self.open.clear()
+
+
+def _author_building(stage: Usd.Stage, rec: BuildingRecord, name: str, origin: np.ndarray,
+                     tile_layers: _TileLayers | None, k: int) -> Sdf.Path:
+    bpath = Sdf.Path("/City/Buildings").AppendChild(name)
+    xf = UsdGeom.Xform.Define(stage, bpath)
+    xf.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble).Set(Gf.Vec3d(*map(float, origin)))
+    _author_program(xf.GetPrim(), rec)
+    if rec.has_geometry:
+        if tile_layers is None:
+            _author_mesh(stage, bpath.AppendChild(name), rec, origin)
+        else:
+            tname = tile_layers.author(k, rec, name, origin)
+            xf.GetPrim().GetPayloads().AddPayload(Sdf.Payload(f"./tiles/{tname}.usdc", Sdf.Path("/").AppendChild(name)))
+    return bpath
+
+
+_SCOPE_OPEN = '    def Scope "Buildings"\n    {\n'
+_SCOPE_CLOSE = "    }\n}\n\n"
+
+
+def _scope_body(text: str) -> str:
+    """What an exported ``.usda`` root layer holds inside ``/City/Buildings``."""
+    i = text.index(_SCOPE_OPEN) + len(_SCOPE_OPEN)
+    if not text.endswith(_SCOPE_CLOSE):
+        raise RuntimeError("unexpected .usda layout: the Buildings scope is not the city's last prim")
+    return text[i:len(text) - len(_SCOPE_CLOSE)]
+
+
+def _usda_chunks(records, meta: CityMeta, path: Path, summary: CitySummary, tiles: bool, city_origin):
+    """The root ``.usda`` text, one building at a time: each building prim is authored alone in a
+    scratch in-memory stage (payloads not loaded), exported, cut out of its ``Buildings`` scope
+    and appended; the text equals the whole stage's export (prims are written in authoring order,
+    one blank line apart, each independent of its siblings)."""
+    head_stage = Usd.Stage.CreateInMemory(load=Usd.Stage.LoadNone)
+    UsdGeom.SetStageUpAxis(head_stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(head_stage, 1.0)
+    _city_skeleton(head_stage, meta, city_origin)
+    text = head_stage.GetRootLayer().ExportToString()
+    empty = '    def Scope "Buildings"\n    {\n    }\n}\n\n'
+    if not text.endswith(empty):
+        raise RuntimeError("unexpected .usda layout of the empty city")
+    yield text[:len(text) - len(empty)] + _SCOPE_OPEN
+    scratch = Usd.Stage.CreateInMemory(load=Usd.Stage.LoadNone)
+    UsdGeom.Scope.Define(scratch, "/City/Buildings")
+    tile_layers = _TileLayers(path.parent / "tiles", summary) if tiles else None
+    taken: set[str] = set()
+    try:
+        for k, rec in enumerate(records):
+            name = prim_name(rec.id, taken)
+            bpath = _author_building(scratch, rec, name, building_origin(rec), tile_layers, k)
+            yield ("\n" if k else "") + _scope_body(scratch.GetRootLayer().ExportToString())
+            scratch.RemovePrim(bpath)
+    finally:
+        if tile_layers is not None:
+            tile_layers.close()
+    yield _SCOPE_CLOSE
+
+
+def write_usd(records: list[BuildingRecord], meta: CityMeta, path, tiles: bool | None = None, *,
+              summary: CitySummary | None = None) -> Path:
+    """Write the city stage ``path`` (``.usda`` or ``.usdc``). ``tiles``: put meshes in per-tile
+    payload layers under ``<path's folder>/tiles/`` (default: when any record names a tile).
+
+    A ``.usda`` root is written one building at a time (:func:`_usda_chunks`), each tile layer
+    saved when its last building is in; a ``.usdc`` root (one binary file written whole) is
+    authored as one stage, its buildings' prims in memory until it is saved."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    records, summary, spool = prepared(records, summary, path.parent)
+    try:
+        if tiles is None:
+            tiles = summary.any_tile
+        city_origin = summary.usd_origin if summary.usd_origin is not None else np.zeros(3)
+        if path.suffix.lower() == ".usda":
+            if path.exists():
+                path.unlink()
+            tmp = path.with_name(path.name + ".part")
+            with open(tmp, "w", encoding="utf-8") as f:
+                for chunk in _usda_chunks(records, meta, path, summary, tiles, city_origin):
+                    f.write(chunk)
+            tmp.replace(path)
+            return path
+        stage = _new_stage(path)
+        _city_skeleton(stage, meta, city_origin)
+        tile_layers = _TileLayers(path.parent / "tiles", summary) if tiles else None
+        taken: set[str] = set()
+        for k, rec in enumerate(records):
+            _author_building(stage, rec, prim_name(rec.id, taken), building_origin(rec), tile_layers, k)
+        if tile_layers is not None:
+            tile_layers.close()
+        stage.GetRootLayer().Save()
+        return path
+    finally:
+        if spool is not None:
+            spool.close()
 
 
 def validate_stage(stage_or_path) -> list:

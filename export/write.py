@@ -1,14 +1,19 @@
-"""``write_outputs``: every requested format from one list of records, by format name.
+"""``write_outputs``: every requested format from one stream of records, by format name.
 
 Writers are imported only when their format is asked for, so a run that writes CityJSON does not
-load pxr or geopandas.
+load pxr or geopandas. The records may be a list or any iterable in footprint order: they are
+read once for the city's summary (:class:`~.stream.CitySummary`: extent, origins, id checks),
+spooled to a temporary file when they can be read only once, then once more per format; the
+streamed writers hold one building at a time (docs/formats.md, "Streaming").
 """
 from __future__ import annotations
 
 import importlib
+import inspect
 from pathlib import Path
 
 from .records import BuildingRecord, CityMeta
+from .stream import prepared
 
 #: format name -> (module, function, file name in the output folder)
 FORMATS = {
@@ -39,12 +44,20 @@ def parse_formats(spec) -> list[str]:
 
 def write_outputs(records: list[BuildingRecord], meta: CityMeta, out_dir, formats) -> dict[str, Path]:
     """Write ``formats`` (names or a comma-separated string) into ``out_dir``; returns format ->
-    the path written."""
+    the path written. ``records``: a list or any iterable of records (a one-shot iterator is
+    spooled to a temporary file in ``out_dir``, deleted at the end)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    written = {}
-    for name in parse_formats(formats):
-        module, func, filename = FORMATS[name]
-        writer = getattr(importlib.import_module(f"arcpro_geo.export.{module}"), func)
-        written[name] = Path(writer(records, meta, out_dir / filename))
-    return written
+    names = parse_formats(formats)
+    records, summary, spool = prepared(records, dir=out_dir)  # every record read (and checked) before writing
+    try:
+        written = {}
+        for name in names:
+            module, func, filename = FORMATS[name]
+            writer = getattr(importlib.import_module(f"arcpro_geo.export.{module}"), func)
+            kw = {"summary": summary} if "summary" in inspect.signature(writer).parameters else {}
+            written[name] = Path(writer(records, meta, out_dir / filename, **kw))
+        return written
+    finally:
+        if spool is not None:
+            spool.close()

@@ -6,7 +6,10 @@ row (a committed transaction is in the WAL file, i.e. with the operating system,
 ``record`` returns; only a power cut or an OS crash can lose the last few, never the file's
 consistency, and a resume recomputes what was lost; FULL's fsync per building cost 3.3 ms, NORMAL
 0.2 ms); re-running the same command opens it again, skips ``is_done`` buildings and records the
-rest. Results are keyed by footprint id (recording an id twice keeps the latest, so a building
+rest. A building's compiled model (``BuildingResult.model``) is recorded with its result, in the
+same transaction, as a compact mesh blob (``arcpro_geo.export.meshblob``, table ``meshes``): the
+export streams the models back from here in footprint order instead of the run holding them all
+in memory. Results are keyed by footprint id (recording an id twice keeps the latest, so a building
 is never duplicated) and returned in footprint order. The manifest remembers the run's config
 hash: reopening it with a different configuration is an error, since mixing results of two
 configurations would make the output differ from an uninterrupted run.
@@ -58,6 +61,7 @@ class RunManifest:
             CREATE TABLE IF NOT EXISTS footprints (id TEXT PRIMARY KEY, position INTEGER NOT NULL);
             CREATE TABLE IF NOT EXISTS results (id TEXT PRIMARY KEY, seq INTEGER NOT NULL,
                                                 status TEXT NOT NULL, result TEXT NOT NULL);
+            CREATE TABLE IF NOT EXISTS meshes (id TEXT PRIMARY KEY, mesh BLOB NOT NULL);
         """)
         m = cls(conn, path, config_hash)
         m._fault = fault
@@ -110,13 +114,23 @@ class RunManifest:
         return {r[0] for r in self._conn.execute("SELECT id FROM results")}
 
     def record(self, result: BuildingResult | dict) -> None:
-        """Durably record one building's result (atomic: all of it or nothing)."""
+        """Durably record one building's result and, where it has one, its compiled model (atomic:
+        all of it or nothing)."""
         if not isinstance(result, BuildingResult):
             result = BuildingResult.from_dict(result)
+        blob = None
+        if result.model is not None:
+            from arcpro_geo.export.meshblob import encode_model
+
+            blob = encode_model(result.model)
         with self._tx():
             seq = self._conn.execute("SELECT COALESCE(MAX(seq), -1) + 1 FROM results").fetchone()[0]
             self._conn.execute("INSERT OR REPLACE INTO results VALUES (?, ?, ?, ?)",
                                (result.id, seq, result.status, result.to_json()))
+            if blob is not None:
+                self._conn.execute("INSERT OR REPLACE INTO meshes VALUES (?, ?)", (result.id, blob))
+            else:  # a re-recorded building without a model must not keep an older mesh
+                self._conn.execute("DELETE FROM meshes WHERE id = ?", (result.id,))
         self._recorded += 1
         if self._fault is not None and self._recorded == self._fault.after:
             self._fault.trigger()
@@ -128,6 +142,15 @@ class RunManifest:
             ORDER BY f.position IS NULL, f.position, r.seq""")
         for (text,) in rows:
             yield BuildingResult.from_dict(json.loads(text))
+
+    def mesh(self, building_id: str) -> bytes | None:
+        """The stored mesh blob of ``building_id`` (None when the run recorded no model for it,
+        e.g. a manifest written before meshes were stored: the export then compiles the program)."""
+        row = self._conn.execute("SELECT mesh FROM meshes WHERE id = ?", (building_id,)).fetchone()
+        return None if row is None else row[0]
+
+    def n_meshes(self) -> int:
+        return self._conn.execute("SELECT COUNT(*) FROM meshes").fetchone()[0]
 
     def counts(self) -> dict[str, int]:
         return dict(self._conn.execute("SELECT status, COUNT(*) FROM results GROUP BY status").fetchall())

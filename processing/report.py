@@ -28,13 +28,20 @@ def _umask() -> int:
 def atomic_write_text(path, text: str) -> Path:
     """Write ``text`` to a temporary file beside ``path`` and move it into place. The file gets
     the permissions of any newly created file (0666 less the umask), not mkstemp's private 0600."""
+    return atomic_write_chunks(path, [text])
+
+
+def atomic_write_chunks(path, chunks: Iterable[str]) -> Path:
+    """:func:`atomic_write_text` of the concatenated ``chunks``, written as they come (the text is
+    never held whole)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
+            for chunk in chunks:
+                f.write(chunk)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -59,10 +66,60 @@ def program_line(r: BuildingResult, footprint_wkt: str | None, crs: str | None, 
 def write_programs(path, results: Iterable[BuildingResult], footprint_wkt: Mapping[str, str | None],
                    crs: str | None, model_id: str | None,
                    footprint_attributes: Mapping[str, Mapping] | None = None) -> Path:
+    """Write ``programs.jsonl``, one line per result, as the results come (``results`` may be a
+    stream); ``footprint_wkt`` and ``footprint_attributes`` map ids to values (or are callables
+    of the id)."""
     fa = footprint_attributes or {}
-    lines = [json.dumps(program_line(r, footprint_wkt.get(r.id), crs, model_id, fa.get(r.id)), ensure_ascii=False,
-                        sort_keys=False) for r in results]
-    return atomic_write_text(path, "\n".join(lines) + ("\n" if lines else ""))
+    wkt_of = footprint_wkt if callable(footprint_wkt) else footprint_wkt.get
+    fa_of = fa if callable(fa) else fa.get
+    lines = (json.dumps(program_line(r, wkt_of(r.id), crs, model_id, fa_of(r.id)), ensure_ascii=False,
+                        sort_keys=False) + "\n" for r in results)
+    return atomic_write_chunks(path, lines)
+
+
+class RunTotals:
+    """The report's per-run sums, added up one result at a time (what :func:`counts_of`,
+    :func:`repair_counts`, :func:`source_counts`, :func:`failures` and :func:`stage_sums` give for
+    the whole list, without holding it)."""
+
+    def __init__(self):
+        self.n = 0
+        self.counts = {s: 0 for s in STATUSES}
+        self.reasons: dict[str, dict[str, int]] = {}
+        self._repairs: dict[str, int] = {}
+        self.repaired_buildings = 0
+        self._sources: dict[str, int] = {}
+        self.failures: list[dict] = []
+        self._stages = {s: 0.0 for s in PER_BUILDING_STAGES}
+
+    def add(self, r: BuildingResult) -> BuildingResult:
+        self.n += 1
+        self.counts[r.status] += 1
+        if r.reason:
+            d = self.reasons.setdefault(r.status, {})
+            d[r.reason] = d.get(r.reason, 0) + 1
+        for rep in r.repairs:
+            self._repairs[rep["kind"]] = self._repairs.get(rep["kind"], 0) + 1
+        self.repaired_buildings += bool(r.repairs)
+        if r.program is not None and r.source:
+            self._sources[r.source] = self._sources.get(r.source, 0) + 1
+        if r.status == "failed":
+            self.failures += failures([r])
+        for k, v in (r.timings_s or {}).items():
+            self._stages[k] = self._stages.get(k, 0.0) + float(v)
+        return r
+
+    @property
+    def repairs(self) -> dict[str, int]:
+        return dict(sorted(self._repairs.items()))
+
+    @property
+    def sources(self) -> dict[str, int]:
+        return dict(sorted(self._sources.items()))
+
+    @property
+    def stage_sums(self) -> dict[str, float]:
+        return {k: round(v, 3) for k, v in self._stages.items()}
 
 
 def counts_of(results: Iterable[BuildingResult]) -> tuple[dict[str, int], dict[str, dict[str, int]]]:

@@ -8,6 +8,11 @@
 4. record the skipped buildings (rejected footprints, no points, too few points);
 5. write ``programs.jsonl``, the chosen export formats and, last, ``report.json``.
 
+The driver holds no building's model or result beyond the one in hand: each result is recorded in
+the manifest with its compiled mesh as it streams back, and ``programs.jsonl``, the report's sums
+and the exports read them back from there one building at a time, in footprint order (memory flat
+in city size, docs/performance.md "Memory").
+
 An interrupted run (Ctrl-C, kill -9, a crash) leaves a consistent manifest; the same command
 continues it, and the finished directory is identical to that of an uninterrupted run.
 """
@@ -29,8 +34,7 @@ from .modelpass import PassOptions, tile_name
 from .options import RunOptions
 from .predictor import PredictorSpec, resolve_spec
 from .progress import Progress
-from .report import (PROGRAMS, REPORT, atomic_write_text, counts_of, failures, now_iso, repair_counts, source_counts,
-                     stage_sums, versions, write_programs)
+from .report import PROGRAMS, REPORT, RunTotals, atomic_write_text, now_iso, versions, write_programs
 from .results import BuildingResult
 from .tags import tags_result
 
@@ -156,10 +160,9 @@ def run_job(opts: RunOptions, *, show_progress: bool | None = None, prepared: "P
                                                                     r.message, None)))
                 recorded.add(r.id)
         pending = [f.id for f in plan.footprints if f.id not in done]
-        models: dict = {}
         t0 = time.perf_counter()
         if pending:
-            interrupted = _model_pass(opts, spec, plan, manifest, recorded, pending, progress, models)
+            interrupted = _model_pass(opts, spec, plan, manifest, recorded, pending, progress)
             if interrupted:
                 counts = manifest.counts()
                 progress.event("interrupted", recorded=sum(counts.values()), footprints=len(order))
@@ -167,19 +170,17 @@ def run_job(opts: RunOptions, *, show_progress: bool | None = None, prepared: "P
                       "rerun the same command to resume", file=sys.stderr)
                 return RunOutcome(out, counts, None, interrupted=True)
         wall["tiling_and_model_pass"] = time.perf_counter() - t0
-        results = list(manifest.results())
+        report = _finish(opts, spec, plan, out, manifest, wall, t_start, started_at, resumed)
     finally:
         manifest.close()
         progress.close()
-    report = _finish(opts, spec, plan, out, results, wall, t_start, started_at, resumed, models)
     progress.event("finished", counts=report["counts"], outputs=report["outputs"], report=str(out / REPORT))
     return RunOutcome(out, report["counts"], report)
 
 
-def _model_pass(opts, spec: PredictorSpec, plan, manifest, done: set[str], pending: list[str], progress,
-                models: dict) -> bool:
-    """Stream, batch, run and record (the compiled models go into ``models``, by building id, for
-    the export); True when interrupted by Ctrl-C."""
+def _model_pass(opts, spec: PredictorSpec, plan, manifest, done: set[str], pending: list[str], progress) -> bool:
+    """Stream, batch, run and record (each compiled model goes into the manifest with its result,
+    and is dropped here); True when interrupted by Ctrl-C."""
     engine = make_engine(spec, PassOptions.from_run(opts), opts.workers, opts.scheduler)
     bar = progress.bar("buildings", total=len(pending), unit="bldg")
     points_bar = progress.bar("reading points", total=None, unit="pt")
@@ -189,8 +190,6 @@ def _model_pass(opts, spec: PredictorSpec, plan, manifest, done: set[str], pendi
             for r in results:
                 if r.id not in done:
                     manifest.record(r)
-                    if r.model is not None:
-                        models[r.id] = r.model
                     bar.update(1)  # per building: a reader of the JSON stream sees each one recorded
         summary = plan.summary
         by_id = {f.id: f for f in plan.footprints} if opts.footprint_tags else {}
@@ -200,8 +199,6 @@ def _model_pass(opts, spec: PredictorSpec, plan, manifest, done: set[str], pendi
                 if s.id in by_id and s.status in ("no_points", "too_few_points"):
                     r = tags_result(r, by_id[s.id], s.ground_z)  # the OSM tags' model, where they give a height
                 manifest.record(r)
-                if r.model is not None:
-                    models[r.id] = r.model
                 bar.update(1)
         engine.close()
         return False
@@ -213,14 +210,15 @@ def _model_pass(opts, spec: PredictorSpec, plan, manifest, done: set[str], pendi
         raise
 
 
-def _outputs(opts, out: Path, models=None) -> dict[str, str]:
+def _outputs(opts, out: Path, manifest=None) -> dict[str, str]:
     """Export formats via the exporters, written into a temporary folder and moved into place.
-    The models the pass compiled (``BuildingResult.model``) are reused; buildings recorded by an
-    earlier, interrupted run are compiled from their programs."""
+    The records stream from ``programs.jsonl`` in footprint order; their models are the meshes the
+    pass compiled, read back from the manifest one building at a time (a building whose mesh is
+    not there, e.g. one recorded by an older version of the run, is compiled from its program)."""
     from arcpro_geo.export import write_outputs
-    from arcpro_geo.export.run_dir import load_run
+    from arcpro_geo.export.run_dir import iter_run
 
-    records, meta = load_run(out, models=models)
+    records, meta = iter_run(out, models=manifest.mesh if manifest is not None else None)
     tmp = Path(tempfile.mkdtemp(prefix=".export-", dir=out))
     try:
         written = write_outputs(records, meta, tmp, list(opts.formats))
@@ -234,31 +232,40 @@ def _outputs(opts, out: Path, models=None) -> dict[str, str]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _finish(opts, spec, plan, out: Path, results, wall, t_start, started_at, resumed, models=None) -> dict:
+def _finish(opts, spec, plan, out: Path, manifest, wall, t_start, started_at, resumed) -> dict:
+    """``programs.jsonl`` and the report's sums in one pass over the manifest's results, then the
+    exports (another pass, over ``programs.jsonl`` and the stored meshes)."""
     import shapely
 
     t0 = time.perf_counter()
-    wkt = {f.id: shapely.to_wkt(f.polygon, rounding_precision=-1) for f in plan.footprints}
-    priors = {f.id: {k: v for k, v in f.attributes.items() if k.startswith(PRIOR_PREFIX) and v is not None}
-              for f in plan.footprints}
-    write_programs(out / PROGRAMS, results, wkt, plan.crs, spec.model_id, priors)
+    by_id = {f.id: f for f in plan.footprints}
+
+    def wkt(i):
+        f = by_id.get(i)
+        return None if f is None else shapely.to_wkt(f.polygon, rounding_precision=-1)
+
+    def priors(i):
+        f = by_id.get(i)
+        return None if f is None else {k: v for k, v in f.attributes.items() if k.startswith(PRIOR_PREFIX) and v is not None}
+
+    totals = RunTotals()
+    write_programs(out / PROGRAMS, (totals.add(r) for r in manifest.results()), wkt, plan.crs, spec.model_id, priors)
     wall["programs"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    counts, reasons = counts_of(results)
     report = {
-        "title": out.name, "run_dir": str(out), "crs": plan.crs, "counts": counts, "reasons": reasons,
-        "n_footprints": len(results), "failures": failures(results), "repairs": repair_counts(results),
-        "repaired_buildings": sum(1 for r in results if r.repairs), "sources": source_counts(results),
+        "title": out.name, "run_dir": str(out), "crs": plan.crs, "counts": totals.counts, "reasons": totals.reasons,
+        "n_footprints": totals.n, "failures": totals.failures, "repairs": totals.repairs,
+        "repaired_buildings": totals.repaired_buildings, "sources": totals.sources,
         "model_id": spec.model_id,
         "model": {"id": spec.model_id, "hash": spec.model_hash, "path": spec.path, "decoding": spec.decoding},
         "seed": opts.seed, "config": opts.to_dict(), "config_hash": opts.config_hash(spec.model_hash),
         "versions": versions(), "engine": {"workers": opts.workers, "scheduler": opts.scheduler},
         "resumed": resumed, "started_at": started_at,
     }
-    report["outputs"] = _outputs(opts, out, models)
+    report["outputs"] = _outputs(opts, out, manifest)
     wall["export"] = time.perf_counter() - t0
     wall["total"] = time.perf_counter() - t_start
-    report["timings_s"] = {"wall": {k: round(v, 3) for k, v in wall.items()}, "per_building_sum": stage_sums(results)}
+    report["timings_s"] = {"wall": {k: round(v, 3) for k, v in wall.items()}, "per_building_sum": totals.stage_sums}
     report["finished_at"] = now_iso()
     atomic_write_text(out / REPORT, _json(report))
     return report
