@@ -64,13 +64,69 @@ def index_frame(records: list[BuildingRecord], meta: CityMeta):
     return gpd.GeoDataFrame(df, geometry=[_footprint(r) for r in records], crs=meta.crs)
 
 
-def write_gpkg(records: list[BuildingRecord], meta: CityMeta, path) -> Path:
-    """Write the index as a GeoPackage (layer ``buildings``)."""
+#: rows written to the GeoPackage per append (what the index writer holds at a time)
+GPKG_CHUNK = 1000
+
+
+def _layer_geometry(records) -> tuple[str, bool | None]:
+    """The layer geometry type and ``promote_to_multi`` that pyogrio infers for the whole index
+    (``pyogrio.geopandas.write_dataframe`` for a GeoPackage), from one pass over the footprints,
+    so that the index written in chunks gets the layer a single write would."""
+    types, has_z, n = set(), False, 0
+    for r in records:
+        n += 1
+        g = _footprint(r)
+        if g is not None:
+            types.add(g.geom_type)
+            if not g.is_empty:
+                has_z = has_z or g.has_z
+    if not n:
+        return "Unknown", None
+    gtype, promote = "Unknown", None
+    if len(types) == 1:
+        gtype = next(iter(types))
+    elif types == {"Polygon", "MultiPolygon"}:
+        gtype, promote = "MultiPolygon", True
+    if has_z and gtype != "Unknown":
+        gtype = f"{gtype} Z"
+    return gtype, promote
+
+
+def _chunks(records, size: int):
+    chunk = []
+    for r in records:
+        chunk.append(r)
+        if len(chunk) == size:
+            yield chunk
+            chunk = []
+    if chunk:
+        yield chunk
+
+
+def write_gpkg(records: list[BuildingRecord], meta: CityMeta, path, *, summary=None) -> Path:
+    """Write the index as a GeoPackage (layer ``buildings``), :data:`GPKG_CHUNK` rows at a time
+    (``records``: a list or any iterable; a one-shot iterator is spooled, see :mod:`.stream`)."""
+    import pyogrio
+
+    from .stream import prepared
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".part.gpkg")
     tmp.unlink(missing_ok=True)
-    index_frame(records, meta).to_file(tmp, layer=LAYER, driver="GPKG", engine="pyogrio")
+    records, summary, spool = prepared(records, summary, path.parent)
+    try:
+        gtype, promote = _layer_geometry(records)
+        wrote = False
+        for chunk in _chunks(records, GPKG_CHUNK):
+            pyogrio.write_dataframe(index_frame(chunk, meta), tmp, layer=LAYER, driver="GPKG", append=wrote,
+                                    geometry_type=gtype, promote_to_multi=promote)
+            wrote = True
+        if not wrote:  # an empty city: the empty layer a single write makes
+            index_frame([], meta).to_file(tmp, layer=LAYER, driver="GPKG", engine="pyogrio")
+    finally:
+        if spool is not None:
+            spool.close()
     tmp.replace(path)
     return path
 

@@ -83,26 +83,35 @@ def write_glb(records: list[BuildingRecord], meta: CityMeta, path) -> Path:
     return path
 
 
-def write_obj(records: list[BuildingRecord], meta: CityMeta, path) -> Path:
-    """Wavefront OBJ, one ``o <id>`` group per building, float64 text relative to the origin."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    origin = city_origin(records)
+def write_obj(records: list[BuildingRecord], meta: CityMeta, path, *, summary=None) -> Path:
+    """Wavefront OBJ, one ``o <id>`` group per building, float64 text relative to the origin;
+    written one building at a time (the origin from the city's summary, :mod:`.stream`)."""
     from arcpro_geo.compiler.io import line_safe
 
-    lines = [f"# arcpro-geo city: {line_safe(meta.title)}",
-             f"# origin {origin[0]:.3f} {origin[1]:.3f} {origin[2]:.3f} (add to every vertex for CRS {meta.crs})"]
-    base = 1
-    for r in records:
-        if not r.has_geometry:
-            continue
-        m = r.model
-        lines.append(f"o {line_safe(r.id)}")
-        lines += [f"v {x:.4f} {y:.4f} {z:.4f}" for x, y, z in (m.vertices - origin)]
-        lines += [f"f {a + base} {b + base} {c + base}" for a, b, c in m.faces]
-        base += len(m.vertices)
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text("\n".join(lines) + "\n")
+    from .stream import prepared
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    records, summary, spool = prepared(records, summary, path.parent)
+    try:
+        origin = np.floor(summary.v_lo) if summary.v_lo is not None else np.zeros(3)
+        tmp = path.with_name(path.name + ".part")
+        with open(tmp, "w") as f:
+            f.write(f"# arcpro-geo city: {line_safe(meta.title)}\n"
+                    f"# origin {origin[0]:.3f} {origin[1]:.3f} {origin[2]:.3f} (add to every vertex for CRS {meta.crs})\n")
+            base = 1
+            for r in records:
+                if not r.has_geometry:
+                    continue
+                m = r.model
+                lines = [f"o {line_safe(r.id)}"]
+                lines += [f"v {x:.4f} {y:.4f} {z:.4f}" for x, y, z in (m.vertices - origin)]
+                lines += [f"f {a + base} {b + base} {c + base}" for a, b, c in m.faces]
+                f.write("\n".join(lines) + "\n")
+                base += len(m.vertices)
+    finally:
+        if spool is not None:
+            spool.close()
     tmp.replace(path)
     _sidecar(path, origin, meta)
     return path

@@ -111,19 +111,16 @@ class RecordSpool:
         fd, self.path = tempfile.mkstemp(prefix=".records-", suffix=".spool", dir=dir)
         self.n = 0
         with os.fdopen(fd, "wb") as f:
-            p = pickle.Pickler(f, protocol=pickle.HIGHEST_PROTOCOL)
             for r in records:
                 if summary is not None:
                     summary.add(r)
-                p.dump(r)
-                p.clear_memo()  # no record refers to another: nothing to keep between them
+                pickle.dump(r, f, protocol=pickle.HIGHEST_PROTOCOL)  # one pickle per record: no shared memo
                 self.n += 1
 
     def __iter__(self) -> Iterator[BuildingRecord]:
         with open(self.path, "rb") as f:
-            u = pickle.Unpickler(f)
             for _ in range(self.n):
-                yield u.load()
+                yield pickle.load(f)
 
     def __len__(self) -> int:
         return self.n
