@@ -122,6 +122,7 @@ def write_gpkg(records: list[BuildingRecord], meta: CityMeta, path, *, summary=N
             pyogrio.write_dataframe(index_frame(chunk, meta), tmp, layer=LAYER, driver="GPKG", append=wrote,
                                     geometry_type=gtype, promote_to_multi=promote)
             wrote = True
+            del chunk  # before the next one is gathered
         if not wrote:  # an empty city: the empty layer a single write makes
             index_frame([], meta).to_file(tmp, layer=LAYER, driver="GPKG", engine="pyogrio")
     finally:
