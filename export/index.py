@@ -132,12 +132,75 @@ def write_gpkg(records: list[BuildingRecord], meta: CityMeta, path, *, summary=N
     return path
 
 
-def write_parquet(records: list[BuildingRecord], meta: CityMeta, path) -> Path:
-    """Write the index as GeoParquet."""
+#: rows per GeoParquet row group (what the index writer holds at a time)
+PARQUET_ROW_GROUP = 5000
+
+
+def _parquet_schema(records, meta: CityMeta):
+    """The arrow schema (with its pandas and GeoParquet metadata) that ``to_parquet`` of the whole
+    index would write, from one pass over the records: a column is typed where any building has a
+    value (else arrow's null type), the GeoParquet ``bbox`` and ``geometry_types`` are the city's,
+    the pandas index runs over every row. Made from a frame of one representative record per
+    column, then the city-wide values put in."""
+    import numpy as np
+    from geopandas.io.arrow import _geopandas_to_arrow
+
+    reps, covered, n, types, lo, hi = [], set(), 0, set(), None, None
+    for r in records:
+        n += 1
+        row = _row(r)
+        new = {k for k, v in row.items() if v is not None} - covered
+        if new or not reps:
+            reps.append(r)
+            covered |= new
+        g = _footprint(r)
+        if g is not None and not g.is_empty:
+            types.add(g.geom_type)
+            b = np.asarray(g.bounds)
+            lo = b[:2] if lo is None else np.minimum(lo, b[:2])
+            hi = b[2:] if hi is None else np.maximum(hi, b[2:])
+    table = _geopandas_to_arrow(index_frame(reps, meta))
+    md = dict(table.schema.metadata)
+    pandas_md = json.loads(md[b"pandas"])
+    for ix in pandas_md.get("index_columns", []):
+        if isinstance(ix, dict) and ix.get("kind") == "range":
+            ix["start"], ix["stop"], ix["step"] = 0, n, 1
+    md[b"pandas"] = json.dumps(pandas_md).encode("utf8")
+    geo = json.loads(md[b"geo"])
+    col = geo["columns"][geo["primary_column"]]
+    col["geometry_types"] = sorted(types)
+    if lo is not None:
+        col["bbox"] = [float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])]
+    else:
+        col.pop("bbox", None)
+    md[b"geo"] = json.dumps(geo).encode("utf-8")
+    return table.schema.with_metadata(md)
+
+
+def write_parquet(records: list[BuildingRecord], meta: CityMeta, path, *, summary=None) -> Path:
+    """Write the index as GeoParquet, one row group of :data:`PARQUET_ROW_GROUP` rows at a time
+    (the schema and the file metadata from a first pass over the records, see
+    :func:`_parquet_schema`)."""
+    import pyarrow.parquet as pq
+    from geopandas.io.arrow import _geopandas_to_arrow
+
+    from .stream import prepared
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".part")
-    index_frame(records, meta).to_parquet(tmp)
+    records, summary, spool = prepared(records, summary, path.parent)
+    try:
+        schema = _parquet_schema(records, meta)
+        with pq.ParquetWriter(tmp, schema, compression="snappy") as writer:
+            for chunk in _chunks(records, PARQUET_ROW_GROUP):
+                table = _geopandas_to_arrow(index_frame(chunk, meta))
+                writer.write_table(table.replace_schema_metadata(None).cast(schema.remove_metadata())
+                                   .replace_schema_metadata(schema.metadata))
+                del chunk, table
+    finally:
+        if spool is not None:
+            spool.close()
     tmp.replace(path)
     return path
 

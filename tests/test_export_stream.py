@@ -191,3 +191,36 @@ def test_run_driver_keeps_no_models(tmp_path, monkeypatch):
     assert set(inputs["ids"]) <= set(doc["CityObjects"])  # every building exported
     with sqlite3.connect(out / "manifest.sqlite") as c:
         assert c.execute("select count(*) from meshes").fetchone()[0] == seen[0]
+
+
+def test_streamed_glb_is_trimesh_whole_scene(tmp_path):
+    from arcpro_geo.export import mesh as mesh_mod
+
+    records = city_records()
+    path = mesh_mod.write_glb(iter(records), META, tmp_path / "city.glb")
+    scene, _ = mesh_mod.city_scene(records, META)
+    extras = {"arcpro_origin": scene.metadata["arcpro_origin"], "arcpro_crs": META.crs, "title": META.title}
+
+    def post(tree):
+        tree["asset"].update(extras=extras)
+        mesh_mod._z_up_root(tree)
+
+    assert path.read_bytes() == scene.export(file_type="glb", tree_postprocessor=post)
+
+
+def test_parquet_row_groups_equal_one_write(tmp_path, monkeypatch):
+    import geopandas
+    import pyarrow.parquet as pq
+
+    records = city_records()
+    whole = tmp_path / "whole.parquet"
+    index_mod.index_frame(records, META).to_parquet(whole)  # the whole index at once
+    one = write_outputs(iter(records), META, tmp_path / "one", "parquet")["parquet"]
+    assert one.read_bytes() == whole.read_bytes()
+    monkeypatch.setattr(index_mod, "PARQUET_ROW_GROUP", 4)
+    grouped = write_outputs(iter(records), META, tmp_path / "grouped", "parquet")["parquet"]
+    assert pq.ParquetFile(grouped).num_row_groups == -(-len(records) // 4)
+    assert pq.read_schema(grouped) == pq.read_schema(whole)
+    assert pq.read_schema(grouped).metadata == pq.read_schema(whole).metadata
+    a, b = geopandas.read_parquet(whole), geopandas.read_parquet(grouped)
+    assert a.equals(b) and list(a.dtypes) == list(b.dtypes)
