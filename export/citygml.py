@@ -159,14 +159,56 @@ def build_citygml(records: list[BuildingRecord], meta: CityMeta) -> ET.ElementTr
     return ET.ElementTree(root)
 
 
-def write_citygml(records: list[BuildingRecord], meta: CityMeta, path) -> Path:
-    """Write a CityGML 3.0 file (``*.gml``)."""
+def _inner(root: ET.Element) -> str:
+    """The indented text of ``root``'s children, as they are inside a whole indented document:
+    what lies between its start tag and ``\n</core:CityModel>``."""
+    ET.indent(root, space=" ")
+    text = ET.tostring(root, encoding="unicode")
+    return text[text.index(">") + 1:text.rindex("\n</core:CityModel>")]
+
+
+def citygml_chunks(records, meta: CityMeta, summary=None, tmp_dir=None):
+    """The text of ``build_citygml``'s document (indented, with its XML declaration), one building
+    at a time: the root's namespace declarations (every one the document uses, sorted by prefix,
+    as ElementTree writes them) and the envelope come from the city's summary, each building is
+    indented in a root of its own and its text appended."""
+    from .stream import prepared
+
+    records, summary, spool = prepared(records, summary, tmp_dir)
+    try:
+        used = {"core", "gml"} | ({"bldg", "gen"} if summary.n else set()) | ({"con", "xlink"} if summary.n_modelled else set())
+        yield "<?xml version='1.0' encoding='utf-8'?>\n<core:CityModel" + "".join(
+            f' xmlns:{p}="{NS[p]}"' for p in sorted(used)) + ">"
+        head = ET.Element(_q("core:CityModel"))
+        _sub(head, "gml:name", meta.title)
+        if summary.v_lo is not None:
+            attrs = {"srsDimension": "3"}
+            if meta.crs:
+                attrs["srsName"] = meta.crs
+            env = _sub(_sub(head, "gml:boundedBy"), "gml:Envelope", **attrs)
+            _sub(env, "gml:lowerCorner", " ".join(repr(float(v)) for v in summary.v_lo))
+            _sub(env, "gml:upperCorner", " ".join(repr(float(v)) for v in summary.v_hi))
+        yield _inner(head)
+        taken: set[str] = set()
+        for r in records:
+            root = ET.Element(_q("core:CityModel"))
+            _building(root, r, taken)
+            yield _inner(root)
+        yield "\n</core:CityModel>"
+    finally:
+        if spool is not None:
+            spool.close()
+
+
+def write_citygml(records: list[BuildingRecord], meta: CityMeta, path, *, summary=None) -> Path:
+    """Write a CityGML 3.0 file (``*.gml``), one building at a time (:func:`citygml_chunks`; the
+    document ``build_citygml`` makes, indented)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tree = build_citygml(records, meta)
-    ET.indent(tree, space=" ")
     tmp = path.with_name(path.name + ".part")
-    tree.write(tmp, encoding="utf-8", xml_declaration=True)
+    with open(tmp, "w", encoding="utf-8") as f:
+        for chunk in citygml_chunks(records, meta, summary, path.parent):
+            f.write(chunk)
     tmp.replace(path)
     return path
 

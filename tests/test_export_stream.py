@@ -224,3 +224,35 @@ def test_parquet_row_groups_equal_one_write(tmp_path, monkeypatch):
     assert pq.read_schema(grouped).metadata == pq.read_schema(whole).metadata
     a, b = geopandas.read_parquet(whole), geopandas.read_parquet(grouped)
     assert a.equals(b) and list(a.dtypes) == list(b.dtypes)
+
+
+@pytest.mark.parametrize("case", ["city", "no_geometry", "empty"])
+def test_streamed_citygml_is_the_whole_document(tmp_path, case):
+    import xml.etree.ElementTree as ET
+
+    from arcpro_geo.export.citygml import build_citygml, write_citygml
+
+    records = city_records(2)
+    records = {"city": records, "no_geometry": [r for r in records if not r.has_geometry], "empty": []}[case]
+    path = write_citygml(iter(records), META, tmp_path / "city.gml")
+    whole = tmp_path / "whole.gml"
+    tree = build_citygml(records, META)
+    ET.indent(tree, space=" ")
+    tree.write(whole, encoding="utf-8", xml_declaration=True)
+    assert path.read_bytes() == whole.read_bytes()
+
+
+@pytest.mark.parametrize("case", ["no_geometry", "empty"])
+def test_streamed_cityjson_and_glb_of_cities_without_geometry(tmp_path, case):
+    from arcpro_geo.export import mesh as mesh_mod
+
+    records = [r for r in city_records(2) if not r.has_geometry] if case == "no_geometry" else []
+    out = write_outputs(iter(records), META, tmp_path, "cityjson,usd,gpkg,obj")
+    assert out["cityjson"].read_text() == json.dumps(build_cityjson(records, META), separators=(",", ":"),
+                                                     ensure_ascii=False)
+    assert len(_gpkg_rows(out["gpkg"])[0]) == len(records)
+    scene, _ = mesh_mod.city_scene(records, META)
+    with pytest.raises(ValueError, match="empty scene"):  # trimesh writes no GLB without geometry, as before
+        scene.export(file_type="glb")
+    with pytest.raises(ValueError, match="empty scene"):
+        mesh_mod.write_glb(iter(records), META, tmp_path / "city.glb")
