@@ -114,9 +114,14 @@ def main() -> None:
             rows.append(r)
             print(json.dumps(r), flush=True)
     if args.out:
+        from arcpro_geo.bench.quality import environment
+
+        cmd = "python benchmarks/bench_export_memory.py " + " ".join(sys.argv[1:])
         old = json.loads(args.out.read_text()) if args.out.is_file() else {"kind": "export_memory", "rows": []}
         old["rows"] += rows
-        old.setdefault("commands", []).append("python benchmarks/bench_export_memory.py " + " ".join(sys.argv[1:]))
+        old.setdefault("commands", []).append(cmd)
+        old["command"] = old["commands"][0]  # the first; "commands" lists every invocation that added rows
+        old.setdefault("environment", environment())
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(old, indent=1) + "\n")
 

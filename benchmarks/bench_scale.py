@@ -210,20 +210,26 @@ def main() -> None:
 
 
 def plot(results: list[dict], path: Path) -> None:
+    """Log-log wall time and peak RSS against city size: one line per worker count and, where the
+    results hold several codes (``code``: current, before, ...), per code."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
-    for w in sorted({r["workers"] for r in results}):
-        rows = sorted((r for r in results if r["job"].startswith("city") and r["workers"] == w
-                       and r.get("code", "current") == "current"), key=lambda r: r["size"])
-        if not rows:
-            continue
-        x = [r["size"] for r in rows]
-        axes[0].loglog(x, [r["wall_s"] for r in rows], "o-", label=f"{w} worker{'s' if w > 1 else ''}")
-        axes[1].loglog(x, [r["peak_rss_mb"] for r in rows], "o-", label=f"{w} worker{'s' if w > 1 else ''}")
+    codes = list(dict.fromkeys(r.get("code", "current") for r in results))
+    for code in codes:
+        for w in sorted({r["workers"] for r in results}):
+            rows = sorted((r for r in results if r["job"].startswith("city") and r["workers"] == w
+                           and r.get("code", "current") == code), key=lambda r: r["size"])
+            if not rows:
+                continue
+            label = f"{w} worker{'s' if w > 1 else ''}" + (f" ({code})" if len(codes) > 1 else "")
+            style = "o-" if code == codes[-1] else "s--"
+            x = [r["size"] for r in rows]
+            axes[0].loglog(x, [r["wall_s"] for r in rows], style, label=label)
+            axes[1].loglog(x, [r["peak_rss_mb"] for r in rows], style, label=label)
     axes[0].set(xlabel="buildings", ylabel="wall time (s)", title="arcpro run: time")
     axes[1].set(xlabel="buildings", ylabel="peak RSS of the process tree (MB)", title="arcpro run: memory")
     for ax in axes:
