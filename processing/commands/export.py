@@ -37,7 +37,7 @@ def _export(args) -> int:
 
     from arcpro_geo.processing.cli import EXIT_OK, EXIT_PARTIAL, FatalError, UsageError
 
-    from arcpro_geo.export.run_dir import RunDirError, load_run
+    from arcpro_geo.export.run_dir import RunDirError, iter_run
     from arcpro_geo.export.write import parse_formats, write_outputs
 
     try:
@@ -48,7 +48,9 @@ def _export(args) -> int:
 
     require(*format_extras(formats))
     try:
-        records, meta = load_run(args.run_dir)
+        records, meta = iter_run(args.run_dir)  # a stream: one building in memory at a time
+        for _ in iter_run(args.run_dir, compile_models=False)[0]:  # every line checked before writing
+            pass
     except RunDirError as e:
         raise FatalError(str(e)) from None
     if args.crs:
@@ -58,12 +60,23 @@ def _export(args) -> int:
         raise UsageError(f"--out {out_dir}: exists and is not a directory")
     from arcpro_geo.export.ecef import PlacementError
 
+    counts = {"n": 0, "geometry": 0, "failed": 0}
+
+    def counted():
+        for r in records:
+            counts["n"] += 1
+            counts["geometry"] += r.model is not None
+            counts["failed"] += r.verdict == "failed"
+            yield r
+
     try:
-        written = write_outputs(records, meta, out_dir, formats)
+        written = write_outputs(counted(), meta, out_dir, formats)
     except PlacementError as e:
         raise UsageError(str(e)) from None
+    except RunDirError as e:
+        raise FatalError(str(e)) from None
     for name, path in written.items():
         print(f"{name:12s} {path}")
-    failed = sum(r.verdict == "failed" for r in records)
-    print(f"{len(records)} buildings, {sum(r.model is not None for r in records)} with geometry, {failed} failed")
+    failed = counts["failed"]
+    print(f"{counts['n']} buildings, {counts['geometry']} with geometry, {failed} failed")
     return EXIT_PARTIAL if failed else EXIT_OK
