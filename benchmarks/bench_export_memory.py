@@ -98,12 +98,16 @@ def main() -> None:
     ap.add_argument("--python", default=sys.executable, help="interpreter of the checkout to measure")
     ap.add_argument("--label", default="current")
     ap.add_argument("--stream", action="store_true", help="also the streamed export (stream:<format>)")
+    ap.add_argument("--only", nargs="+", default=None, metavar="WHAT",
+                    help="only these measurements (results, records, export:<format>, stream:<format>)")
     ap.add_argument("-o", "--out", type=Path, default=None)
     args = ap.parse_args()
     rows = []
     whats = ["results", "records", *(f"export:{f}" for f in args.formats)]
     if args.stream:
         whats += [f"stream:{f}" for f in args.formats]
+    if args.only:
+        whats = args.only
     for run_dir in args.run_dirs:
         for what in whats:
             r = measure(args.python, run_dir, what) | {"run_dir": str(run_dir), "code": args.label}
