@@ -137,6 +137,35 @@ def test_a_millimetre_jog_in_a_real_footprint_where_two_roofed_parts_meet():
     assert m.volume == pytest.approx(expected_volume(m.program), rel=1e-9)
 
 
+def assert_stitched_valid_solids(programs, val3dity, tmp_path, caplog, crs: str = "EPSG:7415") -> None:
+    """Every program compiles by stitching (no boolean fallback) into a solid of the exact volume,
+    with simple rings and no folds, which val3dity accepts."""
+    from arcpro_geo.export.cityjson import write_cityjson
+    from arcpro_geo.export.records import BuildingRecord, CityMeta
+
+    with caplog.at_level(logging.DEBUG, logger="arcpro_geo.compiler.compile"):
+        records = [BuildingRecord(id=f"b{i}", program=p, model=compile_program(p, f"b{i}")) for i, p in enumerate(programs)]
+    fell_back = [r.getMessage() for r in caplog.records if "stitching" in r.getMessage()]
+    assert not fell_back, fell_back[:3]
+    for r in records:
+        assert r.model.volume == pytest.approx(expected_volume(r.model.program), rel=1e-9)
+        assert_rings_simple(r.model)
+        assert_no_folds(r.model)
+    path = tmp_path / "stitched.city.json"
+    write_cityjson(records, CityMeta(crs=crs), path)
+    assert invalid_features(run_val3dity(val3dity, path, tmp_path)) == {}
+
+
+def _checked(layers, rng, ground: float):
+    """``layers`` rotated to a random angle and place, or None where the program breaks a rule."""
+    p = Program(ground, _rotated(layers, rng.uniform(0, 2 * np.pi), X0 + rng.uniform(0, 100), Y0 + rng.uniform(0, 100)))
+    try:
+        check_program(p)
+    except ValueError:
+        return None
+    return p
+
+
 def _roof(rng, kinds, rise):
     kind = kinds[rng.integers(0, len(kinds))]
     return None if kind == "flat" else Roof(kind, float(rng.uniform(*rise)), int(rng.integers(0, 4)) if kind in ("shed", "gable") else 0)
@@ -163,30 +192,14 @@ def _terraces(seed: int, n: int, children: bool = False):
                 y0, y1 = rng.uniform(0, 0.3 * d), rng.uniform(0.6 * d, d)
                 layers.append(Layer(f"C{i + 1}", f"L{i + 1}", float(rng.uniform(2, 5)),
                                     ((x0, y0), (x1, y0), (x1, y1), (x0, y1)), _roof(rng, kinds, (0.5, 3))))
-        p = Program(3.0, _rotated(layers, rng.uniform(0, 2 * np.pi), X0 + rng.uniform(0, 100), Y0 + rng.uniform(0, 100)))
-        try:
-            check_program(p)
-        except ValueError:
-            continue
-        out.append(p)
+        if (p := _checked(layers, rng, 3.0)) is not None:
+            out.append(p)
     return out
 
 
 def test_rotated_terraces_are_valid_solids_for_val3dity(val3dity, tmp_path, caplog):
-    from arcpro_geo.export.cityjson import write_cityjson
-    from arcpro_geo.export.records import BuildingRecord, CityMeta
-
     programs = _terraces(1, 80) + _terraces(2, 40, children=True)  # before stitching, 4 of the first 80 were invalid (306, 303)
-    with caplog.at_level(logging.DEBUG, logger="arcpro_geo.compiler.compile"):
-        records = [BuildingRecord(id=f"b{i}", program=p, model=compile_program(p, f"b{i}")) for i, p in enumerate(programs)]
-    assert not [r for r in caplog.records if "stitching" in r.getMessage()], "the stitched union fell back"
-    for r in records:
-        assert r.model.volume == pytest.approx(expected_volume(r.model.program), rel=1e-9)
-        assert_rings_simple(r.model)
-        assert_no_folds(r.model)
-    path = tmp_path / "terraces.city.json"
-    write_cityjson(records, CityMeta(crs="EPSG:7415"), path)
-    assert invalid_features(run_val3dity(val3dity, path, tmp_path)) == {}
+    assert_stitched_valid_solids(programs, val3dity, tmp_path, caplog)
 
 
 def test_a_stitch_that_fails_falls_back_to_the_boolean_union(monkeypatch):
@@ -224,12 +237,8 @@ def _corner_annexes(seed: int, n: int):
         h2 = h1 if rng.random() < 0.4 else float(rng.uniform(3, 9))
         layers = (Layer("L1", None, h1, rings[0], _roof(rng, ("flat", "gable", "shed"), (0.5, 4))),
                   Layer("L2", None, h2, rings[1], _roof(rng, ("flat", "gable", "hip", "shed", "pyramid"), (0.5, 4))))
-        p = Program(0.0, _rotated(layers, rng.uniform(0, 2 * np.pi), X0 + rng.uniform(0, 100), Y0 + rng.uniform(0, 100)))
-        try:
-            check_program(p)
-        except ValueError:
-            continue
-        out.append(p)
+        if (p := _checked(layers, rng, 0.0)) is not None:
+            out.append(p)
     return out
 
 
@@ -239,24 +248,11 @@ def test_roots_meeting_along_an_l_shaped_wall_are_stitched_and_valid(val3dity, t
     every vertex, welded duplicates included, and could take a duplicate a few picometres nearer
     than the one the neighbouring triangles used: the solid was open, the boolean fallback kept a
     fold (val3dity 303) on 1 to 3 in 432 such programs at small rotations."""
-    from arcpro_geo.export.cityjson import write_cityjson
-    from arcpro_geo.export.records import BuildingRecord, CityMeta
-
     l1 = Layer("L1", None, 5.0, ((10.0, 0.0), (10.0, 3.0), (4.0, 3.0), (4.0, 8.0), (0.0, 8.0), (0.0, 0.0)), Roof("gable", 2.5, 2))
     l2 = Layer("L2", None, 5.0, ((4.0, 3.0), (10.0, 3.0), (10.0, 8.0), (4.0, 8.0)), Roof("shed", 2.0, 2))
     # one of the failing cases: the gable's end wall and the shed's high side cross on one wall
     programs = [Program(0.0, _rotated((l1, l2), 1.1, 85_000.0, 446_000.0))] + _corner_annexes(3, 120)
-    with caplog.at_level(logging.DEBUG, logger="arcpro_geo.compiler.compile"):
-        records = [BuildingRecord(id=f"b{i}", program=p, model=compile_program(p, f"b{i}")) for i, p in enumerate(programs)]
-    fell_back = [r.getMessage() for r in caplog.records if "stitching" in r.getMessage()]
-    assert not fell_back, fell_back[:3]
-    for r in records:
-        assert r.model.volume == pytest.approx(expected_volume(r.model.program), rel=1e-9)
-        assert_rings_simple(r.model)
-        assert_no_folds(r.model)
-    path = tmp_path / "annexes.city.json"
-    write_cityjson(records, CityMeta(crs="EPSG:7415"), path)
-    assert invalid_features(run_val3dity(val3dity, path, tmp_path)) == {}
+    assert_stitched_valid_solids(programs, val3dity, tmp_path, caplog)
 
 
 def test_a_flat_triangle_in_a_shared_wall_is_dropped_not_split(val3dity, tmp_path, caplog):
@@ -269,16 +265,6 @@ def test_a_flat_triangle_in_a_shared_wall_is_dropped_not_split(val3dity, tmp_pat
     from pathlib import Path
 
     from arcpro_geo.dsl import program_from_json
-    from arcpro_geo.export.cityjson import write_cityjson
-    from arcpro_geo.export.records import BuildingRecord, CityMeta
 
     doc = json.loads((Path(__file__).parent / "fixtures" / "delft_five_parts_flat_triangle.json").read_text())
-    program = program_from_json(doc)
-    with caplog.at_level(logging.DEBUG, logger="arcpro_geo.compiler.compile"):
-        model = compile_program(program, "b")
-    assert not [r for r in caplog.records if "stitching" in r.getMessage()], "the stitched union fell back"
-    assert model.volume == pytest.approx(expected_volume(model.program), rel=1e-9)
-    assert_no_folds(model)
-    path = tmp_path / "five.city.json"
-    write_cityjson([BuildingRecord(id="b", program=model.program, model=model)], CityMeta(crs="EPSG:28992"), path)
-    assert invalid_features(run_val3dity(val3dity, path, tmp_path)) == {}
+    assert_stitched_valid_solids([program_from_json(doc)], val3dity, tmp_path, caplog, crs="EPSG:28992")
