@@ -44,8 +44,8 @@ def test_run_exports_its_own_models(inputs, tmp_path, monkeypatch):
     assert _city(again / "city.city.json") == _city(out / "city.city.json")
 
 
-def test_resumed_run_compiles_only_buildings_without_a_stored_mesh(inputs, tmp_path, monkeypatch):
-    out = tmp_path / "run"
+def _interrupted_after_four(inputs, out, monkeypatch) -> None:
+    """Run into ``out`` and stop it (Ctrl-C) once 4 buildings are recorded."""
     record = RunManifest.record
 
     def record_then_stop(self, result):
@@ -55,6 +55,12 @@ def test_resumed_run_compiles_only_buildings_without_a_stored_mesh(inputs, tmp_p
 
     monkeypatch.setattr(RunManifest, "record", record_then_stop)
     assert main(base_args(inputs, out, "--formats", "cityjson")) == 130
+    monkeypatch.setattr(RunManifest, "record", record)
+
+
+def test_resumed_run_compiles_only_buildings_without_a_stored_mesh(inputs, tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    _interrupted_after_four(inputs, out, monkeypatch)
     first = _recorded_ids(out)
     assert len(first) == 4
     import sqlite3
@@ -63,7 +69,6 @@ def test_resumed_run_compiles_only_buildings_without_a_stored_mesh(inputs, tmp_p
         lost = {r[0] for r in db.execute("select id from meshes")}
         db.execute("delete from meshes")
     assert lost and lost <= first
-    monkeypatch.setattr(RunManifest, "record", record)
     calls = _counting(monkeypatch)
     assert main(base_args(inputs, out, "--formats", "cityjson,usd,gpkg")) == 0
     with_program = {l["id"] for l in read_lines(out) if l["program"] is not None}
@@ -76,16 +81,7 @@ def test_resumed_run_compiles_only_buildings_without_a_stored_mesh(inputs, tmp_p
 
 def test_resumed_run_compiles_nothing(inputs, tmp_path, monkeypatch):
     out = tmp_path / "run"
-    record = RunManifest.record
-
-    def record_then_stop(self, result):
-        record(self, result)
-        if manifest_count(out) == 4:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(RunManifest, "record", record_then_stop)
-    assert main(base_args(inputs, out, "--formats", "cityjson")) == 130
-    monkeypatch.setattr(RunManifest, "record", record)
+    _interrupted_after_four(inputs, out, monkeypatch)
     calls = _counting(monkeypatch)
     assert main(base_args(inputs, out, "--formats", "cityjson")) == 0
     assert calls == []
