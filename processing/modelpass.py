@@ -31,7 +31,7 @@ from arcpro_geo.compiler import CompileError, compile_program
 from arcpro_geo.dsl import Program, program_to_json, repair_program_report
 from arcpro_geo.metrics.fit import point_fit, prism_fit
 from arcpro_geo.refine.outline import simplify_outline
-from arcpro_geo.refine.parts_fit import fit_parts, level_heights
+from arcpro_geo.refine.parts_fit import fit_parts, level_layers
 
 from .predictor import Predicted, PredictorSpec, get_predictor, predict_with_repairs
 from .prior import MIN_LAYER_H_M, apply_footprint_prior, apply_ground_prior, lod1_program
@@ -272,9 +272,9 @@ def _flats_at_percentile(program: Program, pts: np.ndarray, percentile: float) -
                 if np.isfinite(h) and h >= MIN_LAYER_H_M:
                     heights[k], weights[k] = h, int(inside.sum())
     # heights within the parts fit's tolerance get one (parts_fit.LEVEL_TOL_M: no sliver walls)
-    heights = level_heights(heights, [w or 1 for w in weights])
-    layers = tuple(dataclasses.replace(l, h=h) if h != l.h else l for l, h in zip(program.layers, heights))
-    return Program(program.ground_z, layers) if any(h != l.h for l, h in zip(program.layers, heights)) else None
+    moved = [dataclasses.replace(l, h=h) if h != l.h else l for l, h in zip(program.layers, heights)]
+    layers = level_layers(moved, [w or 1 for w in weights])
+    return Program(program.ground_z, layers) if layers != program.layers else None
 
 
 def _fitted_candidate(b: "_Building"):

@@ -268,3 +268,38 @@ def test_a_flat_triangle_in_a_shared_wall_is_dropped_not_split(val3dity, tmp_pat
 
     doc = json.loads((Path(__file__).parent / "fixtures" / "delft_five_parts_flat_triangle.json").read_text())
     assert_stitched_valid_solids([program_from_json(doc)], val3dity, tmp_path, caplog, crs="EPSG:28992")
+
+
+def test_a_corner_on_a_neighbours_edge_to_rounding_still_shares_the_wall(val3dity, tmp_path, caplog):
+    """Five fitted parts of a real Delft building (corner boxes among straight cuts): the corner
+    where two lower parts meet lies on the taller part's edge only to 1e-11 m. Intersecting the
+    outlines' boundaries, GEOS returned points there, not the shared stretch: that wall was not cut,
+    both solids kept it, the stitch found the solid open and the boolean union kept a fold (val3dity
+    306). The shared stretches are now found edge against edge, within the stitch's tolerance."""
+    import json
+    from pathlib import Path
+
+    from arcpro_geo.compiler.stitch import _shared_lines
+    from arcpro_geo.dsl import program_from_json
+
+    a = Polygon([(0, 0), (4, 0), (4, 3), (0, 3)])
+    b = Polygon([(0, 3), (2, 3 + 1e-11), (2, 6), (0, 6)])  # its corner a hair off a's top edge
+    assert b.boundary.intersection(a.boundary).length < 1.0  # what GEOS sees: not the whole 2 m stretch
+    assert len(_shared_lines(a, b, 1e-3, 1e-8)) == 1 and not _shared_lines(a, Polygon([(0, 3.1), (2, 3.1), (2, 6), (0, 6)]), 1e-3, 1e-8)
+    doc = json.loads((Path(__file__).parent / "fixtures" / "delft_shared_wall_off_by_rounding.json").read_text())
+    prog = program_from_json(doc)
+    with caplog.at_level(logging.DEBUG, logger="arcpro_geo.compiler.compile"):
+        model = compile_program(prog, "b")
+    assert not [r.getMessage() for r in caplog.records if "stitching" in r.getMessage()]
+    # the parts touch and do not overlap: the union's volume is the sum of theirs, each compiled alone
+    # (the exact integral differs from both by 1e-5 here: two sheds' near-eave corners, 0.1 mm up)
+    alone = sum(compile_program(Program(prog.ground_z, (layer,))).volume for layer in prog.layers)
+    assert model.volume == pytest.approx(alone, rel=1e-9)
+    assert_rings_simple(model)
+    assert_no_folds(model)
+    from arcpro_geo.export.cityjson import write_cityjson
+    from arcpro_geo.export.records import BuildingRecord, CityMeta
+
+    path = tmp_path / "shared.city.json"
+    write_cityjson([BuildingRecord(id="b", program=prog, model=model)], CityMeta(crs="EPSG:28992"), path)
+    assert invalid_features(run_val3dity(val3dity, path, tmp_path)) == {}

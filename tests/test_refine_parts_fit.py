@@ -206,6 +206,56 @@ def test_a_cut_through_a_corner_leaves_no_repeated_vertex():
     assert len(ring) == 6 and all(np.hypot(*np.subtract(ring[k], ring[k - 1])) > 1e-3 for k in range(len(ring)))
 
 
+def test_a_split_that_pinches_a_part_is_not_taken():
+    """A corner box whose corner landed 0.4 mm from a corner of a slightly skewed Delft outline left
+    the other part as two pieces joined by a neck of 0.4 mm (val3dity snaps the two vertices: 104
+    RING_SELF_INTERSECTION). Such a part is refused; one that merely has a narrow part is not."""
+    from shapely.geometry import Polygon
+
+    from arcpro_geo.refine.parts_fit import NECK_M, _as_ring, pinched
+
+    # the part of Delft building b31bc9c62 that the box left (BGT coordinates, m)
+    part = [(84917.28141908372, 447579.74295084854), (84917.966, 447578.805), (84920.853, 447580.917),
+            (84922.96, 447577.999), (84923.83551483657, 447578.63108242606), (84921.72888861124, 447581.54929463373),
+            (84920.85334643135, 447580.9172500851), (84920.17596793141, 447581.8555912982)]
+    assert Polygon(part).is_valid  # shapely sees a valid polygon: the neck is 0.4 mm wide, not zero
+    assert pinched(part) and _as_ring(Polygon(part)) is None
+    square = [(0.0, 0.0), (4.0, 0.0), (4.0, 4.0), (0.0, 4.0)]
+    notch = [(0.0, 0.0), (4.0, 0.0), (4.0, 4.0), (2.0, 0.5 * NECK_M), (0.0, 4.0)]  # a V cut nearly to the far edge
+    wide = [(0.0, 0.0), (4.0, 0.0), (4.0, 4.0), (2.0, 2 * NECK_M), (0.0, 4.0)]
+    assert not pinched(square) and pinched(notch) and not pinched(wide)
+    assert _as_ring(Polygon(wide)) is not None
+
+
+def test_a_shed_rising_to_its_neighbours_eave_meets_it_exactly(val3dity, tmp_path, caplog):
+    """Five fitted parts of a demo building (corner boxes on): a shed's high side rose to 0.42 mm
+    below the eave of the taller part beside it. The wall strip between them, 0.42 mm high, was
+    rounded away in the city file and left a folded face (val3dity 204). The levelling moves a
+    shed's high eave to a wall height within ``LEVEL_TOL_M`` (and high eaves within it of each
+    other to one height); the levelled program is a valid solid."""
+    import json
+    from dataclasses import replace
+    from pathlib import Path
+
+    from arcpro_geo.dsl import Program, program_from_json
+    from arcpro_geo.refine.parts_fit import LEVEL_TOL_M, level_layers
+    from test_compiler_stitch import assert_stitched_valid_solids
+
+    prog = program_from_json(json.loads((Path(__file__).parent / "fixtures" / "demo_box_t_junction.json").read_text()))
+    by = {l.name: l for l in prog.layers}
+    assert 0 < by["L1"].h - (by["L3"].h + by["L3"].roof.rise) < 1e-3
+    levelled = level_layers(prog.layers, [1] * len(prog.layers))
+    out = {l.name: l for l in levelled}
+    assert out["L3"].h == by["L3"].h and out["L3"].h + out["L3"].roof.rise == pytest.approx(by["L1"].h, abs=1e-12)
+    # L1's and L2's high sides meet along their shared edge 3.5 cm apart: one height, their mean
+    assert out["L1"].h + out["L1"].roof.rise == pytest.approx(out["L2"].h + out["L2"].roof.rise, abs=1e-12)
+    assert [l.h for l in levelled] == [l.h for l in prog.layers]  # the wall heights were apart already
+    # a high eave farther than the tolerance from every other height keeps its rise
+    lone = replace(by["L3"], roof=replace(by["L3"].roof, rise=by["L3"].roof.rise - 3 * LEVEL_TOL_M))
+    assert level_layers([by["L1"], lone, by["L4"]], [1, 1, 1])[1] == lone
+    assert_stitched_valid_solids([Program(prog.ground_z, levelled)], val3dity, tmp_path, caplog)
+
+
 def test_the_search_keeps_its_earlier_steps():
     pts = _pts([((0, 12), 6.0, "gable", 3.0, 0), ((12, 24), 9.0, "shed", 2.0, 0)])
     fit = fit_parts(RECT, pts)

@@ -14,7 +14,7 @@ building that one roof explains stays one part.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import shapely
@@ -165,6 +165,29 @@ def _halves(poly: Polygon, origin: np.ndarray, axis: np.ndarray, at: float):
 
 #: Vertices of a part closer than this (m) are one.
 REPEATED_M = 1e-3
+#: A part whose outline comes closer to itself than this (m), a vertex to an edge that is not its
+#: own, is pinched: two pieces joined at a point, or by a neck no wall can stand in. Such a split
+#: is not taken (a corner box whose corner lands a fraction of a millimetre from a corner of a
+#: slightly skewed outline leaves one; val3dity snaps the two and finds the ring self-intersecting).
+NECK_M = 0.01
+
+
+def pinched(ring, tol: float = NECK_M) -> bool:
+    """Whether some vertex of the closed ``ring`` ((n, 2), not repeated at its end) lies within
+    ``tol`` of an edge of the ring that does not end at it."""
+    r = np.asarray(ring, dtype=float)
+    n = len(r)
+    if n < 4:
+        return False
+    a, b = r, np.roll(r, -1, axis=0)  # edge k runs from vertex k to vertex k + 1
+    d = b - a
+    rel = r[:, None, :] - a[None, :, :]  # (vertex, edge, xy)
+    t = np.clip((rel * d[None]).sum(-1) / np.maximum((d * d).sum(-1), 1e-24)[None], 0.0, 1.0)
+    dist = np.hypot(*np.moveaxis(rel - t[..., None] * d[None], -1, 0))
+    k = np.arange(n)
+    dist[k, k] = np.inf  # the edge that starts at the vertex
+    dist[k, (k - 1) % n] = np.inf  # and the one that ends there
+    return bool(dist.min() < tol)
 
 
 def _as_ring(geom):
@@ -176,7 +199,8 @@ def _as_ring(geom):
             return None  # a cut that leaves a part in pieces is not a party wall
         geom = parts[0]
     # a cut through a corner of the outline leaves that corner twice (to rounding): one vertex
-    return simplify_outline(shapely.remove_repeated_points(geom, tolerance=REPEATED_M))
+    ring = simplify_outline(shapely.remove_repeated_points(geom, tolerance=REPEATED_M))
+    return None if ring is None or pinched(ring) else ring
 
 
 def _search_subset(mask: np.ndarray, search_points: int | None) -> np.ndarray | None:
@@ -269,7 +293,7 @@ def box_candidates(part: _Part, pts: np.ndarray, rect: np.ndarray, sel: np.ndarr
     a1, a2 = e1 / span1, e2 / span2
     xy = pts[sel, :2] - rect[0]
     s, t = xy @ a1, xy @ a2
-    res = np.clip(pts[sel, 2] - _surface(part.layer, pts[sel]), -BOX_CLIP_M, BOX_CLIP_M)
+    res = _clipped_residuals(part, pts, sel)
     cell = max(BOX_CELL_M, math.sqrt(span1 * span2 * BOX_CELL_POINTS / len(sel)))
     n1, n2 = int(span1 // cell), int(span2 // cell)
     if n1 < 2 or n2 < 2:
@@ -333,6 +357,12 @@ def box_candidates(part: _Part, pts: np.ndarray, rect: np.ndarray, sel: np.ndarr
     return [box for _, box in found[:k]]
 
 
+def _clipped_residuals(part: _Part, pts: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """The heights of ``pts[idx]`` above ``part``'s own roof, clipped to +-``BOX_CLIP_M`` (a chimney
+    or a tree weighs no more than a storey): what the box and cut rankings explain with planes."""
+    return np.clip(pts[idx, 2] - _surface(part.layer, pts[idx]), -BOX_CLIP_M, BOX_CLIP_M)
+
+
 def _moments(u: np.ndarray, v: np.ndarray, r: np.ndarray) -> np.ndarray:
     """(N, 10) per-point moments [1, u, v, r, uu, uv, vv, ur, vr, rr] (see :func:`_plane_sse`)."""
     return np.column_stack([np.ones_like(r), u, v, r, u * u, u * v, v * v, u * r, v * r, r * r])
@@ -364,7 +394,7 @@ def cut_gains(part: _Part, pts: np.ndarray, ranked: np.ndarray, origin: np.ndarr
     +-``BOX_CLIP_M``) beyond one plane on all of them: a ranking of cuts from prefix sums of the
     residuals' moments, no fit per cut (see ``CUT_CANDIDATES``)."""
     xy = pts[ranked, :2] - pts[ranked, :2].mean(axis=0)
-    r = np.clip(pts[ranked, 2] - _surface(part.layer, pts[ranked]), -BOX_CLIP_M, BOX_CLIP_M)
+    r = _clipped_residuals(part, pts, ranked)
     out = np.zeros(len(cuts))
     by_axis: dict[tuple, list[int]] = {}
     for k, (axis, _) in enumerate(cuts):
@@ -507,16 +537,42 @@ def fit_parts(outline, pts_local: np.ndarray, max_parts: int = 6, tau: float | N
         steps.append(list(parts))
         parts[i:i + 1] = [a, b]
     layers = _layers(parts)
-    cost = sum(p.cost if layer.h == p.layer.h else _robust_cost(pts[p.mask, 2] - _surface(layer, pts[p.mask]), tau)
+    cost = sum(p.cost if (layer.h, layer.roof) == (p.layer.h, p.layer.roof) else _robust_cost(pts[p.mask, 2] - _surface(layer, pts[p.mask]), tau)
                for p, layer in zip(parts, layers))
     earlier = tuple(Program(0.0, _layers(s)) for s in reversed(steps))
     return PartsFit(Program(0.0, layers), cost, len(parts), tuple(p.kind for p in parts), earlier)
 
 
 def _layers(parts: list) -> tuple[Layer, ...]:
-    """The layers of ``parts``, their heights levelled (``LEVEL_TOL_M``)."""
-    heights = level_heights([p.layer.h for p in parts], [int(p.mask.sum()) for p in parts])
-    return tuple(Layer(f"L{k + 1}", None, h, p.ring, p.layer.roof) for k, (p, h) in enumerate(zip(parts, heights)))
+    """The layers of ``parts``, their heights levelled (:func:`level_layers`)."""
+    return level_layers([Layer(f"L{k + 1}", None, p.layer.h, p.ring, p.layer.roof) for k, p in enumerate(parts)],
+                        [int(p.mask.sum()) for p in parts])
+
+
+def level_layers(layers, weights) -> tuple[Layer, ...]:
+    """``layers`` with their wall heights levelled (:func:`level_heights`) and then every shed's
+    high eave (``h + rise``) within ``LEVEL_TOL_M`` of another layer's wall height moved to it, and
+    high eaves within it of each other (and of no wall height) to their ``weights``-weighted mean.
+    Where a shed rises to a neighbour's eave or to another shed's high side, the wall between them
+    was a strip a fraction of a millimetre high (val3dity 204 on a demo building once the city file
+    had rounded it away)."""
+    layers = list(layers)
+    heights = level_heights([l.h for l in layers], weights)
+    layers = [l if h == l.h else replace(l, h=h) for l, h in zip(layers, heights)]
+    sheds = [k for k, l in enumerate(layers) if l.roof is not None and l.roof.type == "shed"]
+    if not sheds:
+        return tuple(layers)
+    tops = level_heights([layers[k].h + layers[k].roof.rise for k in sheds], [weights[k] for k in sheds])
+    for k, top in zip(sheds, tops):
+        walls = np.array([l.h for j, l in enumerate(layers) if j != k])
+        if len(walls):
+            near = walls[np.argmin(np.abs(walls - top))]
+            if abs(near - top) < LEVEL_TOL_M:
+                top = float(near)
+        rise = top - layers[k].h
+        if rise > 0 and top != layers[k].h + layers[k].roof.rise:
+            layers[k] = replace(layers[k], roof=replace(layers[k].roof, rise=rise))
+    return tuple(layers)
 
 
 #: Parts whose wall (or eave) heights differ by less than this (m) get one height, their
