@@ -222,7 +222,7 @@ class _Building:
         if predicted:
             world, repairs = repair_program_report(world)
             self.world_repairs = tuple(dict(r.to_dict(), detail=f"in CRS coordinates: {r.detail}") for r in repairs)
-        model = self.timed("compile", compile_program, world, self.tile.id)
+        model = self.timed("compile", _exportable, world, self.tile.id)
         fit = self.timed("fit", point_fit, self.pts + (self.ox, self.oy, self.oz), model)
         self._models.append((world, model))
         return world, model, fit
@@ -230,7 +230,7 @@ class _Building:
     def compiled_only(self, local: Program) -> Program:
         """The world program of ``local`` once its model is compiled (kept for the export)."""
         world = self.world(local)
-        self._models.append((world, self.timed("compile", compile_program, world, self.tile.id)))
+        self._models.append((world, self.timed("compile", _exportable, world, self.tile.id)))
         return world
 
     def lod1(self, reason: str, message: str):
@@ -257,6 +257,13 @@ class _Building:
             return failed
         return self.result("failed", *built, reason=reason, message=f"{message}; LOD1 fallback written",
                            fallback="lod1")
+
+
+def _exportable(program: Program, id: str):
+    """The model of ``program`` as the city files will carry it: its surfaces checked once rounded
+    to millimetres (a solid val3dity would refuse raises ``CompileError``, and the next candidate,
+    or the footprint LOD1, is taken)."""
+    return compile_program(program, id, exportable=True)
 
 
 def _flats_at_percentile(program: Program, pts: np.ndarray, percentile: float) -> Program | None:

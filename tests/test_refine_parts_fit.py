@@ -219,11 +219,11 @@ def test_a_split_that_pinches_a_part_is_not_taken():
             (84922.96, 447577.999), (84923.83551483657, 447578.63108242606), (84921.72888861124, 447581.54929463373),
             (84920.85334643135, 447580.9172500851), (84920.17596793141, 447581.8555912982)]
     assert Polygon(part).is_valid  # shapely sees a valid polygon: the neck is 0.4 mm wide, not zero
-    assert pinched(part) and _as_ring(Polygon(part)) is None
+    assert pinched(part, NECK_M) and _as_ring(Polygon(part)) is None
     square = [(0.0, 0.0), (4.0, 0.0), (4.0, 4.0), (0.0, 4.0)]
     notch = [(0.0, 0.0), (4.0, 0.0), (4.0, 4.0), (2.0, 0.5 * NECK_M), (0.0, 4.0)]  # a V cut nearly to the far edge
     wide = [(0.0, 0.0), (4.0, 0.0), (4.0, 4.0), (2.0, 2 * NECK_M), (0.0, 4.0)]
-    assert not pinched(square) and pinched(notch) and not pinched(wide)
+    assert not pinched(square, NECK_M) and pinched(notch, NECK_M) and not pinched(wide, NECK_M)
     assert _as_ring(Polygon(wide)) is not None
 
 

@@ -13,12 +13,13 @@ from .merge import MergedMesh, merge_coplanar
 from .parts import join_parts, part_programs
 from .postcheck import check_solid
 from .stitch import plan_groups, stitch_groups
+from .surfacecheck import check_surfaces
 from .types import BuildingModel
 
 log = logging.getLogger(__name__)
 
 #: Failures of the minimal re-triangulation that the union's own triangles do not have.
-_MERGE_FAILURES = ("degenerate_surface", "triangulation_failed", "not_watertight")
+_MERGE_FAILURES = ("degenerate_surface", "triangulation_failed", "not_watertight", "invalid_surfaces")
 
 
 def program_tolerance(program: Program) -> Tolerance:
@@ -60,7 +61,7 @@ def weld_program(program: Program, tol: Tolerance) -> Program:
     return welded
 
 
-def _compile_part(program: Program, tol: Tolerance) -> MergedMesh:
+def _compile_part(program: Program, tol: Tolerance, exportable: bool = False) -> MergedMesh:
     """The checked surfaces of one part (:mod:`.parts`): the minimal merge, or the union's own
     triangles where the minimal re-triangulation fails on near-degenerate input. Roots standing
     side by side are joined along their shared walls (:mod:`.stitch`); the boolean union of all
@@ -68,26 +69,30 @@ def _compile_part(program: Program, tol: Tolerance) -> MergedMesh:
     groups = plan_groups(program, tol)
     if len(groups) > 1:
         try:
-            return _merged(program, stitch_groups(program, groups, tol))
+            return _merged(program, stitch_groups(program, groups, tol), exportable)
         except CompileError as e:
             log.debug("stitching the side-by-side roots failed (%s); taking the boolean union", e)
-    return _merged(program, union_prisms(program))
+    return _merged(program, union_prisms(program), exportable)
 
 
-def _merged(program: Program, raw) -> MergedMesh:
+def _merged(program: Program, raw, exportable: bool = False) -> MergedMesh:
     try:
         merged = merge_coplanar(raw)
         check_solid(program, merged.vertices, merged.faces, merged.face_kind, raw.scale_m)
+        if exportable:
+            check_surfaces(merged.vertices, merged.surfaces)
     except CompileError as e:
         if e.reason not in _MERGE_FAILURES:
             raise
         log.debug("minimal face merge failed (%s); keeping the union's triangles", e)
         merged = merge_coplanar(raw, minimal=False)
         check_solid(program, merged.vertices, merged.faces, merged.face_kind, raw.scale_m)
+        if exportable:
+            check_surfaces(merged.vertices, merged.surfaces)
     return merged
 
 
-def compile_program(program: Program, id: str = "") -> BuildingModel:
+def compile_program(program: Program, id: str = "", *, exportable: bool = False) -> BuildingModel:
     """Compile ``program`` into the union of its layer prisms as one closed, manifold mesh.
 
     The program is validated first; the union is built with manifold3d in a local frame, mapped back
@@ -98,6 +103,9 @@ def compile_program(program: Program, id: str = "") -> BuildingModel:
     the model carries the welded program, which is the one its mesh is exactly the union of. Roots
     that only touch are built as separate parts (:mod:`.parts`), each a closed 2-manifold.
 
+    With ``exportable``, the surfaces are also checked as a city file will carry them, rounded to
+    millimetres (:mod:`.surfacecheck`; ``invalid_surfaces``): what ``arcpro run`` writes.
+
     Raises :class:`CompileError` (a ValueError) with ``reason`` saying what failed.
     """
     tol = program_tolerance(program)
@@ -106,7 +114,7 @@ def compile_program(program: Program, id: str = "") -> BuildingModel:
     except ProgramError as e:
         raise CompileError("invalid_program", str(e)) from e
     program = weld_program(program, tol)
-    merged = join_parts(program, [(part, _compile_part(part, tol)) for part in part_programs(program, tol)])
+    merged = join_parts(program, [(part, _compile_part(part, tol, exportable)) for part in part_programs(program, tol)])
     return BuildingModel(
         id=str(id),
         program=program,

@@ -14,6 +14,7 @@ REASONS = (
     "height_mismatch",  # the mesh's top is not the program's highest eave + rise
     "roof_failed",  # a pitched roof's solid could not be built (a degenerate subdivision)
     "stitch_failed",  # side-by-side roots could not be joined along their walls (the boolean union is the fallback)
+    "invalid_surfaces",  # once rounded to millimetres (as the city files are) the surfaces are no valid solid
 )
 
 

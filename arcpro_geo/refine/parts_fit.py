@@ -21,6 +21,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from arcpro_geo.dsl import Layer, Program
+from arcpro_geo.compiler.surfacecheck import pinched
 from arcpro_geo.dsl.roofgeom import unit_shape
 
 from .outline import simplify_outline
@@ -59,8 +60,8 @@ STEP_SNAP_M = 0.5
 #: a plane inside the box and one outside explain of the residuals beyond one plane on all of them.
 #: The best box of each corner is a candidate and the BOX_CANDIDATES best candidates are fitted as
 #: parts like any cut (0, the default: no corner boxes; with 2 they win on every set of
-#: benchmarks/roof_fit_ablation.py, but val3dity refused one demo and one Delft building's solid, 204
-#: and 104, which the compiler does not mend yet). A box must hold BOX_MIN_POINTS points and lower the
+#: benchmarks/roof_fit_ablation.py; the invalid solids that kept them off are mended, but the
+#: published figures have not been measured with them on yet). A box must hold BOX_MIN_POINTS points and lower the
 #: cost by BOX_MIN_GAIN outliers' worth (tau^2 each) besides the cut rules below: with few points,
 #: a box can always be drawn round a chimney's point or two and its roof bent to them.
 #: Measured one setting against the other (docs/run.md, "What each rule of the roof fit buys"):
@@ -172,24 +173,6 @@ REPEATED_M = 1e-3
 NECK_M = 0.01
 
 
-def pinched(ring, tol: float = NECK_M) -> bool:
-    """Whether some vertex of the closed ``ring`` ((n, 2), not repeated at its end) lies within
-    ``tol`` of an edge of the ring that does not end at it."""
-    r = np.asarray(ring, dtype=float)
-    n = len(r)
-    if n < 4:
-        return False
-    a, b = r, np.roll(r, -1, axis=0)  # edge k runs from vertex k to vertex k + 1
-    d = b - a
-    rel = r[:, None, :] - a[None, :, :]  # (vertex, edge, xy)
-    t = np.clip((rel * d[None]).sum(-1) / np.maximum((d * d).sum(-1), 1e-24)[None], 0.0, 1.0)
-    dist = np.hypot(*np.moveaxis(rel - t[..., None] * d[None], -1, 0))
-    k = np.arange(n)
-    dist[k, k] = np.inf  # the edge that starts at the vertex
-    dist[k, (k - 1) % n] = np.inf  # and the one that ends there
-    return bool(dist.min() < tol)
-
-
 def _as_ring(geom):
     if geom.is_empty or geom.area < MIN_PART_AREA_M2:
         return None
@@ -200,7 +183,7 @@ def _as_ring(geom):
         geom = parts[0]
     # a cut through a corner of the outline leaves that corner twice (to rounding): one vertex
     ring = simplify_outline(shapely.remove_repeated_points(geom, tolerance=REPEATED_M))
-    return None if ring is None or pinched(ring) else ring
+    return None if ring is None or pinched(ring, NECK_M) else ring
 
 
 def _search_subset(mask: np.ndarray, search_points: int | None) -> np.ndarray | None:

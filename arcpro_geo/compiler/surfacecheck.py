@@ -1,0 +1,178 @@
+"""The surfaces as a city file will carry them: still a valid solid once vertices are rounded.
+
+The city files quantise vertices to millimetres and merge those within one unit of each other
+(export/cityjson.py, ``VertexPool``), as val3dity does with its 1 mm snap tolerance. A mesh that is
+closed and exact in float64 can stop being a valid solid there: a wall strip 0.4 mm high collapses
+and folds its face (val3dity 204), a ring whose corners pass 0.4 mm apart touches itself (104), a
+roof face along a ridge that runs exactly on an inner corner of its contour carries a spike of no
+area (104), a shell whose edges no longer pair up is non-manifold (303).
+
+:func:`check_surfaces` applies that rounding the way a writer may (every vertex within ``SNAP_M``
+of another is merged with it, transitively: the exporter's grid can fall anywhere) and checks what
+val3dity would: every ring keeps at least 3 corners, passes no corner twice and is simple in its
+plane, holes lie in their exterior, every face is planar to ``PLANAR_M``, and every edge of the
+shell is used once in each direction. A compile whose surfaces fail raises ``CompileError``
+(``invalid_surfaces``), so the caller takes its next candidate (the parts search's step before, the
+model's program, the footprint LOD1) instead of writing a solid a validator refuses.
+"""
+from __future__ import annotations
+
+import numpy as np
+from shapely.geometry import LinearRing, Polygon
+
+from .errors import CompileError
+
+#: The city files' unit (m): vertices are quantised to it, and those within one unit of a kept one
+#: (on every axis) are merged into it.
+UNIT_M = 1e-3
+#: val3dity's default planarity tolerance (m): a face's corners within this of its plane.
+PLANAR_M = 1e-2
+
+
+_NEIGHBOURS = [(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)]
+
+
+def _pooled(v: np.ndarray, surfaces, unit: float) -> dict[int, int]:
+    """Vertex index -> the vertex a city file keeps for it: quantised to ``unit``, the first kept
+    vertex within one unit (on every axis) standing for later ones, in the order the rings reach
+    them (export/cityjson.py, ``VertexPool``, on a grid through the origin)."""
+    q = np.rint(v / unit).astype(np.int64)
+    index: dict[tuple, int] = {}
+    kept: dict[tuple, int] = {}
+    out: dict[int, int] = {}
+    for s in surfaces:
+        for ring in (s.exterior, *s.holes):
+            for k in ring:
+                if k in out:
+                    continue
+                key = tuple(q[k].tolist())
+                i = index.get(key)
+                if i is None:
+                    x, y, z = key
+                    i = next((j for j in (kept.get((x + a, y + b, z + c)) for a, b, c in _NEIGHBOURS) if j is not None), None)
+                    if i is None:
+                        i = kept[key] = k
+                    index[key] = i
+                out[k] = i
+    return out
+
+
+def _ring(rep: dict[int, int], ring) -> list[int] | None:
+    """The ring as a city file writes it (consecutive repeats dropped), None where it keeps fewer
+    than 3 corners (the writer leaves such a face out)."""
+    out: list[int] = []
+    for k in ring:
+        c = rep[k]
+        if not out or out[-1] != c:
+            out.append(c)
+    while len(out) > 1 and out[0] == out[-1]:
+        out.pop()
+    return out if len(set(out)) >= 3 else None
+
+
+def _frame(p: np.ndarray):
+    """(origin, unit normal, e1, e2) of the plane through points ``p`` (Newell's normal)."""
+    o = p.mean(axis=0)
+    n = np.zeros(3)
+    for a, b in zip(p, np.roll(p, -1, axis=0)):
+        n += np.cross(a - o, b - o)
+    norm = np.linalg.norm(n)
+    if norm == 0:
+        return None
+    n /= norm
+    e1 = np.cross(n, [0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.cross(n, [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    return o, n, e1, np.cross(n, e1)
+
+
+def pinched(ring, tol: float) -> bool:
+    """Whether some vertex of the closed 2D ``ring`` ((n, 2), not repeated at its end) lies within
+    ``tol`` of an edge of the ring that does not end at it: the ring touches, or all but touches,
+    itself (or runs back along itself: a spike of no area)."""
+    r = np.asarray(ring, dtype=float)
+    n = len(r)
+    if n < 4:
+        return False
+    a, d = r, np.roll(r, -1, axis=0) - r  # edge k runs from vertex k to vertex k + 1
+    rel = r[:, None, :] - a[None, :, :]  # (vertex, edge, xy)
+    t = np.clip((rel * d[None]).sum(-1) / np.maximum((d * d).sum(-1), 1e-24)[None], 0.0, 1.0)
+    dist = np.hypot(*np.moveaxis(rel - t[..., None] * d[None], -1, 0))
+    k = np.arange(n)
+    dist[k, k] = np.inf  # the edge that starts at the vertex
+    dist[k, (k - 1) % n] = np.inf  # and the one that ends there
+    return bool(dist.min() < tol)
+
+
+def _in_frame(rings, o, e1, e2):
+    """(exterior, holes) of 3D ``rings`` in the 2D frame (o, e1, e2)."""
+    flat = [np.column_stack([(p - o) @ e1, (p - o) @ e2]) for p in rings]
+    return flat[0], flat[1:]
+
+
+def surface_problems(vertices: np.ndarray, surfaces, unit: float = UNIT_M) -> list[str]:
+    """What a validator would refuse in ``surfaces`` (rings of indices into ``vertices``) once a
+    city file has quantised them to ``unit`` (:func:`_pooled`); empty when nothing."""
+    snap = unit
+    v = np.asarray(vertices, dtype=np.float64)
+    if not len(v):
+        return ["no vertices"]
+    rep = _pooled(v, surfaces, unit)
+    problems: list[str] = []
+    edges: dict[tuple[int, int], int] = {}
+    planes = []  # (surface, unit normal, offset, origin, e1, e2, ring points) of the checked faces
+    for si, s in enumerate(surfaces):
+        ext = _ring(rep, s.exterior)
+        if ext is None:
+            continue  # left out of the file: its edges are missing from the shell, checked below
+        rings = [ext] + [r for r in (_ring(rep, h) for h in s.holes) if r is not None]
+        twice = [ri for ri, r in enumerate(rings) if len(set(r)) != len(r)]
+        if twice:
+            problems.append(f"surface {si}: a ring passes a corner twice")
+        for r in rings:
+            for a, b in zip(r, r[1:] + r[:1]):
+                edges[(a, b)] = edges.get((a, b), 0) + 1
+        if twice:
+            continue
+        frame = _frame(v[rings[0]])
+        if frame is None:
+            problems.append(f"surface {si}: no area")
+            continue
+        o, n, e1, e2 = frame
+        pts = [v[r] for r in rings]
+        off = max(float(np.abs((p - o) @ n).max()) for p in pts)
+        if off > PLANAR_M:
+            problems.append(f"surface {si}: {off * 1000:.1f} mm off its plane")
+            continue
+        flat = [np.column_stack([(p - o) @ e1, (p - o) @ e2]) for p in pts]
+        if not all(LinearRing(f).is_simple and not pinched(f, snap) for f in flat):
+            problems.append(f"surface {si}: a ring crosses or runs back along itself")
+            continue
+        face = Polygon(flat[0], flat[1:])
+        if len(flat) > 1 and not face.is_valid:
+            problems.append(f"surface {si}: a hole is not inside its face")
+            continue
+        planes.append((si, n, float(n @ o), o, e1, e2, pts))
+    # two faces in one plane, facing opposite ways over a common area: a fold of no thickness
+    # (closed and manifold, but no valid solid: val3dity 303/306)
+    for i, (si, ni, di, oi, e1, e2, _) in enumerate(planes):
+        for sj, nj, dj, _, _, _, pj in planes[i + 1:]:
+            if ni @ nj > -1 + 1e-6 or abs(di + dj) > snap:
+                continue
+            a = Polygon(*_in_frame(planes[i][6], oi, e1, e2))
+            b = Polygon(*_in_frame(pj, oi, e1, e2))
+            overlap = a.buffer(0).intersection(b.buffer(0)).area
+            if overlap > snap * snap:
+                problems.append(f"surfaces {si} and {sj} fold onto each other over {overlap:.3f} m2")
+    for (a, b), count in edges.items():
+        if count != 1 or edges.get((b, a), 0) != 1:
+            problems.append(f"edge {a}-{b}: used {count} time(s) this way and {edges.get((b, a), 0)} the other")
+            break
+    return problems
+
+
+def check_surfaces(vertices: np.ndarray, surfaces, unit: float = UNIT_M) -> None:
+    """Raise ``CompileError`` (``invalid_surfaces``) where :func:`surface_problems` finds any."""
+    problems = surface_problems(vertices, surfaces, unit)
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise CompileError("invalid_surfaces", f"once rounded to millimetres, {problems[0]}{more}")
