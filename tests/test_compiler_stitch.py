@@ -279,7 +279,7 @@ def test_a_corner_on_a_neighbours_edge_to_rounding_still_shares_the_wall(val3dit
     import json
     from pathlib import Path
 
-    from arcpro_geo.compiler.stitch import _shared_lines
+    from arcpro_geo.compiler.parts import shared_lines as _shared_lines
     from arcpro_geo.dsl import program_from_json
 
     a = Polygon([(0, 0), (4, 0), (4, 3), (0, 3)])
@@ -303,3 +303,20 @@ def test_a_corner_on_a_neighbours_edge_to_rounding_still_shares_the_wall(val3dit
     path = tmp_path / "shared.city.json"
     write_cityjson([BuildingRecord(id="b", program=prog, model=model)], CityMeta(crs="EPSG:28992"), path)
     assert invalid_features(run_val3dity(val3dity, path, tmp_path)) == {}
+
+
+def test_roots_sharing_a_wall_to_rounding_are_one_part(val3dity, tmp_path, caplog):
+    """Six fitted parts of a demo building: a lower flat part's wall lies along the hipped main
+    house's wall, its corners on that wall only to rounding. Their polygons' intersection was a
+    point, so the two were taken for roots that only touch and written as two BuildingParts sharing
+    a wall (val3dity 601, overlapping parts). The shared stretch is found edge against edge: one part."""
+    import json
+    from pathlib import Path
+
+    from arcpro_geo.compiler.parts import part_programs
+    from arcpro_geo.compiler.compile import program_tolerance
+    from arcpro_geo.dsl import program_from_json
+
+    prog = program_from_json(json.loads((Path(__file__).parent / "fixtures" / "demo_parts_sharing_a_wall_to_rounding.json").read_text()))
+    assert len(part_programs(prog, program_tolerance(prog))) == 1
+    assert_stitched_valid_solids([prog], val3dity, tmp_path, caplog, crs="EPSG:28992")

@@ -13,8 +13,52 @@ from shapely.geometry import Polygon
 
 from arcpro_geo.dsl import Program, Tolerance
 
+from .build import program_scale
 from .merge import MergedMesh, _UnionFind
 from .types import Surface
+
+
+def _normal2(u: np.ndarray) -> np.ndarray:
+    return np.array([u[1], -u[0]])
+
+
+def _edges(poly) -> np.ndarray:
+    """(n, 2, 2) the edges of every ring of ``poly`` (a polygon or multipolygon)."""
+    out = []
+    for g in getattr(poly, "geoms", [poly]):
+        for ring in (g.exterior, *g.interiors):
+            xy = np.asarray(ring.coords, dtype=np.float64)
+            out.append(np.stack([xy[:-1], xy[1:]], axis=1))
+    return np.concatenate(out) if out else np.zeros((0, 2, 2))
+
+
+def shared_lines(a, b, min_length: float, eps: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Lines (point, unit direction) along which the plan outlines ``a`` and ``b`` share boundary:
+    an edge of each, both ends of ``b``'s within ``eps`` of ``a``'s line, overlapping along it by
+    more than ``min_length``. Found edge against edge, not by intersecting the boundaries: where a
+    neighbour's corner sits on an edge to rounding (1e-11 m off it), GEOS returned only points, the
+    shared wall was not cut and both solids kept it (a fold: val3dity 306)."""
+    lines: list[tuple[np.ndarray, np.ndarray]] = []
+    eb = _edges(b)
+    for p, q in _edges(a):
+        d = q - p
+        length = float(np.hypot(*d))
+        if length <= min_length:
+            continue
+        u = d / length
+        normal = _normal2(u)
+        near = (np.abs((eb - p) @ normal) <= eps).all(axis=1)
+        if not near.any():
+            continue
+        t = (eb[near] - p) @ u  # (k, 2): where the near edges run along this one
+        overlap = np.minimum(t.max(axis=1), length) - np.maximum(t.min(axis=1), 0.0)
+        if not (overlap > min_length).any():
+            continue
+        if u[0] < 0 or (u[0] == 0 and u[1] < 0):
+            u = -u
+        if not any(abs(float(_normal2(u) @ (p - p0))) <= eps and abs(abs(float(u @ u0)) - 1) < 1e-9 for p0, u0 in lines):
+            lines.append((p, u))
+    return lines
 
 
 def group_roots(program: Program, joined) -> list[Program]:
@@ -46,9 +90,14 @@ def group_roots(program: Program, joined) -> list[Program]:
 def part_programs(program: Program, tol: Tolerance) -> list[Program]:
     """``program`` split into the programs of its parts: roots that overlap or share a stretch of
     wall are one part."""
+    eps = 1e-8 * program_scale(program)
+
     def joined(a: Polygon, b: Polygon) -> bool:
         common = a.intersection(b)
-        return common.area > tol.area or common.length > tol.length
+        # a shared stretch found edge against edge too: where a corner sits on the other's edge
+        # only to rounding, the intersection is a point, and the two solids were written as
+        # BuildingParts sharing a wall (val3dity 601, overlapping parts)
+        return common.area > tol.area or common.length > tol.length or bool(shared_lines(a, b, tol.length, eps))
 
     return group_roots(program, joined)
 

@@ -29,7 +29,7 @@ from arcpro_geo.dsl import Program, Tolerance
 from .build import RawMesh, _closed, program_scale, union_prisms
 from .errors import CompileError
 from .merge import _triangulate, _UnionFind
-from .parts import group_roots
+from .parts import _normal2, group_roots, shared_lines
 from .postcheck import _tri_areas
 from .volume import GRID_M
 
@@ -37,45 +37,6 @@ from .volume import GRID_M
 def plan_groups(program: Program, tol: Tolerance) -> list[Program]:
     """``program`` split into groups of roots that overlap in plan (with their subtrees)."""
     return group_roots(program, lambda a, b: a.intersection(b).area > tol.area)
-
-
-def _edges(poly) -> np.ndarray:
-    """(n, 2, 2) the edges of every ring of ``poly`` (a polygon or multipolygon)."""
-    out = []
-    for g in getattr(poly, "geoms", [poly]):
-        for ring in (g.exterior, *g.interiors):
-            xy = np.asarray(ring.coords, dtype=np.float64)
-            out.append(np.stack([xy[:-1], xy[1:]], axis=1))
-    return np.concatenate(out) if out else np.zeros((0, 2, 2))
-
-
-def _shared_lines(a, b, min_length: float, eps: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Lines (point, unit direction) along which the plan outlines ``a`` and ``b`` share boundary:
-    an edge of each, both ends of ``b``'s within ``eps`` of ``a``'s line, overlapping along it by
-    more than ``min_length``. Found edge against edge, not by intersecting the boundaries: where a
-    neighbour's corner sits on an edge to rounding (1e-11 m off it), GEOS returned only points, the
-    shared wall was not cut and both solids kept it (a fold: val3dity 306)."""
-    lines: list[tuple[np.ndarray, np.ndarray]] = []
-    eb = _edges(b)
-    for p, q in _edges(a):
-        d = q - p
-        length = float(np.hypot(*d))
-        if length <= min_length:
-            continue
-        u = d / length
-        normal = _normal2(u)
-        near = (np.abs((eb - p) @ normal) <= eps).all(axis=1)
-        if not near.any():
-            continue
-        t = (eb[near] - p) @ u  # (k, 2): where the near edges run along this one
-        overlap = np.minimum(t.max(axis=1), length) - np.maximum(t.min(axis=1), 0.0)
-        if not (overlap > min_length).any():
-            continue
-        if u[0] < 0 or (u[0] == 0 and u[1] < 0):
-            u = -u
-        if not any(abs(float(_normal2(u) @ (p - p0))) <= eps and abs(abs(float(u @ u0)) - 1) < 1e-9 for p0, u0 in lines):
-            lines.append((p, u))
-    return lines
 
 
 class _Assembly:
@@ -112,10 +73,6 @@ class _Assembly:
 
     def faces(self) -> np.ndarray:
         return np.asarray([t[:3] for t in self.tris], dtype=np.int64).reshape(-1, 3)
-
-
-def _normal2(u: np.ndarray) -> np.ndarray:
-    return np.array([u[1], -u[0]])
 
 
 def _cut_plane(asm: _Assembly, gi: int, gj: int, p: np.ndarray, u: np.ndarray, eps: float, min_area: float) -> None:
@@ -219,7 +176,7 @@ def stitch_groups(program: Program, groups: list[Program], tol: Tolerance) -> Ra
         for j in range(i + 1, len(groups)):
             if outlines[i].distance(outlines[j]) > tol.length:
                 continue
-            for p, u in _shared_lines(outlines[i], outlines[j], tol.length, eps):
+            for p, u in shared_lines(outlines[i], outlines[j], tol.length, eps):
                 _cut_plane(asm, i, j, p, u, eps, (eps * scale))
     _split_t_junctions(asm, eps)
     faces = asm.faces()
