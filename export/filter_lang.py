@@ -59,7 +59,7 @@ ATTRIBUTES = {
     "azimuth": "direction the dominant roof plane faces, degrees clockwise from north (null when flat)",
     "verdict": "ok / degraded / skipped / failed",
     "reason": "why a building is degraded, skipped or failed (text), null when ok",
-    "source": "where the building's program came from: model, roof_fit (the fitted candidate), lod1 or osm_tags (a building the cloud does not show, from its OpenStreetMap tags) (text)",
+    "source": "where the building's program came from: model, roof_fit (the fitted candidate), lod1, osm_tags (a building the cloud does not show, from its OpenStreetMap tags) or neighbours (one it does not show, at the height of the buildings beside it) (text)",
     "fit_rmse": "RMSE of the input points to the model's surface, m",
     "fit_p90": "90th percentile of the point-to-surface distances, m",
     "id": "building id (text)",

@@ -109,6 +109,12 @@ class RunOptions:
                                 "their footprint's OpenStreetMap tags where these give a height (height, "
                                 "building:levels, roof:shape/height/levels/angle/orientation/direction): degraded, "
                                 "source osm_tags", kind="flag", group="building")
+    neighbour_heights: bool = _opt(True, "buildings the cloud does not show (no or too few points) and their OSM "
+                                   "tags do not model are extruded to the median roof height of the modelled "
+                                   "buildings within neighbour_m of their footprint: degraded, source neighbours",
+                                   kind="flag", group="building")
+    neighbour_m: float = _opt(2.0, "how far (m) from a footprint the buildings that lend it their height may lie",
+                              group="building")
     # --- tiling ---------------------------------------------------------------------------------
     buffer_m: float = _opt(0.0, "points this far outside a footprint still belong to it", group="tiling")
     classes: tuple[int, ...] | None = _opt(None, "LAS building classes, e.g. 6 (default auto: class 6 if "

@@ -192,14 +192,22 @@ def _model_pass(opts, spec: PredictorSpec, plan, manifest, done: set[str], pendi
                     manifest.record(r)
                     bar.update(1)  # per building: a reader of the JSON stream sees each one recorded
         summary = plan.summary
-        by_id = {f.id: f for f in plan.footprints} if opts.footprint_tags else {}
+        by_id = {f.id: f for f in plan.footprints}
+        unseen = []  # (result, footprint, ground z) of the buildings the cloud does not show
         for s in summary.footprints:
             if s.status != "ok" and s.id not in done:
                 r = _skipped_from_tiling(s)
                 if s.id in by_id and s.status in ("no_points", "too_few_points"):
-                    r = tags_result(r, by_id[s.id], s.ground_z)  # the OSM tags' model, where they give a height
+                    if opts.footprint_tags:
+                        r = tags_result(r, by_id[s.id], s.ground_z)  # the OSM tags' model, where they give a height
+                    if r.status == "skipped" and opts.neighbour_heights:
+                        unseen.append((r, by_id[s.id], s.ground_z))
+                        continue
                 manifest.record(r)
                 bar.update(1)
+        for r in _from_neighbours(unseen, plan.footprints, manifest, opts.neighbour_m):
+            manifest.record(r)
+            bar.update(1)
         engine.close()
         return False
     except KeyboardInterrupt:
@@ -208,6 +216,26 @@ def _model_pass(opts, spec: PredictorSpec, plan, manifest, done: set[str], pendi
     except BaseException:  # the machinery stopped the run (a broken batch, a dead worker, a full disk)
         engine.close(cancel=True)
         raise
+
+
+def _from_neighbours(unseen, footprints, manifest, distance_m: float) -> list:
+    """The results of ``unseen`` ((skipped result, footprint, ground z)), each modelled from the
+    modelled buildings within ``distance_m`` of its footprint where there are any
+    (processing/neighbours.py). The neighbours' programs are read back from the manifest (one pass,
+    only those needed)."""
+    if not unseen:
+        return []
+    from .neighbours import neighbour_ids, neighbours_result, roof_height
+
+    near = neighbour_ids(footprints, [f.id for _, f, _ in unseen], distance_m)
+    wanted = {i for ids in near.values() for i in ids}
+    area = {f.id: f.polygon.area for f in footprints}
+    known: dict[str, tuple[float, float | None, int, float]] = {}
+    for r in manifest.results():
+        if (r.id in wanted and r.program is not None and r.status in ("ok", "degraded") and r.n_points
+                and r.source not in ("neighbours", "osm_tags")):
+            known[r.id] = (float(r.program["ground_z"]), roof_height(r.program), int(r.n_points), area[r.id])
+    return [neighbours_result(r, f, g, [known[i] for i in near[f.id] if i in known]) for r, f, g in unseen]
 
 
 def _outputs(opts, out: Path, manifest=None) -> dict[str, str]:
