@@ -389,6 +389,17 @@ def _few_points(tile, floor: int, opts: PassOptions) -> BuildingResult:
         return b.internal_error(e)
 
 
+def _without_model(b: "_Building", cand, error: str) -> BuildingResult:
+    """The model's program does not compile: the fitted roof candidate where there is one, judged
+    against the footprint LOD1 as usual (the message says why the model's program was not taken),
+    otherwise ``failed`` (``compile_failed``) with the LOD1 fallback."""
+    if b.opts.roof_fit:
+        kept = _verdict(b, None, None, cand=cand, skipped=f"the model's program does not compile ({error})")
+        if kept is not None:
+            return kept
+    return b.fallback("compile_failed", error)
+
+
 def _finish(tile, pts, predicted: Predicted | None, error, predict_s, opts: PassOptions,
             fitted=None) -> BuildingResult:
     """The building's result from the model's prediction; ``fitted`` is ``(_Building, candidate)``
@@ -410,11 +421,11 @@ def _finish(tile, pts, predicted: Predicted | None, error, predict_s, opts: Pass
             world, _, fit = b.compiled(local, predicted=True)
         except CompileError as e:
             if local is plain:
-                return b.fallback("compile_failed", str(e))
+                return _without_model(b, cand, str(e))
             try:  # the footprint prior made it uncompilable: keep the prediction without it
                 world, _, fit = b.compiled(plain, predicted=True)
             except CompileError as e2:
-                return b.fallback("compile_failed", str(e2))
+                return _without_model(b, cand, str(e2))
         b.repairs += b.world_repairs
         return _verdict(b, world, fit, cand=cand)
     except Exception as e:  # fault isolation: one building's unexpected error never stops the run

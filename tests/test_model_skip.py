@@ -65,3 +65,30 @@ def test_delft_programs_are_the_same_with_and_without_the_skip(monkeypatch):
     for f, p in zip(got[0.3], got[0.0]):
         assert (f.id, f.status, f.source, f.program) == (p.id, p.status, p.source, p.program)
         assert f.fit_rmse == pytest.approx(p.fit_rmse, abs=1e-12)
+
+
+def test_a_model_program_the_compiler_refuses_leaves_the_fitted_roof(monkeypatch):
+    """Where the model's program does not compile (here: refused as invalid once rounded, as a real
+    one was on a demo building), the building keeps its fitted roof, not a failed LOD1 fallback;
+    without the roof fit it is failed (compile_failed) with the LOD1 fallback, as before."""
+    import arcpro_geo.processing.modelpass as mp
+    from arcpro_geo.compiler import CompileError
+
+    spy_predictions(monkeypatch)
+    spec = resolve_spec(None, "cpu", "greedy", 4, 0, 1, False)
+    noisy = _gable(300, 2, 1.5, "noisy")
+    calls = []
+
+    def refuse_model(b, local, predicted=False, _orig=mp._Building.compiled):
+        calls.append(predicted)
+        if predicted:
+            raise CompileError("invalid_surfaces", "once rounded to millimetres, surface 1: a ring crosses itself")
+        return _orig(b, local, predicted)
+
+    monkeypatch.setattr(mp._Building, "compiled", refuse_model)
+    (got,) = run_batch([noisy], spec, PassOptions(roof_fit_parts=6, model_skip_rmse_m=0.0))
+    assert True in calls  # the model was asked and its program refused
+    assert got.status in ("ok", "degraded") and got.source in ("roof_fit", "lod1"), got.message
+    assert "the model's program does not compile (invalid_surfaces" in got.message
+    (plain,) = run_batch([noisy], spec, PassOptions(roof_fit_parts=6, model_skip_rmse_m=0.0, roof_fit=False))
+    assert (plain.status, plain.reason, plain.fallback) == ("failed", "compile_failed", "lod1")
