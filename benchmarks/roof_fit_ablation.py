@@ -50,8 +50,8 @@ STEPS = [
     ("+ outlier threshold 1.0 m (was 0.6)", {"TAU_M": 1.0}),
     ("+ parts >= 1 m wide, roofs <= 70 deg", {"MIN_PART_WIDTH_M": 1.0, "MAX_PITCH_DEG": 70.0}),
     ("+ flat parts at the LOD1 percentile too, ties to 1e-6 m", {"flats_variant": True}),
-    ("+ cuts where the heights step (default)", {"STEP_JUMP_M": 1.0}),
-    ("+ corner boxes (off by default: 2 val3dity-invalid solids)", {"BOX_CANDIDATES": 2}),
+    ("+ cuts where the heights step", {"STEP_JUMP_M": 1.0}),
+    ("+ corner boxes (default)", {"BOX_CANDIDATES": 2}),
 ]
 
 

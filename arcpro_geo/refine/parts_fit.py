@@ -59,9 +59,8 @@ STEP_SNAP_M = 0.5
 #: about BOX_CELL_POINTS points), and for every corner and box size 2D prefix sums give how much
 #: a plane inside the box and one outside explain of the residuals beyond one plane on all of them.
 #: The best box of each corner is a candidate and the BOX_CANDIDATES best candidates are fitted as
-#: parts like any cut (0, the default: no corner boxes; with 2 they win on every set of
-#: benchmarks/roof_fit_ablation.py; the invalid solids that kept them off are mended, but the
-#: published figures have not been measured with them on yet). A box must hold BOX_MIN_POINTS points and lower the
+#: parts like any cut (0: no corner boxes; with 2, the default, they win on every set of
+#: benchmarks/roof_fit_ablation.py). A box must hold BOX_MIN_POINTS points and lower the
 #: cost by BOX_MIN_GAIN outliers' worth (tau^2 each) besides the cut rules below: with few points,
 #: a box can always be drawn round a chimney's point or two and its roof bent to them.
 #: Measured one setting against the other (docs/run.md, "What each rule of the roof fit buys"):
@@ -69,7 +68,7 @@ STEP_SNAP_M = 0.5
 #: box edges by the points instead of the cells lost on Delft, whose wings end at the outline's
 #: corners (where the edges are snapped, STEP_SNAP_M); 1 and 3 candidates instead of 2 differed by
 #: noise.
-BOX_CANDIDATES = 0
+BOX_CANDIDATES = 2
 BOX_CLIP_M = 3.0
 BOX_CELL_M = 0.25
 BOX_CELL_POINTS = 0.25
