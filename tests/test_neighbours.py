@@ -3,8 +3,6 @@
 have hit is extruded to its neighbours' height; one that should have held many points stays
 skipped (not built, or not yet); the option turns it off."""
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -12,6 +10,7 @@ import shapely
 
 from arcpro_geo.processing.neighbours import MAX_EXPECTED_POINTS, ROOF_MEAN, roof_height
 from arcpro_geo.tiling.synthetic import make_scene, write_scene_laz
+from test_tags_prior import _run  # arcpro run on a cloud and a footprint file, its programs by id
 from validators import invalid_features, run_val3dity
 
 
@@ -35,14 +34,6 @@ def city(tmp_path_factory):
     items.append(("lot", shapely.box(b.x0, b.y1, b.x1, b.y1 + 4)))
     _footprints(d / "fp.gpkg", items)
     return scene, laz, d / "fp.gpkg"
-
-
-def _run(laz, fp, out, *extra):
-    proc = subprocess.run([sys.executable, "-m", "arcpro_geo.processing.cli", "run", "--points", str(laz),
-                           "--footprints", str(fp), "--out", str(out), "--formats", "cityjson", "--quiet", *extra],
-                          capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
-    return {json.loads(l)["id"]: json.loads(l) for l in (out / "programs.jsonl").read_text().splitlines()}
 
 
 def test_a_footprint_the_cloud_missed_takes_its_neighbours_height(city, tmp_path, val3dity):
