@@ -73,16 +73,17 @@ def _ring(rep: dict[int, int], ring) -> list[int] | None:
 def _frame(p: np.ndarray):
     """(origin, unit normal, e1, e2) of the plane through points ``p`` (Newell's normal)."""
     o = p.mean(axis=0)
-    n = np.zeros(3)
-    for a, b in zip(p, np.roll(p, -1, axis=0)):
-        n += np.cross(a - o, b - o)
-    norm = np.linalg.norm(n)
+    d = p - o
+    n = np.cross(d, np.roll(d, -1, axis=0)).sum(axis=0)
+    norm = float(np.sqrt(n @ n))
     if norm == 0:
         return None
-    n /= norm
-    e1 = np.cross(n, [0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.cross(n, [1.0, 0.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    return o, n, e1, np.cross(n, e1)
+    n = n / norm
+    nx, ny, nz = n
+    e1 = np.array([ny, -nx, 0.0]) if abs(nz) < 0.9 else np.array([0.0, nz, -ny])  # n x z, or n x x
+    e1 /= np.sqrt(e1 @ e1)
+    e2 = np.array([n[1] * e1[2] - n[2] * e1[1], n[2] * e1[0] - n[0] * e1[2], n[0] * e1[1] - n[1] * e1[0]])
+    return o, n, e1, e2
 
 
 def pinched(ring, tol: float) -> bool:
