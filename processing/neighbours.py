@@ -30,8 +30,10 @@ import numpy as np
 from arcpro_geo.dsl import Layer, Program, program_from_json, program_to_json
 
 #: A footprint expected to hold this many points or more (at its neighbours' density) and holding
-#: none is taken for not built, not for missed.
-MAX_EXPECTED_POINTS = 3.0
+#: none is taken for not built, not for missed: a scan that would put 5 points on it on average
+#: misses it with a chance of e^-5 (0.7 %); at 3 (5 %) a 10 m2 Delft house thinned to 0.3 points/m2
+#: was left out.
+MAX_EXPECTED_POINTS = 5.0
 #: Mean of each roof type's unit shape over its contour (a rectangle's: exact for sheds and gables).
 ROOF_MEAN = {"flat": 0.0, "shed": 0.5, "gable": 0.5, "hip": 1.0 / 3.0, "pyramid": 1.0 / 3.0}
 
