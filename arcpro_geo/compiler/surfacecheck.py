@@ -7,11 +7,13 @@ and folds its face (val3dity 204), a ring whose corners pass 0.4 mm apart touche
 roof face along a ridge that runs exactly on an inner corner of its contour carries a spike of no
 area (104), a shell whose edges no longer pair up is non-manifold (303).
 
-:func:`check_surfaces` applies that rounding the way a writer may (every vertex within ``SNAP_M``
-of another is merged with it, transitively: the exporter's grid can fall anywhere) and checks what
-val3dity would: every ring keeps at least 3 corners, passes no corner twice and is simple in its
-plane, holes lie in their exterior, every face is planar to ``PLANAR_M``, and every edge of the
-shell is used once in each direction. A compile whose surfaces fail raises ``CompileError``
+:func:`check_surfaces` applies that rounding as the writer does (quantised to ``UNIT_M``, on a grid
+through the origin: the file's own grid starts at the city's corner, so a vertex pair right at
+the rounding's edge may fall either way) and checks what val3dity would: a ring that keeps fewer
+than 3 corners is left out as the writer leaves it out (its neighbours' edges then no longer pair
+up); every other ring passes no corner twice, is simple and 1 mm clear of itself in its plane,
+holes lie in their exterior, every face is planar to ``PLANAR_M``, no two faces are folded onto
+each other, and every edge of the shell is used once in each direction. A compile whose surfaces fail raises ``CompileError``
 (``invalid_surfaces``), so the caller takes its next candidate (the parts search's step before, the
 model's program, the footprint LOD1) instead of writing a solid a validator refuses.
 """
