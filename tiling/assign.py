@@ -61,11 +61,18 @@ class PointAssigner:
     """Accumulates per-footprint point sets from a stream of ``PointChunk``s."""
 
     def __init__(self, footprints: list[Footprint], buffer_m: float, ground_ring_m: float,
-                 method: str = "raster"):
+                 method: str = "raster", n_collect: int | None = None):
+        """``n_collect``: only the first ``n_collect`` footprints gather points (all by default); the
+        others are there for their polygons alone, which keep band points away from the first
+        ones exactly as in a pass over all of them (a pass over a group of footprints lists the
+        neighbours whose polygons meet the group's bands after the group)."""
         if method not in ASSIGN_METHODS:
             raise ValueError(f"PointAssigner: method must be one of {', '.join(ASSIGN_METHODS)}, got {method!r}")
         self.method = method
         self.footprints = list(footprints)
+        self.n_collect = len(self.footprints) if n_collect is None else int(n_collect)
+        if not 0 <= self.n_collect <= len(self.footprints):
+            raise ValueError(f"PointAssigner: n_collect must be in [0, {len(self.footprints)}], got {n_collect}")
         polys = np.array([f.polygon for f in self.footprints], dtype=object)
         self._core = polys
         self._band = shapely.buffer(polys, buffer_m) if buffer_m > 0 else None
@@ -96,6 +103,19 @@ class PointAssigner:
         self.classified = False  # whether any chunk carried a classification
         self.class_totals: dict[int, int] = {}  # LAS class -> points seen in the whole stream
         self.n_points = 0
+        self.n_held = 0  # points held now (the footprints' own points and their ring points)
+        self.peak_held = 0  # the most held at once
+
+    @property
+    def search_bounds(self) -> np.ndarray:
+        """(n_collect, 4) boxes holding every point a gathering footprint can take (its polygon,
+        band and ring): a chunk of points outside all of them adds nothing."""
+        return self._bounds[:self.n_collect]
+
+    def _held(self, n: int) -> None:
+        self.n_held += n
+        if self.n_held > self.peak_held:
+            self.peak_held = self.n_held
 
     def _band_neighbours(self) -> list[np.ndarray]:
         tree = shapely.STRtree(self._core)
@@ -123,6 +143,9 @@ class PointAssigner:
         candidates = self._tree.query(shapely.box(x0, y0, x1, y1))
         if candidates.size == 0:
             return
+        candidates = candidates[candidates < self.n_collect]
+        if candidates.size == 0:
+            return
         index = _ChunkIndex(chunk.x, chunk.y, x0, y0)
         for fi in np.sort(candidates):
             idx = index.points_in_box(self._bounds[fi])
@@ -148,12 +171,14 @@ class PointAssigner:
             parts.xyz.append(np.column_stack([chunk.x[k], chunk.y[k], chunk.z[k]]))
             parts.cls.append(cls[k] if cls is not None else None)
             parts.sources.add(chunk.source)
+            self._held(k.size)
         if self._ring is not None:
             ring = shapely.contains_xy(self._ring[fi], x, y)
             if ring.any():
                 r = idx[ring]
                 parts.ring_z.append(chunk.z[r])
                 parts.ring_cls.append(cls[r] if cls is not None else None)
+                self._held(r.size)
 
     def _add_raster(self, chunk: PointChunk) -> None:
         """All footprints at once: raster lookup, exact tests on boundary cells, one grouping sort."""
@@ -179,8 +204,11 @@ class PointAssigner:
             if sel is None:
                 continue
             hit = np.flatnonzero(sel)
+            if hit.size and self.n_collect < len(self.footprints):
+                hit = hit[fi[hit] < self.n_collect]  # the neighbours listed for their polygons gather nothing
             if hit.size == 0:
                 continue
+            self._held(hit.size)
             f = fi[hit]
             order = np.argsort(f, kind="stable")  # by footprint, point order kept within each
             f, pts = f[order].astype(np.int64), pidx[hit[order]]
@@ -205,6 +233,7 @@ class PointAssigner:
         """The points of footprint ``fi``; frees its buffers (each footprint is taken once)."""
         p = self._parts[fi]
         self._parts[fi] = _Parts()
+        self.n_held -= sum(len(a) for a in p.xyz) + sum(len(a) for a in p.ring_z)
         xyz = np.concatenate(p.xyz) if p.xyz else np.empty((0, 3), np.float64)
         ring_z = np.concatenate(p.ring_z) if p.ring_z else np.empty(0, np.float64)
         return AssignedPoints(xyz, _cat_classes(p.cls, [len(a) for a in p.xyz], self.classified), ring_z,
