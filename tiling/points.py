@@ -93,6 +93,34 @@ class PointSource:
     def iter_chunks(self, chunk_size: int, crs: str | None) -> Iterator[PointChunk]:
         raise NotImplementedError
 
+    def read_ranges(self, ranges: list[tuple[int, int]], chunk_size: int, crs: str | None) -> Iterator[PointChunk]:
+        """The points of the ``[start, stop)`` ranges of point indices in the file (ascending, not
+        overlapping), in file order, in chunks of at most ``chunk_size`` points: the same points
+        ``iter_chunks`` hands out for those indices. A range that starts or ends inside a chunk
+        from which non-finite points were dropped is read as that whole chunk (only whole chunks
+        can be cut where points were dropped; ``TilingPlan`` asks for such chunks whole).
+
+        This one streams the file again and cuts the chunks (text files); LAS/LAZ seeks to the
+        ranges and PLY/PCD slices the cloud it holds."""
+        if not ranges:
+            return
+        k = 0
+        for chunk in self.iter_chunks(chunk_size, crs):
+            a = chunk.offset
+            b = a + len(chunk) + chunk.n_nonfinite_dropped
+            while k < len(ranges) and ranges[k][1] <= a:
+                k += 1
+            if k == len(ranges):
+                return
+            j = k
+            while j < len(ranges) and ranges[j][0] < b:
+                lo, hi = max(ranges[j][0], a), min(ranges[j][1], b)
+                if chunk.n_nonfinite_dropped or (lo == a and hi == b):
+                    yield chunk
+                    break
+                yield _slice_chunk(chunk, lo - a, hi - a)
+                j += 1
+
     def _make_chunk(self, xyz: tuple[np.ndarray, np.ndarray, np.ndarray], offset: int, crs: str | None,
                     **extra) -> PointChunk:
         """Drop (or refuse) non-finite coordinates, then build the chunk."""
@@ -154,13 +182,7 @@ class LasSource(PointSource):
             with laspy.open(self.path, decompression_selection=_las_selection()) as reader:
                 for pts in reader.chunk_iterator(chunk_size):
                     n = len(pts)
-                    extra = {"classification": np.asarray(pts.classification, dtype=np.uint8),
-                             "intensity": np.asarray(pts.intensity) if "intensity" in self._dims else None,
-                             "return_number": np.asarray(pts.return_number, dtype=np.uint8),
-                             "number_of_returns": np.asarray(pts.number_of_returns, dtype=np.uint8),
-                             "rgb": (np.column_stack([np.asarray(pts.red), np.asarray(pts.green), np.asarray(pts.blue)])
-                                     if {"red", "green", "blue"} <= self._dims else None)}
-                    yield self._make_chunk((pts.x, pts.y, pts.z), offset, crs, **extra)
+                    yield self._las_chunk(pts, offset, crs)
                     offset += n
         except (laspy.errors.LaspyException, OSError, RuntimeError, ValueError) as e:
             # lazrs reports truncation as a RuntimeError ("failed to fill whole buffer")
@@ -170,6 +192,50 @@ class LasSource(PointSource):
         if offset < self.info.count:
             raise PointFileError(f"{self.path}: truncated: header promises {self.info.count} points, "
                                  f"only {offset} could be read", self.path)
+
+
+    def _las_chunk(self, pts, offset: int, crs: str | None) -> PointChunk:
+        extra = {"classification": np.asarray(pts.classification, dtype=np.uint8),
+                 "intensity": np.asarray(pts.intensity) if "intensity" in self._dims else None,
+                 "return_number": np.asarray(pts.return_number, dtype=np.uint8),
+                 "number_of_returns": np.asarray(pts.number_of_returns, dtype=np.uint8),
+                 "rgb": (np.column_stack([np.asarray(pts.red), np.asarray(pts.green), np.asarray(pts.blue)])
+                         if {"red", "green", "blue"} <= self._dims else None)}
+        return self._make_chunk((pts.x, pts.y, pts.z), offset, crs, **extra)
+
+    def read_ranges(self, ranges: list[tuple[int, int]], chunk_size: int, crs: str | None) -> Iterator[PointChunk]:
+        """Seeks to each range (a LAZ file decodes from the start of the compressed chunk that
+        holds it, 50,000 points in most files) and reads it in chunks of at most ``chunk_size``."""
+        import laspy
+
+        if not ranges:
+            return
+        pos = ranges[0][0]
+        try:
+            with laspy.open(self.path, decompression_selection=_las_selection()) as reader:
+                for start, stop in ranges:
+                    pos = start
+                    reader.seek(start)
+                    while pos < stop:
+                        pts = reader.read_points(min(chunk_size, stop - pos))
+                        if len(pts) == 0:
+                            raise PointFileError(f"{self.path}: truncated: header promises {self.info.count} "
+                                                 f"points, only {pos} could be read", self.path)
+                        yield self._las_chunk(pts, pos, crs)
+                        pos += len(pts)
+        except (laspy.errors.LaspyException, OSError, RuntimeError, ValueError) as e:
+            raise PointFileError(
+                f"{self.path}: corrupt or truncated point data after {pos} of {self.info.count} points ({e})",
+                self.path) from None
+
+
+def _slice_chunk(chunk: PointChunk, a: int, b: int) -> PointChunk:
+    """Points ``a:b`` of a chunk from which nothing was dropped, as a chunk of their own."""
+    import dataclasses
+
+    cut = {f.name: getattr(chunk, f.name)[a:b] for f in dataclasses.fields(chunk)
+           if isinstance(getattr(chunk, f.name), np.ndarray)}
+    return dataclasses.replace(chunk, offset=chunk.offset + a, **cut)
 
 
 def _las_selection():
@@ -273,6 +339,16 @@ class Open3dSource(PointSource):
             cls = self._cls[start:start + chunk_size] if self._cls is not None else None
             rgb = self._rgb[start:start + chunk_size] if self._rgb is not None else None
             yield self._make_chunk((block[:, 0], block[:, 1], block[:, 2]), start, crs, classification=cls, rgb=rgb)
+
+    def read_ranges(self, ranges: list[tuple[int, int]], chunk_size: int, crs: str | None) -> Iterator[PointChunk]:
+        for lo, hi in ranges:
+            for start in range(lo, hi, chunk_size):
+                end = min(start + chunk_size, hi)
+                block = self._xyz[start:end]
+                cls = self._cls[start:end] if self._cls is not None else None
+                rgb = self._rgb[start:end] if self._rgb is not None else None
+                yield self._make_chunk((block[:, 0], block[:, 1], block[:, 2]), start, crs, classification=cls,
+                                       rgb=rgb)
 
 
 class TextXyzSource(PointSource):
