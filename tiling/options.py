@@ -29,6 +29,7 @@ class TilingOptions:
     ground_classes: tuple[int, ...] = (2,)  # LAS classes that are ground
     tile_size_m: float = 250.0  # grid cell size: the unit of locality and parallel work
     chunk_size: int = 1_000_000  # points read per chunk (bounds the reader's memory)
+    group_points: int = 2_000_000  # points held at once (estimated): footprints go in groups of tiles; 0 = one group
     min_points: int = 1  # buildings with fewer selected points are reported, not emitted
     points_crs: str | None = None  # supplies/overrides the points' CRS, e.g. "EPSG:28992"
     footprints_crs: str | None = None  # supplies/overrides the footprints' CRS
@@ -58,7 +59,7 @@ class TilingOptions:
         for name in ("chunk_size",):
             if int(getattr(self, name)) < 1:
                 raise TilingConfigError(f"tiling: {name} must be >= 1, got {getattr(self, name)}")
-        for name in ("min_points", "min_ground_points"):
+        for name in ("min_points", "min_ground_points", "group_points"):
             if int(getattr(self, name)) < 0:
                 raise TilingConfigError(f"tiling: {name} must be >= 0, got {getattr(self, name)}")
         _positive("raster_cell_m", self.raster_cell_m)

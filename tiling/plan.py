@@ -3,14 +3,18 @@
 ``prepare`` opens every point header, resolves the CRS, reads and reprojects the footprints,
 checks that points and footprints overlap and lays the footprints on the tile grid: every
 configuration or input error surfaces here, before any point data is read. Then
-``iter_building_tiles`` streams the points once, chunk by chunk, and yields one ``BuildingTile``
-per footprint (tile by tile, footprint order within a tile). A footprint belongs to exactly the
+``iter_building_tiles`` streams the points chunk by chunk and yields one ``BuildingTile`` per
+footprint (tile by tile, footprint order within a tile), in groups of tiles whose points fit
+``TilingOptions.group_points``: one pass over every file for the first group (and the class
+totals, the terrain raster, the summary), then, for each later group, only the blocks of points
+that reach its footprints again. A footprint belongs to exactly the
 tile that holds its anchor (a point inside the polygon), so a building on a tile border is
 processed once, whole; passing ``tiles=`` restricts a pass to some tiles, which is the unit of
 parallel work (each worker streams the files but keeps only its tiles' buildings).
 """
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import os
@@ -86,6 +90,65 @@ class TilingSummary:
         return [s.id for s in self.footprints if s.status == status]
 
 
+@dataclass(frozen=True)
+class PassStats:
+    """How the last pass went in groups (``TilingPlan.pass_stats``)."""
+
+    group_points: int  # the budget (TilingOptions.group_points; 0: one group)
+    groups: tuple[int, ...]  # footprints per group, in order
+    peak_points_held: int  # the most points (a footprint's own and its ring's) the assigner held at once
+    n_points_reread: int  # points the groups after the first read again (0 for one group)
+
+
+#: points per block of the first pass's index of x/y boxes (the unit a later group reads again; the
+#: LAZ writers' default chunk is 50,000 points, so a seek to a block decodes no point before it)
+INDEX_BLOCK = 50_000
+
+
+class _BlockIndex:
+    """The x/y box of every block of ``INDEX_BLOCK`` points of one file, as the first pass read it
+    (a chunk from which non-finite points were dropped is one block: it is read again whole)."""
+
+    def __init__(self):
+        self._rows: list[np.ndarray] = []  # (k, 6): start, stop, x0, y0, x1, y1
+
+    def add(self, chunk) -> None:
+        n = len(chunk)
+        if n == 0:
+            return
+        a = chunk.offset
+        if chunk.n_nonfinite_dropped or n <= INDEX_BLOCK:
+            self._rows.append(np.array([[a, a + n + chunk.n_nonfinite_dropped, *chunk.bounds]], dtype=np.float64))
+            return
+        cuts = np.arange(0, n, INDEX_BLOCK)
+        ends = np.r_[cuts[1:], n]
+        self._rows.append(np.column_stack([a + cuts, a + ends, np.minimum.reduceat(chunk.x, cuts),
+                                           np.minimum.reduceat(chunk.y, cuts), np.maximum.reduceat(chunk.x, cuts),
+                                           np.maximum.reduceat(chunk.y, cuts)]))
+
+    def close(self) -> "_BlockIndex":
+        rows = np.concatenate(self._rows) if self._rows else np.zeros((0, 6))
+        self.start, self.stop = rows[:, 0].astype(np.int64), rows[:, 1].astype(np.int64)
+        self.boxes = shapely.box(rows[:, 2], rows[:, 3], rows[:, 4], rows[:, 5])
+        del self._rows
+        return self
+
+    def ranges(self, tree) -> list[tuple[int, int]]:
+        """The ``[start, stop)`` point ranges of the blocks whose boxes meet a box of ``tree``,
+        consecutive blocks merged."""
+        if not len(self.boxes):
+            return []
+        hit = np.unique(tree.query(self.boxes, predicate="intersects")[0])
+        out: list[tuple[int, int]] = []
+        for i in hit.tolist():
+            a, b = int(self.start[i]), int(self.stop[i])
+            if out and out[-1][1] == a:
+                out[-1] = (out[-1][0], b)
+            else:
+                out.append((a, b))
+        return out
+
+
 class TilingPlan:
     """Validated inputs of one tiling run; build it with ``TilingPlan.prepare``."""
 
@@ -100,6 +163,7 @@ class TilingPlan:
         self.tile_of: dict[str, TileKey] = {f.id: tile_key(f.anchor_xy, options.tile_size_m) for f in self.footprints}
         self._summary: TilingSummary | None = None
         self.ground: GroundModel | None = None  # the terrain model of the last pass (None: rings)
+        self.pass_stats: PassStats | None = None  # how the last pass went in groups
 
     @classmethod
     def prepare(cls, point_paths: Iterable, footprints_path, options: TilingOptions | None = None) -> "TilingPlan":
@@ -178,41 +242,153 @@ class TilingPlan:
 
     def iter_building_tiles(self, tiles: Iterable[TileKey] | None = None,
                             progress: Callable[[int, int], None] | None = None) -> Iterator[BuildingTile]:
-        """Stream the points once and yield the buildings of ``tiles`` (all tiles by default).
+        """Stream the points and yield the buildings of ``tiles`` (all tiles by default).
 
-        After the generator is exhausted, ``summary`` describes every footprint of those tiles.
+        The footprints go in groups of whole tiles (``TilingOptions.group_points``, see
+        ``_groups``), one after the other, so the points held at once are those of one group,
+        not of the city. The first pass reads every file that reaches the footprints, as a pass
+        over all of them at once would: the class totals, the terrain raster, the progress, the
+        files' counts and the summary come from it, and it gathers the first group's points; each
+        later group reads again only the parts of the files (blocks of ``INDEX_BLOCK`` points, by
+        their x/y boxes noted in the first pass) that reach its footprints. The buildings come out
+        as from one pass over all footprints: the same points in the same order, in tile order,
+        footprint order within a tile. After the generator is exhausted, ``summary`` describes
+        every footprint of those tiles and ``pass_stats`` the groups.
         """
         t0 = time.perf_counter()
         opts = self.options
         wanted = None if tiles is None else {tuple(t) for t in tiles}
         chosen = [f for f in self.footprints if wanted is None or self.tile_of[f.id] in wanted]
-        assigner = PointAssigner(chosen, opts.buffer_m, opts.ground_ring_m, opts.assign)
+        order = sorted(range(len(chosen)), key=lambda i: (self.tile_of[chosen[i].id], i))
+        groups = self._groups(chosen, order)
+        nbtree = shapely.STRtree([f.polygon for f in chosen]) if len(groups) > 1 and opts.buffer_m > 0 else None
+        first = self._group_assigner(chosen, groups[0] if groups else [], nbtree)
         raster = (CloudRaster.covering(self.coverage.bounds, opts.raster_cell_m)
                   if opts.ground_model != "ring" and self.coverage is not None else None)
-        files, raster = self._stream(assigner, chosen, progress, raster)
-        classes, selection = self._resolve_classes(assigner)
-        self.ground = self._ground_model(assigner, raster)
+        index: dict[int, _BlockIndex] | None = {} if len(groups) > 1 else None
+        files, raster = self._stream(first, chosen, progress, raster, index)
+        classes, selection = self._resolve_classes(first)
+        self.ground = self._ground_model(first, raster)
+        del raster
         if self.ground is not None and not classes:
             veg = (f", vegetation removed by {self.ground.vegetation_cue}" if self.ground.vegetation_cue != "none" else
                    ", vegetation kept: no return numbers nor colours") if opts.vegetation else ""
             selection += f" ({self.ground.method} terrain model{veg})"
+        n_points, classified = first.n_points, first.classified
         stats: dict[int, FootprintStats] = {}
-        order = sorted(range(len(chosen)), key=lambda i: (self.tile_of[chosen[i].id], i))
-        for fi in order:
-            f = chosen[fi]
-            tile, st = self._finish(f, assigner, fi, classes)
-            stats[fi] = st
-            if tile is not None:
-                yield tile
+        peak, reread = 0, 0
+        for g, group in enumerate(groups):
+            if g == 0:
+                assigner, first = first, None
+            else:
+                assigner = self._group_assigner(chosen, group, nbtree)
+                # a stream with a classified file hands class 0 to the points of unclassified ones,
+                # also in a group that reads only those
+                assigner.classified = classified
+                reread += self._restream(assigner, index)
+            for k, fi in enumerate(group):
+                tile, st = self._finish(chosen[fi], assigner, k, classes)
+                stats[fi] = st
+                if tile is not None:
+                    yield tile
+            peak = max(peak, assigner.peak_held)
+            del assigner
         if wanted is None and stats and not any(st.n_candidates for st in stats.values()):
             self._no_point_near_any_footprint(files)
         rejected = [FootprintStats(r.id, r.index, None, "rejected", r.reason, r.message, None)
                     for r in self.footprint_set.rejected if wanted is None]
         all_stats = sorted(list(stats.values()) + rejected, key=lambda s: (s.index, s.id))
+        self.pass_stats = PassStats(opts.group_points, tuple(len(g) for g in groups), peak, reread)
         self._summary = TilingSummary(self.crs, tuple(files), tuple(all_stats), selection,
-                                      assigner.n_points, time.perf_counter() - t0,
+                                      n_points, time.perf_counter() - t0,
                                       None if self.ground is None else self.ground.method)
 
+    # -- groups ---------------------------------------------------------------------------------
+    def held_estimate(self, footprints: list[Footprint]) -> np.ndarray:
+        """Points a footprint will hold (its own and its ring's), estimated from the headers: the
+        area it gathers from (the polygon grown by ``max(buffer_m, ground_ring_m)``: area +
+        perimeter x reach + pi reach^2) times the point density (count / x-y box) of the files
+        whose box holds its anchor."""
+        opts = self.options
+        if not footprints:
+            return np.zeros(0)
+        reach = max(opts.buffer_m, opts.ground_ring_m)
+        polys = np.array([f.polygon for f in footprints], dtype=object)
+        area = shapely.area(polys) + shapely.length(polys) * reach + math.pi * reach ** 2
+        anchors = shapely.get_coordinates(shapely.point_on_surface(polys))  # Footprint.anchor_xy, vectorised
+        density = np.zeros(len(footprints))
+        for s in self.sources:
+            if s.info.bounds is None or not s.info.count:
+                continue
+            x0, y0, x1, y1 = s.info.bounds
+            inside = (anchors[:, 0] >= x0) & (anchors[:, 0] <= x1) & (anchors[:, 1] >= y0) & (anchors[:, 1] <= y1)
+            density[inside] += s.info.count / max((x1 - x0) * (y1 - y0), 1.0)
+        return area * density
+
+    def _groups(self, chosen: list[Footprint], order: list[int]) -> list[list[int]]:
+        """The pass's footprints (indices into ``chosen``, in yield ``order``) cut into groups of
+        whole consecutive tiles whose estimated points (``held_estimate``) stay within
+        ``group_points``; a tile that alone holds more is cut between its footprints (in order).
+        ``group_points=0``: one group."""
+        if not order:
+            return []
+        budget = self.options.group_points
+        if budget <= 0:
+            return [list(order)]
+        est = self.held_estimate(chosen)
+        groups: list[list[int]] = []
+        cur: list[int] = []
+        held = 0.0
+        for _, run in itertools.groupby(order, key=lambda i: self.tile_of[chosen[i].id]):
+            run = list(run)
+            n = float(est[run].sum())
+            if cur and held + n > budget:
+                groups.append(cur)
+                cur, held = [], 0.0
+            if n <= budget:
+                cur += run
+                held += n
+                continue
+            for i in run:  # a tile beyond the budget on its own
+                if cur and held + est[i] > budget:
+                    groups.append(cur)
+                    cur, held = [], 0.0
+                cur.append(i)
+                held += float(est[i])
+        if cur:
+            groups.append(cur)
+        return groups
+
+    def _group_assigner(self, chosen: list[Footprint], group: list[int], nbtree) -> PointAssigner:
+        """The assigner of one group: its footprints, then (with ``buffer_m > 0``) the pass's other
+        footprints whose polygons meet the group's bands, which gather nothing but keep their
+        points out of the group's bands as in a pass over all footprints."""
+        opts = self.options
+        fps = [chosen[i] for i in group]
+        if nbtree is not None and fps:
+            bands = shapely.buffer(np.array([f.polygon for f in fps], dtype=object), opts.buffer_m)
+            near = np.unique(nbtree.query(bands, predicate="intersects")[1])
+            inside = set(group)
+            fps += [chosen[int(i)] for i in near if int(i) not in inside]
+        return PointAssigner(fps, opts.buffer_m, opts.ground_ring_m, opts.assign, n_collect=len(group))
+
+    def _restream(self, assigner: PointAssigner, index: dict[int, "_BlockIndex"]) -> int:
+        """Read again the blocks of the files whose boxes meet a gathering footprint's search box
+        (file order, point order); returns the points read."""
+        bounds = assigner.search_bounds
+        if not len(bounds):
+            return 0
+        tree = shapely.STRtree(shapely.box(bounds[:, 0], bounds[:, 1], bounds[:, 2], bounds[:, 3]))
+        n = 0
+        for si, s in enumerate(self.sources):
+            blk = index.get(si)
+            if blk is None:
+                continue
+            ranges = blk.ranges(tree)
+            for chunk in s.read_ranges(ranges, self.options.chunk_size, self.crs):
+                assigner.add(chunk)
+                n += len(chunk)
+        return n
     @property
     def summary(self) -> TilingSummary:
         if self._summary is None:
@@ -235,21 +411,27 @@ class TilingPlan:
         return ground_model(raster, method, min_height_m=opts.min_height_above_ground_m)
 
     def _stream(self, assigner: PointAssigner, chosen: list[Footprint], progress,
-                raster: CloudRaster | None = None) -> tuple[list[FileStats], CloudRaster | None]:
-        """Stream every file into the assigner (and the raster; in ``auto`` mode the raster is
-        dropped at the first ground-class point: such a cloud keeps the ring estimate)."""
+                raster: CloudRaster | None = None,
+                index: dict[int, "_BlockIndex"] | None = None) -> tuple[list[FileStats], CloudRaster | None]:
+        """Stream every file that reaches the footprints of ``chosen`` into the assigner (and the
+        raster; in ``auto`` mode the raster is dropped at the first ground-class point: such a
+        cloud keeps the ring estimate); with ``index``, note the x/y box of every block of points
+        read (file position -> ``_BlockIndex``) for the later groups."""
         opts = self.options
         reach = max(opts.buffer_m, opts.ground_ring_m)
         area = (shapely.box(*shapely.total_bounds([f.polygon for f in chosen])).buffer(reach)
                 if chosen else None)
         total = sum(s.info.count for s in self.sources)
         done, files = 0, []
-        for s in self.sources:
+        for si, s in enumerate(self.sources):
             read = dropped = 0
             skip = area is None or s.info.bounds is None or not shapely.box(*s.info.bounds).intersects(area)
             if not skip:
+                blocks = _BlockIndex() if index is not None else None
                 for chunk in s.iter_chunks(opts.chunk_size, self.crs):
                     assigner.add(chunk)
+                    if blocks is not None:
+                        blocks.add(chunk)
                     if raster is not None:
                         if (opts.ground_model == "auto" and chunk.classification is not None
                                 and np.isin(chunk.classification, opts.ground_classes).any()):
@@ -260,6 +442,8 @@ class TilingPlan:
                     dropped += chunk.n_nonfinite_dropped
                     if progress is not None:
                         progress(done + read + dropped, total)
+                if blocks is not None:
+                    index[si] = blocks.close()
             done += s.info.count
             if dropped:
                 log.warning("%s: dropped %d point(s) with NaN/inf coordinates", s.path, dropped)
