@@ -12,6 +12,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+import shapely
 
 from arcpro_geo.tiling import TilingConfigError, TilingOptions, TilingPlan
 from arcpro_geo.tiling.assign import PointAssigner
@@ -93,7 +94,8 @@ def test_groups_of_whole_tiles_by_the_budget(city):
     # the groups end at tile borders (no tile here is above the budget on its own)
     tiles_of = [t.tile for t in whole[0]]
     grid = plan.tiles()
-    assert max(est[[f.index for f in plan.footprints if plan.tile_of[f.id] == k]].sum() for k in grid) <= budget
+    pos = {f.id: i for i, f in enumerate(plan.footprints)}
+    assert max(est[[pos[i] for i in grid[k]]].sum() for k in grid) <= budget
     cuts = np.cumsum(sizes)[:-1]
     order = [fid for k in grid for fid in grid[k]]
     for c in cuts:
@@ -128,7 +130,6 @@ def test_a_pass_over_some_tiles_in_groups(city):
 
 def test_no_point_near_any_footprint_still_raises_after_the_groups(city, tmp_path):
     import geopandas
-    import shapely
 
     far = geopandas.GeoDataFrame({"id": ["a", "b", "c"]}, crs=RD, geometry=[
         shapely.box(84993.5 + 300 * i, 447500, 85003.5 + 300 * i, 447510) for i in range(3)])
@@ -215,8 +216,7 @@ def test_read_ranges_hands_out_the_points_of_iter_chunks(city, tmp_path):
 
 
 def test_assigner_counts_the_points_it_holds():
-    fps = [Footprint("a", __import__("shapely").box(0, 0, 10, 10), None, 0),
-           Footprint("b", __import__("shapely").box(10, 0, 20, 10), None, 1)]
+    fps = [Footprint("a", shapely.box(0, 0, 10, 10), None, 0), Footprint("b", shapely.box(10, 0, 20, 10), None, 1)]
     rng = np.random.default_rng(0)
     x, y = rng.uniform(-5, 25, 20_000), rng.uniform(-5, 15, 20_000)
     for method in ("raster", "exact"):
@@ -228,8 +228,6 @@ def test_assigner_counts_the_points_it_holds():
             assert a.peak_held == sum(len(p.xyz) + len(p.ring_z) for p in got) > 0
             assert a.n_held == 0
             if n_collect == 1:  # b gathers nothing, but keeps its points out of a's band
-                import shapely
-
                 assert not shapely.contains_xy(fps[1].polygon, got[0].xyz[:, 0], got[0].xyz[:, 1]).any()
                 assert len(a.search_bounds) == 1
 
