@@ -3,8 +3,9 @@
 1. check everything that can be checked before reading points: options (``RunOptions``), the
    model checkpoint, the point headers, CRSs and footprints (``TilingPlan.prepare``);
 2. open the run manifest (resume: buildings already recorded are not redone);
-3. stream the points once, gather the pending buildings into batches by point count, run them on
-   the engine, record every result in the manifest as it streams back;
+3. stream the points (in groups of tiles, docs/tiling.md), gather the pending buildings into
+   batches by point count, run them on the engine, record every result in the manifest as it
+   streams back;
 4. record the skipped buildings (rejected footprints, no points, too few points);
 5. write ``programs.jsonl``, the chosen export formats and, last, ``report.json``.
 
