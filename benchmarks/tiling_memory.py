@@ -136,13 +136,16 @@ def main() -> None:
         print(f"| {r['buildings']:,} | {r['label']} | {r['groups']} | {held} | {r['n_points_reread']:,} | "
               f"{r['peak_mb']:.0f} | {r['rss_at_first_tile_mb']:.0f} | {r['pass_cpu_s']:.1f} |")
     if args.output:
-        import platform
+        from importlib.metadata import version
 
+        from arcpro_geo.bench.quality import environment
+
+        env = environment()
+        env["versions"].update({n: version(n) for n in ("laspy", "lazrs")})
         doc = {"kind": "tiling_memory", "command": "python " + " ".join(sys.argv),
                "note": "one process per run; RSS sampled every 50 ms; the machine was shared (2 cores, a training run "
                        "on one): compare CPU seconds, not wall seconds",
-               "environment": {"python": platform.python_version(), "cpus": os.cpu_count()},
-               "rows": rows}
+               "environment": env, "rows": rows}
         Path(args.output).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
 
 
