@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from arcpro_geo.compiler.surfacecheck import _NEIGHBOURS, SNAP_UNITS, VertexPool  # noqa: F401  (the writers' rounding)
+from arcpro_geo.compiler.surfacecheck import city_ring as _ring
 from arcpro_geo.compiler.types import CITY_SURFACE, BuildingModel
 from arcpro_geo.dsl import program_to_json
 
@@ -52,42 +54,6 @@ def _bounds(records: list[BuildingRecord]) -> tuple[np.ndarray, np.ndarray]:
     return np.zeros(3), np.zeros(3)
 
 
-#: Quantised vertices this close (in units of the scale, per axis) are one vertex: val3dity (and
-#: other readers) snap points within 1 mm, so two distinct vertices 1 mm apart would be
-#: "consecutive points the same" in a face. The first one added stands for its neighbours.
-SNAP_UNITS = 1
-_STEPS = range(-SNAP_UNITS, SNAP_UNITS + 1)
-_NEIGHBOURS = [(a, b, c) for a in _STEPS for b in _STEPS for c in _STEPS if (a, b, c) != (0, 0, 0)]
-
-
-class VertexPool:
-    """Integer vertices under a transform, deduplicated: ``add(q)`` returns the position of the
-    quantised point in ``vertices``; a point within ``SNAP_UNITS`` of one already added (on every
-    axis) gets that one's position."""
-
-    def __init__(self, transform: dict):
-        self.translate = np.asarray(transform["translate"], dtype=np.float64)
-        self.scale = np.asarray(transform["scale"], dtype=np.float64)
-        self._index: dict[tuple[int, int, int], int] = {}  # every point added -> its vertex
-        self._kept: dict[tuple[int, int, int], int] = {}  # the vertices written
-        self.vertices: list[list[int]] = []
-
-    def quantise(self, xyz: np.ndarray) -> np.ndarray:
-        return np.rint((np.asarray(xyz, dtype=np.float64) - self.translate) / self.scale).astype(np.int64)
-
-    def add(self, q: tuple[int, int, int]) -> int:
-        i = self._index.get(q)
-        if i is None:
-            x, y, z = q
-            i = next((j for j in (self._kept.get((x + a, y + b, z + c)) for a, b, c in _NEIGHBOURS)
-                      if j is not None), None)  # only kept vertices stand for others: no chains
-            if i is None:
-                i = self._kept[q] = len(self.vertices)
-                self.vertices.append(list(q))
-            self._index[q] = i
-        return i
-
-
 def _components(model: BuildingModel) -> list[list[int]]:
     """Surface indices grouped by connected part (surfaces sharing a vertex are connected)."""
     parent = list(range(len(model.vertices)))
@@ -108,17 +74,6 @@ def _components(model: BuildingModel) -> list[list[int]]:
     for si, s in enumerate(model.surfaces):
         groups.setdefault(find(s.exterior[0]), []).append(si)
     return list(groups.values())
-
-
-def _ring(ids, q: np.ndarray, pool: VertexPool) -> list[int] | None:
-    out: list[int] = []
-    for v in ids:
-        k = pool.add(tuple(int(c) for c in q[v]))
-        if not out or out[-1] != k:
-            out.append(k)
-    while len(out) > 1 and out[0] == out[-1]:
-        out.pop()
-    return out if len(set(out)) >= 3 else None
 
 
 def _solid(model: BuildingModel, comp: list[int], q: np.ndarray, pool: VertexPool) -> dict:

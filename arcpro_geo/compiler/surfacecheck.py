@@ -31,42 +31,51 @@ UNIT_M = 1e-3
 PLANAR_M = 1e-2
 
 
-_NEIGHBOURS = [(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)]
+#: Quantised vertices this close (in units of the scale, per axis) are one vertex: val3dity (and
+#: other readers) snap points within 1 mm, so two distinct vertices 1 mm apart would be
+#: "consecutive points the same" in a face. The first one added stands for its neighbours.
+SNAP_UNITS = 1
+_STEPS = range(-SNAP_UNITS, SNAP_UNITS + 1)
+_NEIGHBOURS = [(a, b, c) for a in _STEPS for b in _STEPS for c in _STEPS if (a, b, c) != (0, 0, 0)]
 
 
-def _pooled(v: np.ndarray, surfaces, unit: float) -> dict[int, int]:
-    """Vertex index -> the vertex a city file keeps for it: quantised to ``unit``, the first kept
-    vertex within one unit (on every axis) standing for later ones, in the order the rings reach
-    them (export/cityjson.py, ``VertexPool``, on a grid through the origin)."""
-    q = np.rint(v / unit).astype(np.int64)
-    index: dict[tuple, int] = {}
-    kept: dict[tuple, int] = {}
-    out: dict[int, int] = {}
-    for s in surfaces:
-        for ring in (s.exterior, *s.holes):
-            for k in ring:
-                if k in out:
-                    continue
-                key = tuple(q[k].tolist())
-                i = index.get(key)
-                if i is None:
-                    x, y, z = key
-                    i = next((j for j in (kept.get((x + a, y + b, z + c)) for a, b, c in _NEIGHBOURS) if j is not None), None)
-                    if i is None:
-                        i = kept[key] = k
-                    index[key] = i
-                out[k] = i
-    return out
+class VertexPool:
+    """Integer vertices under a transform, deduplicated: ``add(q)`` returns the position of the
+    quantised point in ``vertices``; a point within ``SNAP_UNITS`` of one already added (on every
+    axis) gets that one's position."""
+
+    def __init__(self, transform: dict):
+        self.translate = np.asarray(transform["translate"], dtype=np.float64)
+        self.scale = np.asarray(transform["scale"], dtype=np.float64)
+        self._index: dict[tuple[int, int, int], int] = {}  # every point added -> its vertex
+        self._kept: dict[tuple[int, int, int], int] = {}  # the vertices written
+        self.vertices: list[list[int]] = []
+
+    def quantise(self, xyz: np.ndarray) -> np.ndarray:
+        return np.rint((np.asarray(xyz, dtype=np.float64) - self.translate) / self.scale).astype(np.int64)
+
+    def add(self, q: tuple[int, int, int]) -> int:
+        i = self._index.get(q)
+        if i is None:
+            x, y, z = q
+            i = next((j for j in (self._kept.get((x + a, y + b, z + c)) for a, b, c in _NEIGHBOURS)
+                      if j is not None), None)  # only kept vertices stand for others: no chains
+            if i is None:
+                i = self._kept[q] = len(self.vertices)
+                self.vertices.append(list(q))
+            self._index[q] = i
+        return i
 
 
-def _ring(rep: dict[int, int], ring) -> list[int] | None:
-    """The ring as a city file writes it (consecutive repeats dropped), None where it keeps fewer
-    than 3 corners (the writer leaves such a face out)."""
+def city_ring(ids, q: np.ndarray, pool: VertexPool) -> list[int] | None:
+    """The ring ``ids`` as a city file writes it: each vertex's position in ``pool`` (``q`` its
+    quantised vertices), consecutive repeats dropped; None where it keeps fewer than 3 corners
+    (the writer leaves such a face out)."""
     out: list[int] = []
-    for k in ring:
-        c = rep[k]
-        if not out or out[-1] != c:
-            out.append(c)
+    for v in ids:
+        k = pool.add(tuple(int(c) for c in q[v]))
+        if not out or out[-1] != k:
+            out.append(k)
     while len(out) > 1 and out[0] == out[-1]:
         out.pop()
     return out if len(set(out)) >= 3 else None
@@ -114,20 +123,30 @@ def _in_frame(rings, o, e1, e2):
 
 def surface_problems(vertices: np.ndarray, surfaces, unit: float = UNIT_M) -> list[str]:
     """What a validator would refuse in ``surfaces`` (rings of indices into ``vertices``) once a
-    city file has quantised them to ``unit`` (:func:`_pooled`); empty when nothing."""
+    city file has quantised them to ``unit`` (:class:`VertexPool` on a grid through the origin);
+    empty when nothing."""
     snap = unit
     v = np.asarray(vertices, dtype=np.float64)
     if not len(v):
         return ["no vertices"]
-    rep = _pooled(v, surfaces, unit)
+    pool = VertexPool({"scale": [unit] * 3, "translate": [0.0, 0.0, 0.0]})
+    q = pool.quantise(v)
+    first: dict[int, int] = {}  # the pool's vertex -> the first of ours it stands for
+
+    def _ring(ring):
+        r = city_ring(ring, q, pool)
+        for k in ring:
+            first.setdefault(pool.add(tuple(int(c) for c in q[k])), k)
+        return None if r is None else [first[c] for c in r]
+
     problems: list[str] = []
     edges: dict[tuple[int, int], int] = {}
     planes = []  # (surface, unit normal, offset, origin, e1, e2, ring points) of the checked faces
     for si, s in enumerate(surfaces):
-        ext = _ring(rep, s.exterior)
+        ext = _ring(s.exterior)
         if ext is None:
             continue  # left out of the file: its edges are missing from the shell, checked below
-        rings = [ext] + [r for r in (_ring(rep, h) for h in s.holes) if r is not None]
+        rings = [ext] + [r for r in (_ring(h) for h in s.holes) if r is not None]
         twice = [ri for ri, r in enumerate(rings) if len(set(r)) != len(r)]
         if twice:
             problems.append(f"surface {si}: a ring passes a corner twice")
