@@ -212,7 +212,8 @@ def test_a_split_that_pinches_a_part_is_not_taken():
     RING_SELF_INTERSECTION). Such a part is refused; one that merely has a narrow part is not."""
     from shapely.geometry import Polygon
 
-    from arcpro_geo.refine.parts_fit import NECK_M, _as_ring, pinched
+    from arcpro_geo.compiler.surfacecheck import pinched
+    from arcpro_geo.refine.parts_fit import NECK_M, _as_ring
 
     # the part of Delft building b31bc9c62 that the box left (BGT coordinates, m)
     part = [(84917.28141908372, 447579.74295084854), (84917.966, 447578.805), (84920.853, 447580.917),
@@ -225,6 +226,33 @@ def test_a_split_that_pinches_a_part_is_not_taken():
     wide = [(0.0, 0.0), (4.0, 0.0), (4.0, 4.0), (2.0, 2 * NECK_M), (0.0, 4.0)]
     assert not pinched(square, NECK_M) and pinched(notch, NECK_M) and not pinched(wide, NECK_M)
     assert _as_ring(Polygon(wide)) is not None
+
+
+def test_an_outline_that_comes_close_to_itself_may_still_be_split():
+    """Cadastral outlines often come within a fraction of a millimetre of themselves (47 of Den
+    Haag's 645 ground outlines). Refusing every split of such a part refused most of their roofs'
+    splits; only a neck the split makes is refused: a side may come as close to itself as the
+    outline did, not closer."""
+    from shapely.geometry import Polygon
+
+    from arcpro_geo.compiler.surfacecheck import clearance
+    from arcpro_geo.refine.parts_fit import NECK_M, _as_ring, _halves, split_neck
+
+    # a 20 x 8 m outline with a slot cut in from the top that ends 0.3 mm short of the bottom edge
+    outline = [(0.0, 0.0), (20.0, 0.0), (20.0, 8.0), (15.1, 8.0), (15.0, 0.0003), (14.9, 8.0), (0.0, 8.0)]
+    assert abs(clearance(outline) - 0.0003) < 1e-9 and _as_ring(Polygon(outline)) is None
+    neck = split_neck(outline)
+    assert 0.0002 < neck < 0.0003
+    # a cut at x = 6, away from the slot: the right side keeps the slot's neck and is taken
+    left, right = _halves(Polygon(outline), np.zeros(2), np.array([1.0, 0.0]), 6.0)
+    sides = [_as_ring(left, neck), _as_ring(right, neck)]
+    assert all(s is not None for s in sides)
+    assert min(clearance(s) for s in sides) == clearance(outline)
+    # a cut that makes a neck of its own, 0.1 mm from the slot's tip, is refused
+    left, right = _halves(Polygon(outline), np.zeros(2), np.array([1.0, 0.0]), 15.0001)
+    assert _as_ring(left, neck) is None or _as_ring(right, neck) is None
+    # an outline clear of itself keeps the full rule
+    assert split_neck([(0.0, 0.0), (20.0, 0.0), (20.0, 8.0), (0.0, 8.0)]) == NECK_M
 
 
 def test_a_shed_rising_to_its_neighbours_eave_meets_it_exactly(val3dity, tmp_path, caplog):

@@ -19,6 +19,8 @@ model's program, the footprint LOD1) instead of writing a solid a validator refu
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from shapely.geometry import LinearRing, Polygon
 
@@ -97,14 +99,14 @@ def _frame(p: np.ndarray):
     return o, n, e1, e2
 
 
-def pinched(ring, tol: float) -> bool:
-    """Whether some vertex of the closed 2D ``ring`` ((n, 2), not repeated at its end) lies within
-    ``tol`` of an edge of the ring that does not end at it: the ring touches, or all but touches,
-    itself (or runs back along itself: a spike of no area)."""
+def clearance(ring) -> float:
+    """How close the closed 2D ``ring`` ((n, 2), not repeated at its end) comes to itself: the
+    least distance from a vertex to an edge of the ring that does not end at it (inf for a
+    triangle). Zero where it touches itself or runs back along itself (a spike of no area)."""
     r = np.asarray(ring, dtype=float)
     n = len(r)
     if n < 4:
-        return False
+        return math.inf
     a, d = r, np.roll(r, -1, axis=0) - r  # edge k runs from vertex k to vertex k + 1
     rel = r[:, None, :] - a[None, :, :]  # (vertex, edge, xy)
     t = np.clip((rel * d[None]).sum(-1) / np.maximum((d * d).sum(-1), 1e-24)[None], 0.0, 1.0)
@@ -112,7 +114,13 @@ def pinched(ring, tol: float) -> bool:
     k = np.arange(n)
     dist[k, k] = np.inf  # the edge that starts at the vertex
     dist[k, (k - 1) % n] = np.inf  # and the one that ends there
-    return bool(dist.min() < tol)
+    return float(dist.min())
+
+
+def pinched(ring, tol: float) -> bool:
+    """Whether some vertex of the closed 2D ``ring`` lies within ``tol`` of an edge of the ring
+    that does not end at it (see :func:`clearance`): the ring touches, or all but touches, itself."""
+    return clearance(ring) < tol
 
 
 def _in_frame(rings, o, e1, e2):

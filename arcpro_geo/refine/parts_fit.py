@@ -21,7 +21,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from arcpro_geo.dsl import Layer, Program
-from arcpro_geo.compiler.surfacecheck import pinched
+from arcpro_geo.compiler.surfacecheck import clearance
 from arcpro_geo.dsl.roofgeom import unit_shape
 
 from .outline import simplify_outline
@@ -165,14 +165,19 @@ def _halves(poly: Polygon, origin: np.ndarray, axis: np.ndarray, at: float):
 
 #: Vertices of a part closer than this (m) are one.
 REPEATED_M = 1e-3
-#: A part whose outline comes closer to itself than this (m), a vertex to an edge that is not its
-#: own, is pinched: two pieces joined at a point, or by a neck no wall can stand in. Such a split
-#: is not taken (a corner box whose corner lands a fraction of a millimetre from a corner of a
-#: slightly skewed outline leaves one; val3dity snaps the two and finds the ring self-intersecting).
+#: A split part whose outline comes closer to itself than this (m), a vertex to an edge that is not
+#: its own, is pinched: two pieces joined at a point, or by a neck no wall can stand in. Such a
+#: split is not taken (a corner box whose corner lands a fraction of a millimetre from a corner of
+#: a slightly skewed outline leaves one; val3dity snaps the two and finds the ring
+#: self-intersecting). Only necks the split makes count: a part of an outline that already comes
+#: that close to itself (cadastral outlines often do, to a fraction of a millimetre) may be split
+#: as long as neither side comes closer to itself than the outline did.
 NECK_M = 0.01
 
 
-def _as_ring(geom):
+def _as_ring(geom, neck_m: float = NECK_M):
+    """The simplified outline of one side of a split, or None where the split leaves no usable
+    part: too small, in pieces, or closer to itself than ``neck_m``."""
     if geom.is_empty or geom.area < MIN_PART_AREA_M2:
         return None
     if geom.geom_type != "Polygon":
@@ -182,7 +187,14 @@ def _as_ring(geom):
         geom = parts[0]
     # a cut through a corner of the outline leaves that corner twice (to rounding): one vertex
     ring = simplify_outline(shapely.remove_repeated_points(geom, tolerance=REPEATED_M))
-    return None if ring is None or pinched(ring, NECK_M) else ring
+    return None if ring is None or clearance(ring) < neck_m else ring
+
+
+def split_neck(ring) -> float:
+    """The least clearance a side of a split of the part ``ring`` must keep: ``NECK_M``, or the
+    part's own clearance where its outline already comes closer to itself (less a micrometre, for
+    the clipping's rounding)."""
+    return min(NECK_M, clearance(ring) - 1e-6)
 
 
 def _search_subset(mask: np.ndarray, search_points: int | None) -> np.ndarray | None:
@@ -403,6 +415,7 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
     poly = Polygon(part.ring)
     rect = np.asarray(poly.minimum_rotated_rectangle.exterior.coords)[:4]
     sel = np.nonzero(part.mask)[0]
+    neck = split_neck(part.ring)
     best, best_cost = None, _required(ref_cost, len(sel) if sub is None else int((part.mask & sub).sum()))
 
     def consider(r1, r2, m1, below=math.inf):
@@ -448,7 +461,7 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
         g1, g2 = _halves(poly, rect[0], axis, at)
         m1 = np.zeros(len(pts), dtype=bool)
         m1[sel[proj < at]] = True
-        consider(_as_ring(g1), _as_ring(g2), m1)
+        consider(_as_ring(g1, neck), _as_ring(g2, neck), m1)
     for box in box_candidates(part, pts, rect, ranked):
         inside = Polygon(box)
         xy = pts[sel, :2] - box[0]
@@ -456,7 +469,7 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
         su, sv = xy @ u / (u @ u), xy @ v / (v @ v)
         m1 = np.zeros(len(pts), dtype=bool)
         m1[sel[(su >= 0) & (su < 1) & (sv >= 0) & (sv < 1)]] = True
-        consider(_as_ring(poly.intersection(inside)), _as_ring(poly.difference(inside)), m1,
+        consider(_as_ring(poly.intersection(inside), neck), _as_ring(poly.difference(inside), neck), m1,
                  below=ref_cost - BOX_MIN_GAIN * tau ** 2)
     return best
 
