@@ -23,6 +23,7 @@ DECODINGS = ("greedy", "beam", "sample")
 DEFAULT_FORMATS = ("cityjson", "usd", "gpkg")
 AUTO_FOOTPRINTS = "auto"  # --footprints auto: derived from the cloud (tiling/autofoot.py)
 AUTO_FOOTPRINTS_FILE = "footprints_auto.gpkg"
+MAX_ROOF_FIT_PARTS = 16  # the parts search stops where a cut gains too little; this bounds its time
 
 
 class RunConfigError(ValueError):
@@ -130,6 +131,9 @@ class RunOptions:
     tile_size_m: float = _opt(250.0, "tile grid cell size: the unit of locality", group="tiling")
     chunk_size: int = _opt(1_000_000, "points read per chunk (bounds the reader's memory)", group="tiling",
                            hashed=False)
+    group_points: int = _opt(2_000_000, "points the tiling holds at once (estimated): the footprints go in groups "
+                             "of whole tiles, each group one more pass over the files; 0 = one group, one pass "
+                             "(fastest, memory grows with the city)", group="tiling", hashed=False)
     # --- engine ---------------------------------------------------------------------------------
     workers: int = _opt(1, "worker processes: 1 = in-process, N > 1 = a local process pool", group="engine",
                         hashed=False)
@@ -160,6 +164,8 @@ class RunOptions:
         for name in ("beam_size", "candidates", "batch_points", "workers", "chunk_size"):
             if getattr(self, name) < 1:
                 _fail(name, f"must be >= 1, got {getattr(self, name)}")
+        if self.group_points < 0:
+            _fail("group_points", f"must be >= 0 (0 = one group), got {self.group_points}")
         if self.min_points < 1:
             _fail("min_points", f"must be >= 1, got {self.min_points}")
         for name in ("prior_snap_m", "buffer_m", "fallback_rmse_m"):
@@ -169,8 +175,8 @@ class RunOptions:
             _fail("prior_iou", f"must be in (0, 1], got {self.prior_iou}")
         if not (math.isfinite(self.model_skip_rmse_m) and self.model_skip_rmse_m >= 0):
             _fail("model_skip_rmse_m", f"must be a finite number >= 0, got {self.model_skip_rmse_m}")
-        if not 1 <= self.roof_fit_parts <= 8:
-            _fail("roof_fit_parts", f"must be in 1..8, got {self.roof_fit_parts}")
+        if not 1 <= self.roof_fit_parts <= MAX_ROOF_FIT_PARTS:
+            _fail("roof_fit_parts", f"must be in 1..{MAX_ROOF_FIT_PARTS}, got {self.roof_fit_parts}")
         if not 0.0 <= self.lod1_percentile <= 100.0:
             _fail("lod1_percentile", f"must be in [0, 100], got {self.lod1_percentile}")
         from .progress import PROGRESS_MODES
@@ -200,7 +206,8 @@ class RunOptions:
                                  tile_size_m=self.tile_size_m, chunk_size=self.chunk_size, min_points=self.min_points,
                                  points_crs=self.points_crs, footprints_crs=self.footprints_crs,
                                  id_field=self.id_field, layer=self.footprint_layer,
-                                 ground_model=self.ground_model, vegetation=self.vegetation)
+                                 ground_model=self.ground_model, vegetation=self.vegetation,
+                                 group_points=self.group_points)
         except TilingConfigError as e:
             raise RunConfigError(str(e)) from e
 

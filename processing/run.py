@@ -291,6 +291,11 @@ def _finish(opts, spec, plan, out: Path, manifest, wall, t_start, started_at, re
         "versions": versions(), "engine": {"workers": opts.workers, "scheduler": opts.scheduler},
         "resumed": resumed, "started_at": started_at,
     }
+    stats = getattr(plan, "pass_stats", None)
+    if stats is not None:  # how this run's tiling pass went in groups (none when every building was done)
+        report["tiling"] = {"group_points": stats.group_points, "groups": len(stats.groups),
+                            "footprints_per_group": list(stats.groups), "peak_points_held": stats.peak_points_held,
+                            "points_read_again": stats.n_points_reread}
     report["outputs"] = _outputs(opts, out, manifest)
     wall["export"] = time.perf_counter() - t0
     wall["total"] = time.perf_counter() - t_start

@@ -170,3 +170,28 @@ def test_best_of_k_and_refined_run_gives_every_footprint_a_verdict(inputs, tmp_p
     assert len(lines) == len(inputs["ids"])
     report = json.loads((out / "report.json").read_text())
     assert report["config"]["candidates"] == 3 and report["config"]["refine"] is True
+
+
+def test_group_points_changes_the_passes_not_the_results(inputs, finished, tmp_path):
+    """``--group-points 1``: every tile its own group (a pass over the files each); the same
+    programs as one group, the passes in the report, and no new configuration (a run started with
+    one budget resumes with another)."""
+    out, _ = finished
+    tiny = tmp_path / "tiny"
+    assert main(base_args(inputs, tiny, "--formats", "cityjson,gpkg", "--group-points", "1")) == 0
+    strip = lambda p: [{k: v for k, v in l.items() if k not in ("timings_s",)} for l in read_lines(p)]  # noqa: E731
+    assert strip(tiny) == strip(out)
+    assert report(tiny)["config_hash"] == report(out)["config_hash"]
+    rep = report(tiny)["tiling"]
+    assert rep["group_points"] == 1 and rep["groups"] > 1 and sum(rep["footprints_per_group"]) >= rep["groups"]
+    whole = tmp_path / "whole"
+    assert main(base_args(inputs, whole, "--formats", "cityjson", "--group-points", "0")) == 0
+    assert report(whole)["tiling"]["groups"] == 1 and report(whole)["tiling"]["points_read_again"] == 0
+    assert main(base_args(inputs, tiny, "--formats", "cityjson,gpkg", "--group-points", "0")) == 0  # resumes
+    assert report(tiny)["resumed"] is True
+
+
+def test_negative_group_points_is_a_configuration_error(inputs, tmp_path, capsys):
+    assert main(base_args(inputs, tmp_path / "r", "--group-points", "-1")) == 2
+    err = capsys.readouterr().err
+    assert "group_points" in err or "--group-points" in err
