@@ -320,3 +320,24 @@ def test_roots_sharing_a_wall_to_rounding_are_one_part(val3dity, tmp_path, caplo
     prog = program_from_json(json.loads((Path(__file__).parent / "fixtures" / "demo_parts_sharing_a_wall_to_rounding.json").read_text()))
     assert len(part_programs(prog, program_tolerance(prog))) == 1
     assert_stitched_valid_solids([prog], val3dity, tmp_path, caplog, crs="EPSG:28992")
+
+
+@pytest.mark.timeout(60)
+def test_t_junction_splits_that_feed_each_other_are_refused_not_looped_on():
+    """A six-part Delft building (2 m2 parts allowed): near-collinear slivers within eps of each
+    other made every split of a T-junction create another, and the compile never returned (the
+    run hung on that building). The splitting has a budget: past it the stitch is refused
+    (``stitch_failed``), and the run takes the parts search's step before."""
+    import json
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    from arcpro_geo.compiler.errors import CompileError
+    from arcpro_geo.compiler.stitch import _split_t_junctions
+
+    case = json.loads((Path(__file__).parent / "fixtures" / "delft_stitch_t_junction_cycle.json").read_text())
+    asm = SimpleNamespace(vertices=np.asarray(case["vertices"], dtype=np.float64),
+                          tris=[tuple(t) for t in case["tris"]])
+    with pytest.raises(CompileError) as e:
+        _split_t_junctions(asm, case["eps"])
+    assert e.value.reason == "stitch_failed" and "does not end" in e.value.message

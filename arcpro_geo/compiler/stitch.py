@@ -137,6 +137,10 @@ def _split_t_junctions(asm: _Assembly, eps: float) -> None:
     triangle), until no edge has a vertex in its interior."""
     v = asm.vertices
     work, out = list(asm.tris), []
+    # A vertex lies inside the edges of at most the two triangles beside that edge, so a closed
+    # assembly needs a few splits per vertex; more means the splits feed each other (near-collinear
+    # slivers within eps of one another): refused, not looped on.
+    budget = 8 * len(v) + 2 * len(work)
     while work:
         a, b, c, layer, g = work.pop()
         for x, y, z in ((a, b, c), (b, c, a), (c, a, b)):
@@ -154,6 +158,10 @@ def _split_t_junctions(asm: _Assembly, eps: float) -> None:
                     # neighbours across x-z and z-y then meet it (a split would give x-z-z)
                     break
                 m = int(inner[np.argmin(np.abs(s[inner] - 0.5))])
+                budget -= 1
+                if budget < 0:
+                    raise CompileError("stitch_failed", "splitting the stitched triangles at their T-junctions "
+                                       "does not end (near-collinear slivers)")
                 work += [(x, m, z, layer, g), (m, y, z, layer, g)]
                 break
         else:
