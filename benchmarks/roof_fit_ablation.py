@@ -40,7 +40,7 @@ from delft_gis import LOD1_PERCENTILE, thin  # noqa: E402
 #: (name, overrides of the previous configuration). "min_fit_points" and "flats_variant" are the
 #: model pass's rules (processing.modelpass), "max_parts" the run's --roof-fit-parts.
 STEPS = [
-    ("before", {"MIN_PART_POINTS": 25, "NOISE_FLOOR_M": 0.0, "MIN_PART_AREA_M2": 12.0, "max_parts": 4,
+    ("before", {"MIN_GAIN": 0.15, "MIN_PART_POINTS": 25, "NOISE_FLOOR_M": 0.0, "MIN_PART_AREA_M2": 12.0, "max_parts": 4,
                 "FACADE_DROP_M": math.inf, "TAU_M": 0.6, "MIN_PART_WIDTH_M": 0.0, "MAX_PITCH_DEG": 89.9,
                 "flats_variant": False, "min_fit_points": 10, "STEP_JUMP_M": math.inf, "BOX_CANDIDATES": 0}),
     ("+ parts of 3 points, noise floor, fit from 3 points", {"MIN_PART_POINTS": 3, "NOISE_FLOOR_M": 0.1,
@@ -51,7 +51,9 @@ STEPS = [
     ("+ parts >= 1 m wide, roofs <= 70 deg", {"MIN_PART_WIDTH_M": 1.0, "MAX_PITCH_DEG": 70.0}),
     ("+ flat parts at the LOD1 percentile too, ties to 1e-6 m", {"flats_variant": True}),
     ("+ cuts where the heights step", {"STEP_JUMP_M": 1.0}),
-    ("+ corner boxes (default)", {"BOX_CANDIDATES": 2}),
+    ("+ corner boxes", {"BOX_CANDIDATES": 2}),
+    ("+ parts of 2 m2 and 0.5 m, gains 8 % and 0.05 m (default)",
+     {"MIN_PART_AREA_M2": 2.0, "MIN_PART_WIDTH_M": 0.5, "MIN_GAIN": 0.08, "NOISE_FLOOR_M": 0.05}),
 ]
 
 

@@ -54,17 +54,27 @@ def test_too_few_points_give_no_fit_and_max_parts_is_respected():
 
 
 def test_ranking_cuts_on_a_subset_finds_the_same_parts():
-    """The cut search on an even subset of the points (the default for dense roofs) gives the same
-    parts as the search on all of them, each refitted on every point; a subset as large as the
-    points is the plain search exactly."""
+    """The cut search on an even subset of the points (the default for dense roofs) finds the same
+    parts as the search on all of them, each refitted on every point: the same roofs, party walls
+    where the points place them to within a cut position's bin (the two searches may take the cuts
+    in another order, and a step is placed by the points each sees), the same cost to 1 %; a subset
+    as large as the points is the plain search exactly."""
+    from arcpro_geo.refine.parts_fit import STEP_BIN_M
+
     pts = _pts([((0, 8), 5.0, "flat", 0.0, 0), ((8, 16), 9.0, "gable", 2.5, 0),
                 ((16, 24), 13.0, "shed", 1.5, 0)], n=6000, seed=4)
     plain = fit_parts(RECT, pts, search_points=None)
+
+    def parts(fit):
+        return sorted((min(x for x, _ in l.contour), max(x for x, _ in l.contour), l.roof and l.roof.type,
+                       round(l.h, 1)) for l in fit.program.layers)
+
     for n in (1500, 800):
         fast = fit_parts(RECT, pts, search_points=n)
-        assert fast.parts == plain.parts == 3 and fast.kinds == plain.kinds
-        assert fast.program == plain.program
-        assert fast.cost == pytest.approx(plain.cost)
+        assert fast.parts == plain.parts == 3 and sorted(fast.kinds) == sorted(plain.kinds)
+        for a, b in zip(parts(fast), parts(plain)):
+            assert a[2:] == b[2:] and abs(a[0] - b[0]) <= STEP_BIN_M / 2 and abs(a[1] - b[1]) <= STEP_BIN_M / 2
+        assert fast.cost == pytest.approx(plain.cost, rel=0.01)
     assert fit_parts(RECT, pts, search_points=len(pts)) == plain
 
 
@@ -117,6 +127,9 @@ def test_stepped_delft_buildings_are_cut_where_a_tight_outlier_threshold_saw_not
         with monkeypatch.context() as m:
             m.setattr(pf, "STEP_JUMP_M", float("inf"))  # the cuts of that time: no steps, no corner boxes
             m.setattr(pf, "BOX_CANDIDATES", 0)
+            for name, value in (("MIN_GAIN", 0.15), ("NOISE_FLOOR_M", 0.1), ("MIN_PART_AREA_M2", 4.0),
+                                ("MIN_PART_WIDTH_M", 1.0)):  # and that time's gains and smallest parts
+                m.setattr(pf, name, value)
             fixed = fit_parts(ring, pts, tau=0.6)
         rmse = [point_fit(pts, compile_program(f.program)).rmse_m for f in (fixed, default)]
         assert fixed.parts == 1 and default.parts >= 3, (t.id, fixed.kinds, default.kinds)
@@ -193,7 +206,9 @@ def test_parts_of_one_level_get_one_height():
     z = np.where((xy[:, 0] > 10) & (xy[:, 0] < 20), 16.0, np.where(xy[:, 0] <= 10, 10.0, 10.0002))
     fit = fit_parts(((0.0, 0.0), (30.0, 0.0), (30.0, 8.0), (0.0, 8.0)), np.column_stack([xy, z + rng.normal(0, 0.01, 900)]))
     hs = sorted(layer.h for layer in fit.program.layers)
-    assert fit.parts == 3 and hs[0] == hs[1] and hs[2] == pytest.approx(16.0, abs=0.01)
+    # the two wings (and any piece of one a further cut leaves) one height, the block its own
+    assert fit.parts >= 3 and len(set(hs)) == 2 and hs[0] == pytest.approx(10.0, abs=0.01)
+    assert hs[-1] == pytest.approx(16.0, abs=0.01)
 
 
 def test_a_cut_through_a_corner_leaves_no_repeated_vertex():

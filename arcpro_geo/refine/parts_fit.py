@@ -78,25 +78,27 @@ BOX_MIN_GAIN = 2.0
 #: either side of the cut): with CUT_CANDIDATES > 0 only that many of them are fitted. 0 fits every
 #: straight cut (the default).
 CUT_CANDIDATES = 0
-MIN_GAIN = 0.15  # a cut must lower the robust cost by this share
+MIN_GAIN = 0.08  # a cut must lower the robust cost by this share
 #: ... and by at least this squared height (m) per point of the part: once one roof explains the
 #: points to within their noise, lowering the cost further is fitting the noise (with few points, a
 #: cut can always lower it by a share).
-NOISE_FLOOR_M = 0.1
+NOISE_FLOOR_M = 0.05
 #: The fewest points a part may keep. Few points still fix an eave and a rise (the cut must pass the
 #: two gains above): on Delft thinned to 0.3 points/m2, 3 instead of 25 took the candidate's median
 #: RMSE against the dense points from 0.641 to 0.443 m, on 0.3 points/m2 synthetic scans from 0.81
 #: to 0.52 m, and no single-roof synthetic building was split (docs/model_gis.md).
 MIN_PART_POINTS = 3
-#: The smallest part (m2): a bay, a dormer row, a porch roof. On Delft 4 instead of 12 took the fitted
+#: The smallest part (m2): a dormer, a porch roof, a bay. On Delft 4 instead of 12 took the fitted
 #: candidate's median RMSE against the dense points from 0.299 to 0.246 m (8.3 points/m2) and from
-#: 0.318 to 0.265 m (1 point/m2), on synthetic scans of 0.3-8 points/m2 it lowered the median HD at
-#: every density with no single-roof building split; it costs about 2.5x the fit time (more cuts
-#: pass the area test and are fitted). docs/model_gis.md has the measurements.
-MIN_PART_AREA_M2 = 4.0
+#: 0.318 to 0.265 m (1 point/m2). 2 m2 and 0.5 m (below), with the gains above at 8 % and 0.05 m
+#: instead of 15 % and 0.1 m, lowered it again at every density, the held-out 1 and 0.3 points/m2
+#: included (docs/bench/delft_gis.json against its earlier run; docs/model_gis.md), for more parts
+#: (more triangles) and about 1.5x the fit time.
+MIN_PART_AREA_M2 = 2.0
 #: ... and no narrower than this (m) across the cut: a facade's points (the scan's tilt lights walls)
-#: must not become a low roof strip of their own along the wall.
-MIN_PART_WIDTH_M = 1.0
+#: must not become a low roof strip of their own along the wall (``facade_points`` leaves most of
+#: them out first).
+MIN_PART_WIDTH_M = 0.5
 #: Cuts are ranked on at most this many of a part's points (evenly strided); the chosen parts are
 #: then fitted on all of them. A dense roof's two fitted parameters need far fewer points than
 #: AHN3's 5,000 per house, and the search is ~28 fits per part (docs/performance.md measures it).
@@ -466,6 +468,8 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
         inside = Polygon(box)
         xy = pts[sel, :2] - box[0]
         u, v = box[1] - box[0], box[3] - box[0]
+        if min(u @ u, v @ v) < MIN_PART_WIDTH_M ** 2:  # a box narrower than a part may be (or of no size)
+            continue
         su, sv = xy @ u / (u @ u), xy @ v / (v @ v)
         m1 = np.zeros(len(pts), dtype=bool)
         m1[sel[(su >= 0) & (su < 1) & (sv >= 0) & (sv < 1)]] = True
