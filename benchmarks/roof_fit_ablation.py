@@ -52,8 +52,7 @@ STEPS = [
     ("+ flat parts at the LOD1 percentile too, ties to 1e-6 m", {"flats_variant": True}),
     ("+ cuts where the heights step", {"STEP_JUMP_M": 1.0}),
     ("+ corner boxes", {"BOX_CANDIDATES": 2}),
-    ("+ parts of 2 m2 and 0.5 m, gains 8 % and 0.05 m (default)",
-     {"MIN_PART_AREA_M2": 2.0, "MIN_PART_WIDTH_M": 0.5, "MIN_GAIN": 0.08, "NOISE_FLOOR_M": 0.05}),
+    ("+ parts of 2 m2, a gain of 8 % (default)", {"MIN_PART_AREA_M2": 2.0, "MIN_GAIN": 0.08}),
 ]
 
 

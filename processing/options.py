@@ -102,7 +102,7 @@ class RunOptions:
                           group="building")
     roof_fit_parts: int = _opt(6, "most parts of the fitted candidate: 1 = one roof on the whole footprint; more "
                                "splits the footprint by straight cuts where the roof changes (terraces, annexes, "
-                               "eave steps; a cut must lower the robust height cost by at least 8 percent and leave each part 3 points, 2 m2 and 0.5 m of width)", group="building")
+                               "eave steps; a cut must lower the robust height cost by at least 8 percent and leave each part 3 points, 2 m2 and 1 m of width)", group="building")
     model_skip_rmse_m: float = _opt(0.3, "the model is not asked for a building whose fitted roof already fits its "
                                     "points to this RMSE (m) or better: on Delft (dense and thinned) and the demo "
                                     "city it never beat such a fit. 0 asks it for every building", group="building")

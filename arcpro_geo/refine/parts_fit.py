@@ -82,7 +82,7 @@ MIN_GAIN = 0.08  # a cut must lower the robust cost by this share
 #: ... and by at least this squared height (m) per point of the part: once one roof explains the
 #: points to within their noise, lowering the cost further is fitting the noise (with few points, a
 #: cut can always lower it by a share).
-NOISE_FLOOR_M = 0.05
+NOISE_FLOOR_M = 0.1
 #: The fewest points a part may keep. Few points still fix an eave and a rise (the cut must pass the
 #: two gains above): on Delft thinned to 0.3 points/m2, 3 instead of 25 took the candidate's median
 #: RMSE against the dense points from 0.641 to 0.443 m, on 0.3 points/m2 synthetic scans from 0.81
@@ -90,15 +90,17 @@ NOISE_FLOOR_M = 0.05
 MIN_PART_POINTS = 3
 #: The smallest part (m2): a dormer, a porch roof, a bay. On Delft 4 instead of 12 took the fitted
 #: candidate's median RMSE against the dense points from 0.299 to 0.246 m (8.3 points/m2) and from
-#: 0.318 to 0.265 m (1 point/m2). 2 m2 and 0.5 m (below), with the gains above at 8 % and 0.05 m
-#: instead of 15 % and 0.1 m, lowered it again at every density, the held-out 1 and 0.3 points/m2
-#: included (docs/bench/delft_gis.json against its earlier run; docs/model_gis.md), for more parts
-#: (more triangles) and about 1.5x the fit time.
+#: 0.318 to 0.265 m (1 point/m2). 2 m2, with the share of the gain above at 8 % instead of 15 %,
+#: lowered it again at every density (docs/bench/delft_gis.json against its earlier run;
+#: docs/model_gis.md), for more parts (more triangles) and about 1.15x the fit time. A noise floor
+#: of 0.05 m instead of 0.1 fitted the dense points closer still (median 0.188 against 0.190 m),
+#: but cut a flat house's lit facade off as a part of its own (the points' noise is about 0.05 m).
 MIN_PART_AREA_M2 = 2.0
 #: ... and no narrower than this (m) across the cut: a facade's points (the scan's tilt lights walls)
-#: must not become a low roof strip of their own along the wall (``facade_points`` leaves most of
-#: them out first).
-MIN_PART_WIDTH_M = 0.5
+#: must not become a low roof strip of their own along the wall. 0.5 m fitted Delft's points closer
+#: still (median 0.173 against 0.188 m), but by strips such as a 0.55 m wide gable rising 7 m against
+#: the wall of the taller part beside it (a self-intersecting shell on a demo building, val3dity 306).
+MIN_PART_WIDTH_M = 1.0
 #: Cuts are ranked on at most this many of a part's points (evenly strided); the chosen parts are
 #: then fitted on all of them. A dense roof's two fitted parameters need far fewer points than
 #: AHN3's 5,000 per house, and the search is ~28 fits per part (docs/performance.md measures it).
