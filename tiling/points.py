@@ -316,7 +316,9 @@ class Open3dSource(PointSource):
         self.info = SourceInfo(path, os.path.splitext(path)[1].lower()[1:].upper(), int(xyz.shape[0]), bounds, None)
 
     def _read(self) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-        import open3d as o3d
+        from arcpro_geo.o3d import open3d
+
+        o3d = open3d()
 
         pcd = o3d.t.io.read_point_cloud(self.path)
         if "positions" not in pcd.point:

@@ -161,7 +161,9 @@ def detect_planes(pts: np.ndarray, distance_m: float = 1.5, min_support: int = 1
     An inlier must be within ``distance_m`` of the plane and its estimated normal (open3d, k
     nearest neighbours) within ``normal_angle_deg`` of the plane's; a plane with fewer than
     ``min_support`` such points ends the search. Deterministic for a seed."""
-    import open3d as o3d
+    from arcpro_geo.o3d import open3d
+
+    o3d = open3d()
 
     pts = np.asarray(pts, dtype=np.float64)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))

@@ -40,7 +40,9 @@ def _triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarra
 
 def _embree_nearest(local_v: np.ndarray, faces: np.ndarray, local_p: np.ndarray) -> np.ndarray | None:
     try:
-        import open3d as o3d
+        from arcpro_geo.o3d import open3d
+
+        o3d = open3d()
     except ImportError:
         return None
     scene = o3d.t.geometry.RaycastingScene(nthreads=1)

@@ -72,7 +72,9 @@ def read_points(path: Path):
         las = laspy.read(path)
         a = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
     else:
-        import open3d as o3d
+        from arcpro_geo.o3d import open3d
+
+        o3d = open3d()
 
         a = np.asarray(o3d.io.read_point_cloud(str(path)).points)
     a = np.asarray(a, dtype=np.float64)
