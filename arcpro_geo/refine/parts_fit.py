@@ -91,15 +91,19 @@ MIN_PART_POINTS = 3
 #: The smallest part (m2): a dormer, a porch roof, a bay. On Delft 4 instead of 12 took the fitted
 #: candidate's median RMSE against the dense points from 0.299 to 0.246 m (8.3 points/m2) and from
 #: 0.318 to 0.265 m (1 point/m2). 2 m2, with the share of the gain above at 8 % instead of 15 %,
-#: lowered it again at every density (docs/bench/delft_gis.json against its earlier run;
-#: docs/model_gis.md), for more parts (more triangles) and about 1.15x the fit time. A noise floor
-#: of 0.05 m instead of 0.1 fitted the dense points closer still (median 0.188 against 0.190 m),
-#: but cut a flat house's lit facade off as a part of its own (the points' noise is about 0.05 m).
+#: took the fit alone from 0.205 / 0.225 to 0.190 / 0.205 m median / mean dense, lowered the means
+#: at 1 and 0.3 points/m2 (0.249 -> 0.239, 0.376 -> 0.371 m) and left their medians level
+#: (docs/bench/parts_fit_sweep.json; the whole run: docs/bench/delft_gis.json), for more parts
+#: (60 triangles instead of 52 dense) and about 1.3x the fit time. A
+#: noise floor of 0.05 m instead of 0.1 fitted the dense points closer still (median 0.188 against
+#: 0.190 m), but cut a flat house's lit facade off as a part of its own (the points' noise is about
+#: 0.05 m).
 MIN_PART_AREA_M2 = 2.0
 #: ... and no narrower than this (m) across the cut: a facade's points (the scan's tilt lights walls)
-#: must not become a low roof strip of their own along the wall. 0.5 m fitted Delft's points closer
-#: still (median 0.173 against 0.188 m), but by strips such as a 0.55 m wide gable rising 7 m against
-#: the wall of the taller part beside it (a self-intersecting shell on a demo building, val3dity 306).
+#: must not become a low roof strip of their own along the wall. 0.5 m fitted dense Delft's points
+#: closer still (median 0.180 against 0.190 m, docs/bench/parts_fit_sweep.json), but by strips such
+#: as a 0.55 m wide gable rising 7 m against the wall of the taller part beside it (a
+#: self-intersecting shell on a demo building, val3dity 306).
 MIN_PART_WIDTH_M = 1.0
 #: Cuts are ranked on at most this many of a part's points (evenly strided); the chosen parts are
 #: then fitted on all of them. A dense roof's two fitted parameters need far fewer points than
