@@ -244,8 +244,8 @@ def test_a_split_that_pinches_a_part_is_not_taken():
 
 
 def test_an_outline_that_comes_close_to_itself_may_still_be_split():
-    """Cadastral outlines often come within a fraction of a millimetre of themselves (47 of Den
-    Haag's 645 ground outlines). Refusing every split of such a part refused most of their roofs'
+    """Cadastral outlines often come within a fraction of a millimetre of themselves (many of Den
+    Haag's ground outlines do). Refusing every split of such a part refused most of their roofs'
     splits; only a neck the split makes is refused: a side may come as close to itself as the
     outline did, not closer."""
     from shapely.geometry import Polygon
