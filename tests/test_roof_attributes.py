@@ -168,3 +168,23 @@ def test_a_wide_flat_ring_makes_a_combination():
     big = Layer("L2", "L1", 10.0, ((1, 1), (39, 1), (39, 19), (1, 19)), Roof("hip", 4.0))
     a = attributes(Program(0.0, (podium, big)))
     assert a["roof"] == "hip" and a["roof_type"] == 1130      # the 1 m flat ring is 14.5 % of the roof
+
+
+def test_a_contour_of_next_to_no_area_gets_attributes_not_an_error():
+    """A model's program for a Delft building (stage-17 GIS checkpoint, programs alone): one layer
+    whose contour is a sliver of 55 mm2 that no sample of the attribute grid falls inside. Writing
+    the city files raised inside the roof attributes (argmax of nothing) and failed the whole
+    export; the contour's vertices now stand for the layer."""
+    import json
+    from pathlib import Path
+
+    from arcpro_geo.dsl import program_from_json
+    from arcpro_geo.dsl.roofattrs import roof_attributes
+
+    program = program_from_json(json.loads(
+        (Path(__file__).parent / "fixtures" / "delft_predicted_sliver.program.json").read_text()))
+    a = roof_attributes(program)
+    eave = program.layers[0].h
+    assert a["roof"] == "flat" and a["roof_n_planes"] == 1
+    assert a["h_roof_min"] == pytest.approx(eave) and a["h_roof_max"] == pytest.approx(eave)
+    assert a["h_roof_50p"] == pytest.approx(eave) and a["h_roof_70p"] == pytest.approx(eave)

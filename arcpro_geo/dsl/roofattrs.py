@@ -142,6 +142,11 @@ def roof_attributes(program: Program) -> dict:
         better = zi > z[ins]
         idx = np.nonzero(ins)[0][better]
         z[idx], who[idx], plane[idx] = zi[better], i, pl[better]
+    if not (who >= 0).any():
+        # no sample falls inside any layer (contours of next to no area, e.g. a predicted sliver
+        # of a few mm2): each contour vertex stands for its own layer at its eave
+        owner = np.concatenate([np.full(len(r.c), i) for i, r in enumerate(roofs)])
+        who[len(grid):], z[len(grid):], plane[len(grid):] = owner, eave[owner], 0
     on = who >= 0
     g_on = on[:len(grid)]
     zg, wg, pg = z[:len(grid)][g_on], who[:len(grid)][g_on], plane[:len(grid)][g_on]
