@@ -26,7 +26,6 @@ def _deferred(name: str):
             if viz is not None:
                 for fn in PLOTLY_FUNCTIONS:
                     setattr(viz, fn, getattr(real, fn))
-                viz.draw_plotly = real.draw_plotly
         return getattr(real, name)(*args, **kwargs)
 
     call.__name__ = call.__qualname__ = name
