@@ -28,7 +28,7 @@ import shapely
 import shapely.affinity
 
 from arcpro_geo.compiler import CompileError, compile_program
-from arcpro_geo.dsl import Program, program_to_json, repair_program_report
+from arcpro_geo.dsl import MIN_LAYER_AREA_M2, Program, drop_small_layers, program_to_json, repair_program_report
 from arcpro_geo.metrics.fit import point_fit, prism_fit
 from arcpro_geo.refine.outline import simplify_outline
 from arcpro_geo.refine.parts_fit import fit_parts, level_layers
@@ -217,11 +217,17 @@ class _Building:
         A predicted program is repaired once more in CRS coordinates: moving a valid program by
         the origin (~1e5 m) rounds its vertices, which can make a thin contour cross itself; what
         that repair changed is kept in ``world_repairs`` (added to the result's repairs when the
-        program is used)."""
+        program is used), as are its layers smaller than ``MIN_LAYER_AREA_M2`` (dropped with their
+        children; a program with no root layer left raises ``invalid_program``)."""
         world = self.world(local)
         if predicted:
             world, repairs = repair_program_report(world)
             self.world_repairs = tuple(dict(r.to_dict(), detail=f"in CRS coordinates: {r.detail}") for r in repairs)
+            world, small = drop_small_layers(world, MIN_LAYER_AREA_M2)
+            if world is None:
+                raise CompileError("invalid_program", f"every root layer of the predicted program is smaller than "
+                                                      f"{MIN_LAYER_AREA_M2:g} m2 ({small[0].detail})")
+            self.world_repairs += tuple(r.to_dict() for r in small)
         model = self.timed("compile", _exportable, world, self.tile.id)
         fit = self.timed("fit", point_fit, self.pts + (self.ox, self.oy, self.oz), model)
         self._models.append((world, model))

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from arcpro_geo.dsl import Layer, Program, REPAIR_KINDS, check_program, repair_program, repair_program_report
+from arcpro_geo.dsl import (MIN_LAYER_AREA_M2, Layer, Program, REPAIR_KINDS, check_program, drop_small_layers,
+                            repair_program, repair_program_report)
 from arcpro_geo.processing.cli import EXIT_CODES, exit_codes_markdown, main
 
 from test_run_common import base_args, inputs, read_lines, report  # noqa: F401  (fixture)
@@ -39,6 +40,57 @@ def test_repair_report_names_every_change():
     boxed, repairs = repair_program_report(degenerate)
     check_program(boxed)
     assert [r.kind for r in repairs][-1] == "box_substituted"
+
+
+def test_docs_list_every_repair_kind():
+    text = (DOCS / "run.md").read_text()
+    for kind, meaning in REPAIR_KINDS.items():
+        assert f"| `{kind}` | {meaning} |" in text, f"docs/run.md's repair table lacks {kind}"
+
+
+def test_small_layers_are_dropped_with_their_children():
+    tiny = ((1.0, 1.0), (1.4, 1.0), (1.4, 1.4), (1.0, 1.4))  # 0.16 m2
+    p = Program(0.0, (Layer("L1", None, 5.0, BOX),
+                      Layer("L2", "L1", 3.0, tiny),
+                      Layer("L3", "L2", 1.0, ((1.1, 1.1), (1.2, 1.1), (1.2, 1.2), (1.1, 1.2))),
+                      Layer("L4", "L1", 2.0, ((5.0, 5.0), (6.0, 5.0), (6.0, 6.0), (5.0, 6.0)))))  # 1 m2: kept
+    kept, repairs = drop_small_layers(p, MIN_LAYER_AREA_M2)
+    check_program(kept)
+    assert [(l.parent, l.contour) for l in kept.layers] == [(None, BOX), ("L1", p.layers[3].contour)]
+    assert [(r.kind, r.layer) for r in repairs] == [("small_layer_dropped", "L2")]
+    assert "1 descendant" in repairs[0].detail and "0.16" in repairs[0].detail
+    assert drop_small_layers(kept) == (kept, ())
+    sliver = Program(0.2, (Layer("L1", None, 6.7, ((0.0, 0.0), (1.42, -1.83), (0.84, -1.08))),))  # 55 mm2
+    none, repairs = drop_small_layers(sliver)
+    assert none is None and [r.kind for r in repairs] == ["small_layer_dropped"]
+
+
+def test_a_predicted_sliver_is_not_passed_off_as_the_building(inputs, tmp_path, monkeypatch):
+    """A model that predicts a sliver as a building's only layer (seen on Delft: 55 mm2) gets no
+    ``ok``, even with every fit check off: the program is refused and the footprint LOD1 written."""
+    import arcpro_geo.processing.modelpass as modelpass
+    from arcpro_geo.processing.predictor import Predicted
+
+    class Sliver:
+        model_id, model_hash, uses_footprints = "sliver", "0" * 64, False
+
+        def predict_with_repairs(self, points, ground_z=None, footprints=None):
+            out = []
+            for pts in points:
+                x, y = (float(v) for v in np.asarray(pts)[:, :2].mean(axis=0))
+                out.append(Predicted(Program(0.0, (Layer("L1", None, 5.0, ((x, y), (x + 1.42, y - 1.83),
+                                                                           (x + 0.84, y - 1.08))),))))
+            return out
+
+    monkeypatch.setattr(modelpass, "get_predictor", lambda spec: Sliver())
+    out = tmp_path / "r"
+    main(base_args(inputs, out, "--no-roof-fit", "--no-fit-vs-lod1", "--fallback-rmse-m", "1e9"))
+    lines = [l for l in read_lines(out) if l["verdict"] != "skipped"]
+    assert lines
+    for line in lines:
+        assert line["verdict"] == "failed" and line["reason"] == "compile_failed", line
+        assert "smaller than 0.25 m2" in line["message"] and line["fallback"] == "lod1"
+        assert line["program"] is not None and abs(line["program"]["layers"][0]["h"]) > 0
 
 
 @pytest.fixture(scope="module")

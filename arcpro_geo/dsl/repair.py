@@ -46,7 +46,14 @@ REPAIR_KINDS = {
     "box_substituted": "no root layer survived: a box around the first root's vertices stands in for the program",
     "roof_fixed": "a roof was made valid for its (repaired) contour: made flat, rise clipped, edge moved, or a "
                   "hip/pyramid on a non-convex contour made a gable",
+    "small_layer_dropped": "a predicted layer's contour was smaller than a building part can be (below "
+                           "`MIN_LAYER_AREA_M2`) and was dropped with its children",
 }
+
+#: The smallest contour (m2) a predicted layer may have in a run's CRS: a 0.5 m square, below the
+#: spacing of airborne points. A predicted sliver (seen on Delft: a triangle of 55 mm2 as a
+#: building's only layer) is no part of a building, however well its tall thin walls happen to fit.
+MIN_LAYER_AREA_M2 = 0.25
 
 
 @dataclass(frozen=True)
@@ -266,6 +273,32 @@ def repair_program_report(program: Program, tol: Tolerance = DEFAULT_TOLERANCE,
         log.append(Repair("box_substituted", first.name if first else None,
                           f"no root layer survived; a {x1 - x0:.3g} x {y1 - y0:.3g} box stands in"))
     return Program(program.ground_z, tuple(layers)).canonical_names(), tuple(log)
+
+
+def drop_small_layers(program: Program, min_area: float = MIN_LAYER_AREA_M2
+                      ) -> tuple[Program | None, tuple[Repair, ...]]:
+    """``program`` without its layers whose contour is smaller than ``min_area`` (in the program's
+    units squared), each dropped with its subtree, and one ``small_layer_dropped`` repair per dropped
+    subtree; ``(None, repairs)`` when no root layer is left (nothing of the program describes a
+    building)."""
+    dropped: set[str] = set()
+    log: list[Repair] = []
+    for l in program.layers:
+        if l.parent in dropped:
+            dropped.add(l.name)
+            continue
+        area = abs(Polygon(l.contour).area) if len(l.contour) >= 3 else 0.0
+        if area < min_area:
+            dropped.add(l.name)
+            below = [x.name for x in program.layers if _descends(program, x.name, l.name)]
+            log.append(Repair("small_layer_dropped", l.name, f"{l.name}'s contour is {area:.3g}, smaller than "
+                              f"{min_area:g}: dropped" + (f" with {len(below) - 1} descendant(s)" if len(below) > 1 else "")))
+    if not dropped:
+        return program, ()
+    layers = tuple(l for l in program.layers if l.name not in dropped)
+    if not any(l.parent is None for l in layers):
+        return None, tuple(log)
+    return Program(program.ground_z, layers).canonical_names(), tuple(log)
 
 
 def _descends(program: Program, name: str, ancestor: str) -> bool:
