@@ -64,6 +64,34 @@ def test_repairs_multipolygons_and_rejections(tmp_path):
     assert all(f.index == 2 for f in split.footprints if f.id.startswith("multi"))
 
 
+def test_parts_along_each_other_are_merged_before_the_multipolygon_policy(tmp_path):
+    """One building's pieces that a union left apart (a 1 cm gap, or touching along a party wall)
+    are one footprint with nothing of either lost; parts a metre apart, or meeting at a corner
+    only, still follow the multipolygon policy."""
+    wing = [[[110.01, 0], [120, 0], [120, 6], [110.01, 6], [110.01, 0]]]  # 1 cm from the first part
+    along = {"type": "MultiPolygon", "coordinates": [_square(100, 0, 10), wing]}
+    touching = {"type": "MultiPolygon", "coordinates": [_square(300, 0, 10), _square(310, 0, 4)]}
+    apart = {"type": "MultiPolygon", "coordinates": [_square(200, 0, 10), _square(211, 0, 3)]}
+    corner = {"type": "MultiPolygon", "coordinates": [_square(400, 0, 10), _square(410, 10, 4)]}
+    path = _geojson(tmp_path / "m.geojson", [({"name": n}, g) for n, g in
+                                             (("along", along), ("touching", touching), ("apart", apart),
+                                              ("corner", corner))])
+    fs = {f.id: f for f in read_footprints(path, id_field="name").footprints}
+    a = fs["along"]
+    assert a.polygon.geom_type == "Polygon" and a.polygon.is_valid and a.polygon.exterior.is_ccw
+    assert a.polygon.contains(shapely.union_all([shapely.Polygon(_square(100, 0, 10)[0]), shapely.Polygon(wing[0])]))
+    assert a.area_m2 == pytest.approx(100.0 + 9.99 * 6 + 0.01 * 6, abs=1e-6)  # the gap, and nothing else, filled
+    assert "2 parts within 0.05 m of each other merged into 1" in a.repairs[0]
+    assert fs["touching"].area_m2 == pytest.approx(116.0) and fs["touching"].polygon.geom_type == "Polygon"
+    for name, kept, dropped in (("apart", 100.0, "9.00"), ("corner", 100.0, "16.00")):
+        f = fs[name]
+        assert f.area_m2 == pytest.approx(kept) and f"dropped {dropped} m2" in f.repairs[-1], (name, f.repairs)
+    off = {f.id: f for f in read_footprints(path, id_field="name", merge_m=0.0).footprints}
+    assert off["along"].area_m2 == pytest.approx(100.0) and "kept the largest of 2 parts" in off["along"].repairs[0]
+    split = read_footprints(path, id_field="name", multipolygon="split")
+    assert [f.id for f in split.footprints if f.id.startswith("along")] == ["along"]
+
+
 def test_holes_are_kept(tmp_path):
     ring = {"type": "Polygon", "coordinates": [_square(0, 0, 30)[0], [[10, 10], [10, 20], [20, 20], [20, 10], [10, 10]]]}
     fs = read_footprints(_geojson(tmp_path / "h.geojson", [({}, ring)]))

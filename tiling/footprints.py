@@ -7,8 +7,10 @@ Policies (documented in docs/tiling.md):
 - features with NaN/inf coordinates are rejected (``nonfinite_coordinates``).
 - invalid polygons are repaired with ``shapely.make_valid``; the repair is recorded on the
   footprint. Features with no usable polygon are rejected with a reason code.
-- MultiPolygons: ``multipolygon="largest"`` keeps the largest part (recording what was dropped);
-  ``"split"`` makes one footprint per part with ids ``<id>#<k>``.
+- MultiPolygons: parts that run along each other within ``merge_m`` (0.05 m) for at least 0.5 m
+  (one building's pieces that a union left apart, e.g. the ground surfaces of its building parts)
+  are first merged into one polygon; of what stays apart, ``multipolygon="largest"`` keeps the largest
+  part (recording what was dropped); ``"split"`` makes one footprint per part with ids ``<id>#<k>``.
 - holes are kept (courtyard points are not the building's); z coordinates are dropped.
 - everything is reprojected to the cloud's CRS with pyproj.
 - OpenStreetMap files (``.osm.pbf``, ``.osm``) are read by ``osm.read_osm_frame``: building
@@ -29,6 +31,11 @@ import shapely
 from .crs import crs_name, parse_crs, reproject_geometries, same_crs
 from .errors import FootprintFileError, TilingConfigError
 from .types import Footprint, RejectedFootprint
+
+#: Parts of a footprint closer than this (m) are one polygon (``merge_close_parts``).
+MULTIPOLYGON_MERGE_M = 0.05
+#: ... where they run along each other for at least this long (m): a corner contact is no wall.
+MERGE_MIN_CONTACT_M = 0.5
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +65,8 @@ class FootprintSet:
 
 def read_footprints(path, *, layer: str | None = None, id_field: str | None = None,
                     target_crs: pyproj.CRS | None = None, source_crs: str | None = None,
-                    multipolygon: str = "largest", min_area_m2: float = 1.0) -> FootprintSet:
+                    multipolygon: str = "largest", min_area_m2: float = 1.0,
+                    merge_m: float = MULTIPOLYGON_MERGE_M) -> FootprintSet:
     """Read, repair and reproject footprints; raises ``FootprintFileError`` for unusable files."""
     path = os.fspath(path)
     gdf, layer = _read_frame(path, layer)
@@ -85,8 +93,10 @@ def read_footprints(path, *, layer: str | None = None, id_field: str | None = No
     rejected: list[RejectedFootprint] = []
     note = f"reprojected {crs_name(crs)} -> {crs_name(target_crs)}" if reprojected else None
     area = _area_function(out_crs)
+    if out_crs is not None and out_crs.is_geographic:
+        merge_m = 0.0  # a gap in metres means nothing in degrees (a run reprojects to the points' metres first)
     for i, (fid, geom, rec) in enumerate(zip(ids, geoms, records)):
-        parts, repairs, reason = _polygons(geom, multipolygon, min_area_m2, area)
+        parts, repairs, reason = _polygons(geom, multipolygon, min_area_m2, area, merge_m)
         if reason is not None:
             rejected.append(RejectedFootprint(fid, i, reason[0], reason[1]))
             continue
@@ -188,7 +198,45 @@ def _area_function(crs: pyproj.CRS | None):
     return lambda g: float(g.area)
 
 
-def _polygons(geom, multipolygon: str, min_area_m2: float, area=lambda g: float(g.area)):
+def merge_close_parts(parts: list, merge_m: float, min_contact_m: float = MERGE_MIN_CONTACT_M) -> list:
+    """``parts`` (polygons) with those that run along each other within ``merge_m`` for at least
+    ``min_contact_m`` merged. A merged group is the union of its parts and of their morphological
+    closing by ``merge_m`` (dilated by half of it, eroded back): the gaps between them are bridged
+    and nothing of a part is lost, but dust (pieces the union leaves that are smaller than a
+    ``merge_m`` square). Parts that meet at a corner only (a bow tie's two halves) stay apart."""
+    if len(parts) < 2 or merge_m <= 0:
+        return parts
+    grown = [shapely.buffer(p, merge_m, join_style="mitre") for p in parts]
+    group = list(range(len(parts)))
+
+    def root(k):
+        while group[k] != k:
+            k = group[k]
+        return k
+
+    for a in range(len(parts)):
+        for b in range(a + 1, len(parts)):
+            if shapely.distance(parts[a], parts[b]) < merge_m:
+                # two outlines along each other for a length L overlap, grown by merge_m, in a strip
+                # at least merge_m wide: area >= L * merge_m; a corner contact gives ~4 merge_m^2
+                if shapely.intersection(grown[a], grown[b]).area >= min_contact_m * merge_m:
+                    group[root(b)] = root(a)
+    out = []
+    half = merge_m / 2
+    for g in sorted({root(k) for k in range(len(parts))}):
+        members = [parts[k] for k in range(len(parts)) if root(k) == g]
+        if len(members) == 1:
+            out.append(members[0])
+            continue
+        closed = shapely.buffer(shapely.buffer(shapely.union_all(members), half, join_style="mitre"), -half,
+                                join_style="mitre")
+        pieces = [p for p in _polygon_parts(shapely.union_all([*members, closed])) if p.area > 0]
+        out.extend([p for p in pieces if p.area >= merge_m ** 2] or pieces)
+    return out
+
+
+def _polygons(geom, multipolygon: str, min_area_m2: float, area=lambda g: float(g.area),
+              merge_m: float = 0.0):
     """(parts, repairs, None) or ([], [], (reason, message)) for one input geometry."""
     if geom is None or shapely.is_missing(geom) or geom.is_empty:
         return [], [], ("empty_geometry", "the feature has no geometry")
@@ -206,6 +254,12 @@ def _polygons(geom, multipolygon: str, min_area_m2: float, area=lambda g: float(
     if not parts:
         reason = "invalid_unrepairable" if repairs else "not_polygonal"
         return [], [], (reason, f"no polygon area in a {geom.geom_type}" + (f" after {repairs[0]}" if repairs else ""))
+    if len(parts) > 1 and merge_m > 0:
+        merged = merge_close_parts(parts, merge_m)
+        if len(merged) < len(parts):
+            repairs.append(f"multipolygon: {len(parts)} parts within {merge_m:g} m of each other merged into "
+                           f"{len(merged)}")
+            parts = merged
     parts.sort(key=lambda p: -p.area)
     if len(parts) > 1 and multipolygon == "largest":
         dropped = sum(area(p) for p in parts[1:])

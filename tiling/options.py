@@ -42,6 +42,7 @@ class TilingOptions:
     min_height_above_ground_m: float = 1.0  # height rule: keep points this far above ground
     nonfinite: str = "drop"  # NaN/inf coordinates: "drop" (counted) or "error"
     multipolygon: str = "largest"  # "largest" part kept, or "split" into one footprint per part
+    multipolygon_merge_m: float = 0.05  # parts of a footprint closer than this are first merged into one
     min_area_m2: float = 1.0  # smaller footprints are rejected ("too_small")
     ground_model: str = "auto"  # "auto" | "ring" | "csf" | "classes" (see ground.py / raster.py)
     vegetation: bool = True  # height rule: drop points over cells the ground model calls vegetation
@@ -54,6 +55,7 @@ class TilingOptions:
         _non_negative("ground_ring_m", self.ground_ring_m)
         _non_negative("min_height_above_ground_m", self.min_height_above_ground_m)
         _non_negative("min_area_m2", self.min_area_m2)
+        _non_negative("multipolygon_merge_m", self.multipolygon_merge_m)
         if not (0.0 <= self.ground_percentile <= 100.0):
             raise TilingConfigError(f"tiling: ground_percentile must be in [0, 100], got {self.ground_percentile}")
         for name in ("chunk_size",):

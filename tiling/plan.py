@@ -178,7 +178,8 @@ class TilingPlan:
         crs = resolve_points_crs(sources, options.points_crs)
         fset = read_footprints(footprints_path, layer=options.layer, id_field=options.id_field,
                                target_crs=crs, source_crs=options.footprints_crs,
-                               multipolygon=options.multipolygon, min_area_m2=options.min_area_m2)
+                               multipolygon=options.multipolygon, min_area_m2=options.min_area_m2,
+                               merge_m=options.multipolygon_merge_m)
         if crs is None:
             if options.require_crs:
                 hint = (f" (the footprints are in {fset.source_crs}; if the points are too, pass "
