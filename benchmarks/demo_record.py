@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/demo_record.py -o docs/bench/demo.json [-- extra arcpro demo flags]
 
 Runs ``arcpro demo --out WORK --quiet`` (defaults: 60 footprints, seed 0, the shipped model, all
-formats) and writes the verdict counts, the demo's own accuracy against the true programs
+formats) and writes the verdict counts, reasons and repairs (``report.json``), the demo's own accuracy against the true programs
 (``demo_accuracy.json``) and the command, checkpoint and package versions.
 """
 from __future__ import annotations
@@ -35,7 +35,9 @@ def main() -> None:
     model = next((b for a, b in zip(args.demo_args, args.demo_args[1:]) if a == "--model"), None)
     record = {"kind": "demo", "command": "python benchmarks/demo_record.py " + " ".join(sys.argv[1:]),
               "arcpro_command": "arcpro demo " + " ".join(args.demo_args), "exit_code": code,
-              "counts": report.get("counts"), "accuracy": json.loads((run / "demo_accuracy.json").read_text()),
+              "counts": report.get("counts"), "reasons": report.get("reasons"),
+              "repairs": report.get("repairs"), "repaired_buildings": report.get("repaired_buildings"),
+              "accuracy": json.loads((run / "demo_accuracy.json").read_text()),
               "model": describe_checkpoint(model), "environment": environment()}
     shutil.rmtree(work.parent, ignore_errors=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
