@@ -120,3 +120,25 @@ def test_a_roof_steeper_than_a_mansard_is_not_a_candidate():
     assert math.degrees(math.atan(9.0 / 2.0)) > MAX_PITCH_DEG
     ok = fit_roofs(annex, _points(annex, "shed", 0, eave=2.0, rise=2.0, n=300))
     assert ok[0].kind == "shed@0" and ok[0].program.layers[0].roof.rise == pytest.approx(2.0, abs=0.1)
+
+
+@pytest.mark.parametrize("outline", [RECT, ELL])
+@pytest.mark.parametrize("roof_type,edge", [("flat", 0), ("shed", 0), ("gable", 1), ("hip", 0), ("pyramid", 0)])
+def test_best_roof_fit_is_the_first_of_fit_roofs(outline, roof_type, edge):
+    """The parts fit's fast path builds only the winner: it must be exactly what the full list
+    puts first (same kind, eave, rise, RMSE and shape), on convex and concave outlines."""
+    from arcpro_geo.refine.roof_fit import best_roof_fit
+
+    if roof_type in ("hip", "pyramid") and outline is ELL:
+        roof_type = "gable"
+    pts = _points(outline, roof_type, edge)
+    pts[::7, 2] += 0.4  # some noise, so the trimming has work to do
+    full = fit_roofs(outline, pts, keep_shape=True)
+    best = best_roof_fit(outline, pts, keep_shape=True)
+    assert full and best is not None
+    assert best.kind == full[0].kind and best.rmse_m == full[0].rmse_m
+    assert best.program == full[0].program
+    assert (best.shape is None) == (full[0].shape is None)
+    if best.shape is not None:
+        assert np.array_equal(best.shape, full[0].shape)
+    assert best_roof_fit(outline, np.zeros((2, 3))) is None

@@ -24,8 +24,8 @@ import numpy as np
 def edge_frames(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Edge start points (E, 2) and inward unit normals (E, 2) of a CCW contour."""
     c = np.asarray(c, dtype=np.float64)
-    d = np.roll(c, -1, axis=0) - c
-    u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+    d = np.concatenate([c[1:], c[:1]]) - c  # the next vertex minus this one (np.roll's values, cheaper)
+    u = d / np.maximum(np.sqrt((d * d).sum(axis=1, keepdims=True)), 1e-300)
     return c, np.column_stack([-u[:, 1], u[:, 0]])
 
 
@@ -73,9 +73,11 @@ def inradius(contour) -> float:
     return float(res.x[2]) if res.success else 0.0
 
 
-def shape_from_distances(c: np.ndarray, roof_type: str, edge: int, D: np.ndarray, DV: np.ndarray) -> np.ndarray:
+def shape_from_distances(c: np.ndarray, roof_type: str, edge: int, D: np.ndarray, DV: np.ndarray,
+                         inr: float | None = None, dc: np.ndarray | None = None) -> np.ndarray:
     """:func:`unbounded_shape` from precomputed distances ``D = edge_distances(c, xy)`` and
-    ``DV = edge_distances(c, c)`` (several kinds on the same points share them)."""
+    ``DV = edge_distances(c, c)`` (several kinds on the same points share them); a hip's
+    ``inr = inradius(c)`` and a pyramid's ``dc = centroid_distances(c)`` may be passed as well."""
     if roof_type == "flat":
         return np.zeros(len(D))
     if roof_type in ("shed", "gable"):
@@ -87,18 +89,25 @@ def shape_from_distances(c: np.ndarray, roof_type: str, edge: int, D: np.ndarray
         m = 0.5 * (a + b)
         return 1.0 - np.abs(D[:, edge] - m) / (m - a)
     if roof_type == "hip":
-        return D.min(axis=1) / max(inradius(c), 1e-12)
+        return D.min(axis=1) / max(inradius(c) if inr is None else inr, 1e-12)
     if roof_type == "pyramid":
-        dc = edge_distances(c, area_centroid(c)[None])[0]
+        dc = centroid_distances(c) if dc is None else dc
         return (D / np.maximum(dc[None], 1e-12)).min(axis=1)
     raise ValueError(f"unknown roof type {roof_type!r}")
 
 
-def roof_run(c: np.ndarray, roof_type: str, edge: int, DV: np.ndarray | None = None) -> float:
+def centroid_distances(c: np.ndarray) -> np.ndarray:
+    """(E,) distances of the contour's area centroid (a pyramid's apex) from each edge's line."""
+    return edge_distances(c, area_centroid(c)[None])[0]
+
+
+def roof_run(c: np.ndarray, roof_type: str, edge: int, DV: np.ndarray | None = None,
+             inr: float | None = None, dc: np.ndarray | None = None) -> float:
     """The horizontal distance over which the unit shape rises from 0 to 1 (``rise / run`` is the
     roof's slope): the depth across edge k for a shed, half of it for a gable, the inradius for a
     hip, the area centroid's distance from the nearest edge for a pyramid; inf for flat.
-    ``DV = edge_distances(c, c)`` may be passed when it is at hand."""
+    ``DV = edge_distances(c, c)``, ``inr = inradius(c)`` and ``dc = centroid_distances(c)`` may be
+    passed when they are at hand."""
     c = np.asarray(c, dtype=np.float64)
     if roof_type == "flat":
         return float("inf")
@@ -107,9 +116,9 @@ def roof_run(c: np.ndarray, roof_type: str, edge: int, DV: np.ndarray | None = N
         depth = float(DV[:, edge].max() - DV[:, edge].min())
         return depth if roof_type == "shed" else depth / 2
     if roof_type == "hip":
-        return inradius(c)
+        return inradius(c) if inr is None else float(inr)
     if roof_type == "pyramid":
-        return float(edge_distances(c, area_centroid(c)[None])[0].min())
+        return float((centroid_distances(c) if dc is None else dc).min())
     raise ValueError(f"unknown roof type {roof_type!r}")
 
 

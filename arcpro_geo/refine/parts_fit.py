@@ -25,7 +25,7 @@ from arcpro_geo.compiler.surfacecheck import clearance
 from arcpro_geo.dsl.roofgeom import unit_shape
 
 from .outline import simplify_outline
-from .roof_fit import fit_roofs
+from .roof_fit import best_roof_fit
 
 #: Residuals beyond ``tau`` (m) count as outliers (chimneys, trees, neighbours' overhangs). Where a
 #: building's parts differ by storeys a residual of a metre is structure, not clutter: with 0.6 m
@@ -150,13 +150,13 @@ def _robust_cost(residual: np.ndarray, tau: float) -> float:
 def _fit_part(ring, pts: np.ndarray, mask: np.ndarray, tau: float) -> _Part | None:
     if mask.sum() < 3:
         return None
-    fits = fit_roofs(ring, pts[mask], keep_shape=True)
-    if not fits:
+    fit = best_roof_fit(ring, pts[mask], keep_shape=True)
+    if fit is None:
         return None
-    layer = fits[0].program.layers[0]
+    layer = fit.program.layers[0]
     z = pts[mask, 2]
-    model = layer.h if layer.roof is None else layer.h + layer.roof.rise * fits[0].shape
-    return _Part(ring, mask, layer, fits[0].kind, _robust_cost(z - model, tau))
+    model = layer.h if layer.roof is None else layer.h + layer.roof.rise * fit.shape
+    return _Part(ring, mask, layer, fit.kind, _robust_cost(z - model, tau))
 
 
 def _halves(poly: Polygon, origin: np.ndarray, axis: np.ndarray, at: float):

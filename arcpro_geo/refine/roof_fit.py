@@ -33,7 +33,8 @@ import numpy as np
 
 from arcpro_geo.dsl import Layer, Program, Roof
 from arcpro_geo.dsl.roofcheck import is_convex
-from arcpro_geo.dsl.roofgeom import edge_distances, edge_frames, roof_run, shape_from_distances
+from arcpro_geo.dsl.roofgeom import (centroid_distances, edge_distances, edge_frames, inradius, roof_run,
+                                     shape_from_distances)
 
 #: Trimming: rounds of refitting, each on the points whose residual is within this quantile.
 TRIM_ROUNDS = 3
@@ -103,42 +104,81 @@ def _trimmed_lsq(z: np.ndarray, F: np.ndarray, pitched: np.ndarray):
     return e, r, rmse
 
 
-def _shape_columns(c: np.ndarray, kinds, xy: np.ndarray) -> np.ndarray:
+def _shape_columns(c: np.ndarray, kinds, xy: np.ndarray, DV: np.ndarray | None = None,
+                   inr: float | None = None, dc: np.ndarray | None = None) -> np.ndarray:
     """(N, K) unit shapes of every kind, sharing the point-to-edge distances (the values of
-    :func:`arcpro_geo.dsl.roofgeom.unit_shape`)."""
+    :func:`arcpro_geo.dsl.roofgeom.unit_shape`); ``DV``, ``inr`` and ``dc`` as
+    :func:`arcpro_geo.dsl.roofgeom.shape_from_distances` takes them, computed here when None."""
     a, nrm = edge_frames(c)
     D = xy @ nrm.T - np.einsum("ek,ek->e", a, nrm)  # edge_distances as one product: (N, E)
+    DV = edge_distances(c, c) if DV is None else DV
+    return np.column_stack([np.clip(shape_from_distances(c, t, k, D, DV, inr, dc), 0.0, 1.0) for t, k in kinds])
+
+
+def _candidates(outline, pts_local: np.ndarray):
+    """The columns every roof fit shares: (contour, kinds, unit shapes (N, K), eave, rise, trimmed
+    rmse, usable (K,) bool), or None with fewer than 3 points or vertices. A column is usable where
+    its eave is at least ``MIN_EAVE_M`` and a pitched roof rises at least ``MIN_RISE_M`` and no
+    steeper than ``MAX_PITCH_DEG``. The outline's geometry (edge distances of its vertices, a hip's
+    inradius, a pyramid's apex distances) is computed once for all kinds."""
+    c = np.asarray(outline, dtype=np.float64)
+    pts = np.asarray(pts_local, dtype=np.float64)
+    if len(pts) < 3 or len(c) < 3:
+        return None
+    xy, z = pts[:, :2], pts[:, 2]
+    kinds: list[tuple[str, int]] = [("flat", 0)]
+    edges = orienting_edges(c)
+    kinds += [("shed", k) for k in edges] + [("gable", k) for k in edges]
+    inr = dc = None
+    if is_convex(c):
+        kinds += [("hip", 0), ("pyramid", 0)]
+        inr, dc = inradius(c), centroid_distances(c)
     DV = edge_distances(c, c)
-    return np.column_stack([np.clip(shape_from_distances(c, t, k, D, DV), 0.0, 1.0) for t, k in kinds])
+    F = _shape_columns(c, kinds, xy, DV, inr, dc)
+    pitched = np.array([t != "flat" for t, _ in kinds])
+    eave, rise, rmse = _trimmed_lsq(z, F, pitched)
+    max_slope = math.tan(math.radians(MAX_PITCH_DEG))
+    usable = np.zeros(len(kinds), dtype=bool)
+    for col, ((roof_type, k), e, r, err) in enumerate(zip(kinds, eave, rise, rmse)):
+        if e < MIN_EAVE_M or not np.isfinite(err):
+            continue
+        if roof_type != "flat" and (r < MIN_RISE_M or r > max_slope * roof_run(c, roof_type, k, DV, inr, dc)):
+            continue
+        usable[col] = True
+    return c, kinds, F, eave, rise, rmse, usable
+
+
+def _roof_fit(c: np.ndarray, contour: tuple, kinds, F, eave, rise, rmse, col: int, name: str, keep_shape: bool) -> RoofFit:
+    roof_type, k = kinds[col]
+    r = rise[col]
+    roof = None if roof_type == "flat" else Roof(roof_type, float(r), k if roof_type in ("shed", "gable") else 0)
+    layer = Layer(name, None, float(eave[col]), contour, roof)
+    label = roof_type if roof_type in ("flat", "hip", "pyramid") else f"{roof_type}@{k}"
+    shape = F[:, col] if keep_shape and roof_type != "flat" else None
+    return RoofFit(Program(0.0, (layer,)), float(rmse[col]), label, shape)
 
 
 def fit_roofs(outline, pts_local: np.ndarray, name: str = "L1", keep_shape: bool = False) -> list[RoofFit]:
     """Every usable single-layer roof candidate on ``outline``, best (lowest trimmed RMSE) first;
     ``keep_shape`` keeps each candidate's unit shape at the points (``RoofFit.shape``)."""
-    c = np.asarray(outline, dtype=np.float64)
-    pts = np.asarray(pts_local, dtype=np.float64)
-    if len(pts) < 3 or len(c) < 3:
+    found = _candidates(outline, pts_local)
+    if found is None:
         return []
-    xy, z = pts[:, :2], pts[:, 2]
-    kinds: list[tuple[str, int]] = [("flat", 0)]
-    edges = orienting_edges(c)
-    kinds += [("shed", k) for k in edges] + [("gable", k) for k in edges]
-    if is_convex(c):
-        kinds += [("hip", 0), ("pyramid", 0)]
-    F = _shape_columns(c, kinds, xy)
-    pitched = np.array([t != "flat" for t, _ in kinds])
-    eave, rise, rmse = _trimmed_lsq(z, F, pitched)
-    DV = edge_distances(c, c)
-    max_slope = math.tan(math.radians(MAX_PITCH_DEG))
-    out = []
-    for col, ((roof_type, k), e, r, err) in enumerate(zip(kinds, eave, rise, rmse)):
-        if e < MIN_EAVE_M or not np.isfinite(err):
-            continue
-        if roof_type != "flat" and (r < MIN_RISE_M or r > max_slope * roof_run(c, roof_type, k, DV)):
-            continue
-        roof = None if roof_type == "flat" else Roof(roof_type, float(r), k if roof_type in ("shed", "gable") else 0)
-        layer = Layer(name, None, float(e), tuple((float(x), float(y)) for x, y in c), roof)
-        label = roof_type if roof_type in ("flat", "hip", "pyramid") else f"{roof_type}@{k}"
-        shape = F[:, col] if keep_shape and roof_type != "flat" else None
-        out.append(RoofFit(Program(0.0, (layer,)), float(err), label, shape))
+    c, kinds, F, eave, rise, rmse, usable = found
+    contour = tuple((float(x), float(y)) for x, y in c)
+    out = [_roof_fit(c, contour, kinds, F, eave, rise, rmse, col, name, keep_shape) for col in np.nonzero(usable)[0]]
     return sorted(out, key=lambda f: f.rmse_m)
+
+
+def best_roof_fit(outline, pts_local: np.ndarray, name: str = "L1", keep_shape: bool = False) -> RoofFit | None:
+    """``fit_roofs(...)[0]`` (None where it is empty) without building the other candidates: the
+    first usable kind with the lowest trimmed RMSE, as the stable sort puts it first."""
+    found = _candidates(outline, pts_local)
+    if found is None:
+        return None
+    c, kinds, F, eave, rise, rmse, usable = found
+    cols = np.nonzero(usable)[0]
+    if not len(cols):
+        return None
+    col = min(cols.tolist(), key=lambda j: float(rmse[j]))
+    return _roof_fit(c, tuple((float(x), float(y)) for x, y in c), kinds, F, eave, rise, rmse, col, name, keep_shape)
