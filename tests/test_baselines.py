@@ -61,6 +61,24 @@ def test_footprint_lod1_uses_footprint_and_percentile(noisy_box_points):
         footprint_lod1_baseline(noisy_box_points, ground_z=0.0)
 
 
+def test_footprint_of_pieces_a_centimetre_apart_is_one_outline(noisy_box_points):
+    """A reference whose ground surfaces union to pieces 1 cm apart (199 of Den Haag's 844) is one
+    building: the LOD1 gets the whole of it, as ``arcpro run``'s tiling merges it, not the largest
+    piece; pieces metres apart still give the largest."""
+    from shapely.geometry import MultiPolygon
+
+    whole = footprint_lod1_baseline(noisy_box_points, footprint=FOOTPRINT, ground_z=0.0)
+    minx, miny, maxx, maxy = FOOTPRINT.bounds
+    mid = (minx + maxx) / 2
+    pieces = MultiPolygon([Polygon([(minx, miny), (mid - 0.005, miny), (mid - 0.005, maxy), (minx, maxy)]),
+                           Polygon([(mid + 0.005, miny), (maxx, miny), (maxx, maxy), (mid + 0.005, maxy)])])
+    merged = footprint_lod1_baseline(noisy_box_points, footprint=pieces, ground_z=0.0)
+    assert merged.volume == pytest.approx(whole.volume, rel=1e-3)
+    apart = MultiPolygon([Polygon([(minx, miny), (mid - 2, miny), (mid - 2, maxy), (minx, maxy)]),
+                          Polygon([(mid + 1, miny), (maxx, miny), (maxx, maxy), (mid + 1, maxy)])])
+    assert footprint_lod1_baseline(noisy_box_points, footprint=apart, ground_z=0.0).volume < 0.6 * whole.volume
+
+
 def test_hull_extrusion_ignores_footprints_and_uses_the_hull(noisy_box_points):
     a = hull_extrusion_baseline(noisy_box_points, ground_z=0.0)
     b = hull_extrusion_baseline(noisy_box_points, footprint=Polygon([(0, 0), (1, 0), (1, 1)]), ground_z=0.0)

@@ -42,8 +42,9 @@ def _ground(pts: np.ndarray, ground_z: float | None) -> float:
 
 def outline(points: np.ndarray, footprint: Any = None, hull: str = "convex", concave_ratio: float = 0.3):
     """The 2D outline a baseline builds on: the footprint (shapely polygon or an (K, 2)
-    coordinate sequence; made valid, largest part kept) or a hull of the points' xy.
-    None when no polygon with area results."""
+    coordinate sequence; made valid, its parts that run along each other within
+    ``MULTIPOLYGON_MERGE_M`` merged as the tiling merges them, then the largest part kept) or a
+    hull of the points' xy. None when no polygon with area results."""
     import shapely
     from shapely.geometry import MultiPoint, Polygon
     from shapely.geometry.polygon import orient
@@ -62,6 +63,12 @@ def outline(points: np.ndarray, footprint: Any = None, hull: str = "convex", con
     polys = [g for g in getattr(poly, "geoms", [poly]) if g.geom_type == "Polygon" and g.area > 0]
     if not polys:
         return None
+    if footprint is not None and len(polys) > 1:
+        # a footprint of pieces a centimetre apart (reference ground surfaces often are) is one
+        # building: the same outline ``arcpro run`` gets (tiling.footprints.merge_close_parts)
+        from arcpro_geo.tiling.footprints import MULTIPOLYGON_MERGE_M, merge_close_parts
+
+        polys = [g for g in merge_close_parts(polys, MULTIPOLYGON_MERGE_M) if g.geom_type == "Polygon" and g.area > 0]
     return orient(max(polys, key=lambda g: g.area), 1.0)  # counter-clockwise exterior
 
 
