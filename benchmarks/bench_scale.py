@@ -121,7 +121,7 @@ def _row(name: str, r: dict) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sizes", type=int, nargs="+", default=[150, 1000])
+    ap.add_argument("--sizes", type=int, nargs="*", default=[150, 1000], help="synthetic city sizes (none: only --delft / --small)")
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--delft", action="store_true", help="also the Delft tile (../shared/data/delft)")

@@ -75,6 +75,9 @@ class RunOptions:
     batch_points: int = _opt(200_000, "points per model batch: buildings are gathered into batches of about "
                              "this many points (part of the configuration: batching changes floating-point sums)",
                              group="model")
+    batch_buildings: int = _opt(16, "most buildings per model batch: a batch is also a worker's unit of work, so "
+                                "small batches keep every worker busy to the end of a small job (part of the "
+                                "configuration, as batch_points is)", group="model")
     # --- the per-building pass ------------------------------------------------------------------
     min_points: int = _opt(1, "buildings with fewer selected points are skipped (too_few_points); the footprint "
                            "carries the outline, so one point gives a height (the LOD1 extrusion) and three a "
@@ -161,7 +164,7 @@ class RunOptions:
             check_decoding(self.decoding, self.candidates, self.beam_size)
         except _DecodingError as e:
             _fail(e.option, str(e))
-        for name in ("beam_size", "candidates", "batch_points", "workers", "chunk_size"):
+        for name in ("beam_size", "candidates", "batch_points", "batch_buildings", "workers", "chunk_size"):
             if getattr(self, name) < 1:
                 _fail(name, f"must be >= 1, got {getattr(self, name)}")
         if self.group_points < 0:

@@ -59,8 +59,9 @@ class RunOutcome:
         return 1 if self.counts.get("failed", 0) else 0
 
 
-def _batches(tiles, batch_points: int, done: set[str]) -> Iterator[list]:
-    """Buildings gathered into batches of about ``batch_points`` points (at least one each).
+def _batches(tiles, batch_points: int, done: set[str], batch_buildings: int | None = None) -> Iterator[list]:
+    """Buildings gathered into batches of about ``batch_points`` points (at least one each) and at
+    most ``batch_buildings`` buildings (None: no limit).
 
     Batch boundaries are laid over the whole stream, done buildings included, so a resumed run
     forms exactly the batches of an uninterrupted one (a batched decoder's floating-point sums
@@ -69,7 +70,7 @@ def _batches(tiles, batch_points: int, done: set[str]) -> Iterator[list]:
     for t in tiles:
         batch.append(t)
         n += t.n_points
-        if n >= batch_points:
+        if n >= batch_points or (batch_buildings is not None and len(batch) >= batch_buildings):
             if any(b.id not in done for b in batch):
                 yield batch
             batch, n = [], 0
@@ -187,7 +188,7 @@ def _model_pass(opts, spec: PredictorSpec, plan, manifest, done: set[str], pendi
     points_bar = progress.bar("reading points", total=None, unit="pt")
     try:
         tiles = plan.iter_building_tiles(progress=points_bar.absolute)
-        for _, results in engine.map(_batches(tiles, opts.batch_points, done)):
+        for _, results in engine.map(_batches(tiles, opts.batch_points, done, opts.batch_buildings)):
             for r in results:
                 if r.id not in done:
                     manifest.record(r)

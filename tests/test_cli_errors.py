@@ -222,8 +222,8 @@ def _one_building_fails(inp, tmp, mp):
     fault = _with_predictor(mp)
     real_batches = run._batches
 
-    def first_building_fails(tiles, batch_points, done):
-        for batch in real_batches(tiles, batch_points, done):
+    def first_building_fails(tiles, batch_points, done, batch_buildings=None):
+        for batch in real_batches(tiles, batch_points, done, batch_buildings):
             fault.setdefault("raise_for", batch[0].n_points)
             yield batch
 

@@ -165,3 +165,21 @@ def test_process_pool_equals_in_process(inputs, reference, tmp_path):
     assert _tree_bytes(out / "3dtiles") == _tree_bytes(reference / "3dtiles")  # every tile and the tileset
     assert report(out)["counts"] == report(reference)["counts"]
     assert [l["id"] for l in read_lines(out)] == inputs["ids"]
+
+
+def test_batches_are_bounded_by_points_and_buildings_and_stable_under_resume():
+    """Batches close at ``batch_points`` points or ``batch_buildings`` buildings, whichever comes
+    first; a resumed run (some buildings done) forms the same boundaries and skips only batches
+    whose buildings are all done."""
+    from types import SimpleNamespace
+
+    from arcpro_geo.processing.run import _batches
+
+    tiles = [SimpleNamespace(id=f"b{k}", n_points=n) for k, n in enumerate([50, 10, 10, 10, 10, 10, 10, 300, 5, 5])]
+    ids = lambda bs: [[t.id for t in b] for b in bs]  # noqa: E731
+    assert ids(_batches(tiles, 100, set())) == [[f"b{k}" for k in range(6)], ["b6", "b7"], ["b8", "b9"]]
+    capped = ids(_batches(tiles, 100, set(), 3))
+    assert capped == [["b0", "b1", "b2"], ["b3", "b4", "b5"], ["b6", "b7"], ["b8", "b9"]]
+    # a run resumed with b0-b5 and b8 done: the same boundaries, the finished batch not run again
+    assert ids(_batches(tiles, 100, {"b0", "b1", "b2", "b3", "b4", "b5", "b8"}, 3)) == [["b6", "b7"], ["b8", "b9"]]
+    assert all(len(b) <= 3 for b in capped)
