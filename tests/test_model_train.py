@@ -184,6 +184,32 @@ def test_cli_train_and_export(tmp_path):
     assert read_metadata(tmp_path / "half.safetensors")["exported_fp16"] is True
 
 
+def test_cli_resume_keeps_the_runs_own_configuration(tmp_path, capsys):
+    """A run started with --seed 7 and resumed with the config file alone (whose seed is another)
+    must not go on with the file's seed: that is refused, saying which field differs; a resume
+    without --config continues with the run's own configuration (config.json), more steps allowed."""
+    import json
+
+    from arcpro_geo.processing.cli import main
+
+    cfg = tmp_path / "t.toml"
+    cfg.write_text('[model]\npreset = "tiny"\n[train]\nsteps = 4\nbatch_size = 2\nwarmup_steps = 1\nval_every_steps = 4\n'
+                   'val_size = 2\nval_hd_size = 1\nnum_workers = 0\ngenerator = "model_synth:make_sample"\n')
+    out = tmp_path / "run"
+    assert main(["train", "--config", str(cfg), "--out", str(out), "--seed", "7", "--steps", "2", "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["train", "--config", str(cfg), "--out", str(out), "--resume", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "train.seed = 7 (the run)" in err and "config.json" in err and "Traceback" not in err
+    assert main(["train", "--out", str(out), "--resume", "--seed", "8", "--quiet"]) == 2
+    assert "train.seed = 7" in capsys.readouterr().err
+    assert json.loads((out / "config.json").read_text())["train"]["seed"] == 7  # nothing rewritten
+    assert main(["train", "--out", str(out), "--resume", "--steps", "4", "--quiet"]) == 0
+    assert read_metadata(out / "last.safetensors")["step"] == 4
+    assert json.loads((out / "config.json").read_text())["train"]["seed"] == 7
+    assert main(["train", "--resume", "--quiet"]) == 2  # no run named
+
+
 def test_sigterm_to_the_process_group_checkpoints_with_a_synthesis_worker(tmp_path):
     """A kill of the whole process group (what Ctrl-C in a terminal or a job scheduler does) must
     checkpoint, not crash on the killed DataLoader worker. Triggered when the first training record

@@ -63,10 +63,12 @@ def run(args) -> int:
         print(f"wrote {args.export_fp16[1]} ({args.export_fp16[1].stat().st_size / 1e6:.1f} MB, step {meta.get('step')}, "
               f"{meta.get('samples_seen')} samples)")
         return EXIT_OK
-    if args.config is None:
-        raise UsageError("--config is required (or --export-fp16 CHECKPOINT OUT)")
+    saved = _saved_config(args) if args.resume else None
+    if args.config is None and saved is None:
+        raise UsageError("--config is required (or --export-fp16 CHECKPOINT OUT; --resume --out DIR continues "
+                         "the run in DIR with the configuration it was started with)")
     try:
-        run_cfg = load_run_config(args.config)
+        run_cfg = load_run_config(args.config) if args.config is not None else saved
     except ValueError as e:
         raise UsageError(str(e)) from e
     overrides = {}
@@ -82,6 +84,8 @@ def run(args) -> int:
         overrides["device"] = args.device
     if overrides:
         run_cfg = dataclasses.replace(run_cfg, train=dataclasses.replace(run_cfg.train, **overrides))
+    if saved is not None:
+        run_cfg = _resumed_config(saved, run_cfg, args)
     out = args.out or Path("runs") / args.config.stem
     try:
         rec = train(run_cfg, out, resume=args.resume, time_limit_minutes=args.time_limit, progress=not args.quiet,
@@ -90,3 +94,61 @@ def run(args) -> int:
         raise UsageError(str(e)) from e
     print(f"run directory: {out}  last record: {rec}")
     return EXIT_OK
+
+
+#: What a resumed run may change: how it runs (threads, workers, device) and how long (steps, which
+#: sets the schedule's length). Everything else, the seed above all (it fixes the data stream), is
+#: the run's own.
+RESUME_MAY_CHANGE = ("steps", "threads", "num_workers", "device")
+
+
+def _saved_config(args):
+    """The configuration the run in ``--out`` was started with (its ``config.json``), or None
+    where it has none (then ``--config`` must say it)."""
+    import json
+
+    from arcpro_geo.model.config import RunConfig
+    from arcpro_geo.processing.cli import UsageError
+
+    out = args.out or (Path("runs") / args.config.stem if args.config is not None else None)
+    if out is None:
+        raise UsageError("--resume needs --out DIR (the run to continue)")
+    path = Path(out) / "config.json"
+    if not path.exists():
+        return None
+    try:
+        return RunConfig.from_json(json.loads(path.read_text()))
+    except (ValueError, KeyError, TypeError) as e:
+        raise UsageError(f"--resume: {path} is not a run configuration ({e})") from e
+
+
+def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+    out = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += _differences(va, vb, f"{prefix}{k}.")
+        elif va != vb:
+            out.append(f"{prefix}{k} = {va!r} (the run) against {vb!r}")
+    return out
+
+
+def _resumed_config(saved, asked, args):
+    """``saved`` (the run's configuration) with what a resume may change taken from ``asked`` (the
+    configuration ``--config`` and the options give); a UsageError where ``asked`` differs from the
+    run in anything else. A resume that took ``--config``'s seed instead of the run's would go on
+    with another data stream while the log reads as one run."""
+    from arcpro_geo.processing.cli import UsageError
+
+    keep = {k: getattr(asked.train, k) for k in RESUME_MAY_CHANGE}
+    want = dataclasses.replace(asked, train=dataclasses.replace(asked.train, **{k: getattr(saved.train, k)
+                                                                               for k in RESUME_MAY_CHANGE}))
+    diff = _differences(saved.to_json(), want.to_json())
+    if diff:
+        where = args.out or "the run directory"
+        given = f"--config {args.config}" if args.config is not None else "the options"
+        raise UsageError(f"--resume continues {where} with the configuration it was started with "
+                         f"({where}/config.json), and {given} differ from it: " + "; ".join(diff[:6])
+                         + (f"; and {len(diff) - 6} more" if len(diff) > 6 else "")
+                         + ". Leave out --config (and --seed), or start a new run with another --out.")
+    return dataclasses.replace(saved, train=dataclasses.replace(saved.train, **keep))
