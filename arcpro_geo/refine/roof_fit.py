@@ -116,8 +116,8 @@ def _shape_columns(c: np.ndarray, kinds, xy: np.ndarray, DV: np.ndarray | None =
 
 
 def _candidates(outline, pts_local: np.ndarray):
-    """The columns every roof fit shares: (contour, kinds, unit shapes (N, K), eave, rise, trimmed
-    rmse, usable (K,) bool), or None with fewer than 3 points or vertices. A column is usable where
+    """The columns every roof fit shares: (contour as a tuple of (x, y) floats, kinds, unit shapes
+    (N, K), eave, rise, trimmed rmse, usable (K,) bool), or None with fewer than 3 points or vertices. A column is usable where
     its eave is at least ``MIN_EAVE_M`` and a pitched roof rises at least ``MIN_RISE_M`` and no
     steeper than ``MAX_PITCH_DEG``. The outline's geometry (edge distances of its vertices, a hip's
     inradius, a pyramid's apex distances) is computed once for all kinds."""
@@ -145,10 +145,10 @@ def _candidates(outline, pts_local: np.ndarray):
         if roof_type != "flat" and (r < MIN_RISE_M or r > max_slope * roof_run(c, roof_type, k, DV, inr, dc)):
             continue
         usable[col] = True
-    return c, kinds, F, eave, rise, rmse, usable
+    return tuple((float(x), float(y)) for x, y in c), kinds, F, eave, rise, rmse, usable
 
 
-def _roof_fit(c: np.ndarray, contour: tuple, kinds, F, eave, rise, rmse, col: int, name: str, keep_shape: bool) -> RoofFit:
+def _roof_fit(contour: tuple, kinds, F, eave, rise, rmse, col: int, name: str, keep_shape: bool) -> RoofFit:
     roof_type, k = kinds[col]
     r = rise[col]
     roof = None if roof_type == "flat" else Roof(roof_type, float(r), k if roof_type in ("shed", "gable") else 0)
@@ -164,9 +164,8 @@ def fit_roofs(outline, pts_local: np.ndarray, name: str = "L1", keep_shape: bool
     found = _candidates(outline, pts_local)
     if found is None:
         return []
-    c, kinds, F, eave, rise, rmse, usable = found
-    contour = tuple((float(x), float(y)) for x, y in c)
-    out = [_roof_fit(c, contour, kinds, F, eave, rise, rmse, col, name, keep_shape) for col in np.nonzero(usable)[0]]
+    contour, kinds, F, eave, rise, rmse, usable = found
+    out = [_roof_fit(contour, kinds, F, eave, rise, rmse, col, name, keep_shape) for col in np.nonzero(usable)[0]]
     return sorted(out, key=lambda f: f.rmse_m)
 
 
@@ -176,9 +175,9 @@ def best_roof_fit(outline, pts_local: np.ndarray, name: str = "L1", keep_shape: 
     found = _candidates(outline, pts_local)
     if found is None:
         return None
-    c, kinds, F, eave, rise, rmse, usable = found
+    contour, kinds, F, eave, rise, rmse, usable = found
     cols = np.nonzero(usable)[0]
     if not len(cols):
         return None
     col = min(cols.tolist(), key=lambda j: float(rmse[j]))
-    return _roof_fit(c, tuple((float(x), float(y)) for x, y in c), kinds, F, eave, rise, rmse, col, name, keep_shape)
+    return _roof_fit(contour, kinds, F, eave, rise, rmse, col, name, keep_shape)

@@ -63,7 +63,8 @@ def run(args) -> int:
         print(f"wrote {args.export_fp16[1]} ({args.export_fp16[1].stat().st_size / 1e6:.1f} MB, step {meta.get('step')}, "
               f"{meta.get('samples_seen')} samples)")
         return EXIT_OK
-    saved = _saved_config(args) if args.resume else None
+    out = args.out or (Path("runs") / args.config.stem if args.config is not None else None)
+    saved = _saved_config(out) if args.resume and out is not None else None
     if args.config is None and saved is None:
         raise UsageError("--config is required (or --export-fp16 CHECKPOINT OUT; --resume --out DIR continues "
                          "the run in DIR with the configuration it was started with)")
@@ -85,8 +86,7 @@ def run(args) -> int:
     if overrides:
         run_cfg = dataclasses.replace(run_cfg, train=dataclasses.replace(run_cfg.train, **overrides))
     if saved is not None:
-        run_cfg = _resumed_config(saved, run_cfg, args)
-    out = args.out or Path("runs") / args.config.stem
+        run_cfg = _resumed_config(saved, run_cfg, out, args.config)
     try:
         rec = train(run_cfg, out, resume=args.resume, time_limit_minutes=args.time_limit, progress=not args.quiet,
                     init_from=args.init_from)
@@ -102,17 +102,14 @@ def run(args) -> int:
 RESUME_MAY_CHANGE = ("steps", "threads", "num_workers", "device")
 
 
-def _saved_config(args):
-    """The configuration the run in ``--out`` was started with (its ``config.json``), or None
+def _saved_config(out: Path):
+    """The configuration the run in ``out`` was started with (its ``config.json``), or None
     where it has none (then ``--config`` must say it)."""
     import json
 
     from arcpro_geo.model.config import RunConfig
     from arcpro_geo.processing.cli import UsageError
 
-    out = args.out or (Path("runs") / args.config.stem if args.config is not None else None)
-    if out is None:
-        raise UsageError("--resume needs --out DIR (the run to continue)")
     path = Path(out) / "config.json"
     if not path.exists():
         return None
@@ -133,7 +130,7 @@ def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
     return out
 
 
-def _resumed_config(saved, asked, args):
+def _resumed_config(saved, asked, out: Path, config: Path | None):
     """``saved`` (the run's configuration) with what a resume may change taken from ``asked`` (the
     configuration ``--config`` and the options give); a UsageError where ``asked`` differs from the
     run in anything else. A resume that took ``--config``'s seed instead of the run's would go on
@@ -145,10 +142,9 @@ def _resumed_config(saved, asked, args):
                                                                                for k in RESUME_MAY_CHANGE}))
     diff = _differences(saved.to_json(), want.to_json())
     if diff:
-        where = args.out or "the run directory"
-        given = f"--config {args.config}" if args.config is not None else "the options"
-        raise UsageError(f"--resume continues {where} with the configuration it was started with "
-                         f"({where}/config.json), and {given} differ from it: " + "; ".join(diff[:6])
+        given = f"--config {config}" if config is not None else "the options"
+        raise UsageError(f"--resume continues {out} with the configuration it was started with "
+                         f"({Path(out) / 'config.json'}), and {given} differ from it: " + "; ".join(diff[:6])
                          + (f"; and {len(diff) - 6} more" if len(diff) > 6 else "")
                          + ". Leave out --config (and --seed), or start a new run with another --out.")
     return dataclasses.replace(saved, train=dataclasses.replace(saved.train, **keep))
