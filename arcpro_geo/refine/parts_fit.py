@@ -159,6 +159,25 @@ def _fit_part(ring, pts: np.ndarray, mask: np.ndarray, tau: float) -> _Part | No
     return _Part(ring, mask, layer, fit.kind, _robust_cost(z - model, tau))
 
 
+def _fit_pair(r1, r2, m1: np.ndarray, m2: np.ndarray, pts: np.ndarray, tau: float,
+              limit: float) -> tuple[_Part, _Part] | None:
+    """The two sides of a cut fitted, or None where either cannot be or their costs do not sum
+    to below ``limit``. The side with more points is fitted first, and where its cost alone
+    reaches ``limit`` the other is not fitted at all: costs are never negative, so the sum could
+    not get below it either (the same answer as fitting both, for about half the fits)."""
+    sides = [(r1, m1), (r2, m2)]
+    first = 0 if m1.sum() >= m2.sum() else 1
+    (ra, ma), (rb, mb) = sides[first], sides[1 - first]
+    a = _fit_part(ra, pts, ma, tau)
+    if a is None or a.cost >= limit:
+        return None
+    b = _fit_part(rb, pts, mb, tau)
+    if b is None:
+        return None
+    p1, p2 = (a, b) if first == 0 else (b, a)
+    return (p1, p2) if p1.cost + p2.cost < limit else None
+
+
 def _halves(poly: Polygon, origin: np.ndarray, axis: np.ndarray, at: float):
     """The two sides of the line through ``origin + at * axis`` perpendicular to ``axis``."""
     normal = np.array([-axis[1], axis[0]])
@@ -231,10 +250,7 @@ def _best_split(part: _Part, pts: np.ndarray, tau: float,
         if found is None:
             return None
         (r1, m1), (r2, m2), _ = found
-        p1, p2 = _fit_part(r1, pts, m1, tau), _fit_part(r2, pts, m2, tau)
-        if p1 is None or p2 is None or p1.cost + p2.cost >= _required(part.cost, int(part.mask.sum())):
-            return None
-        return p1, p2
+        return _fit_pair(r1, r2, m1, m2, pts, tau, _required(part.cost, int(part.mask.sum())))
     found = _rank_cuts(part, pts, tau, None, part.cost)
     return None if found is None else found[2]
 
@@ -433,14 +449,10 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
         m2 = part.mask & ~m1
         if m1.sum() < MIN_PART_POINTS or m2.sum() < MIN_PART_POINTS:
             return
-        if sub is None:
-            p1, p2 = _fit_part(r1, pts, m1, tau), _fit_part(r2, pts, m2, tau)
-        else:
-            p1, p2 = _fit_part(r1, pts, m1 & sub, tau), _fit_part(r2, pts, m2 & sub, tau)
-        if p1 is None or p2 is None:
-            return
-        if p1.cost + p2.cost < min(best_cost, below):
-            best, best_cost = ((r1, m1), (r2, m2), (p1, p2)), p1.cost + p2.cost
+        limit = min(best_cost, below)
+        found = _fit_pair(r1, r2, m1 if sub is None else m1 & sub, m2 if sub is None else m2 & sub, pts, tau, limit)
+        if found is not None:
+            best, best_cost = ((r1, m1), (r2, m2), found), found[0].cost + found[1].cost
 
     straight = []  # (axis, the part's points along it, position of the cut)
     for e in (rect[1] - rect[0], rect[2] - rect[1]):
