@@ -341,3 +341,40 @@ def test_t_junction_splits_that_feed_each_other_are_refused_not_looped_on():
     with pytest.raises(CompileError) as e:
         _split_t_junctions(asm, case["eps"])
     assert e.value.reason == "stitch_failed" and "does not end" in e.value.message
+
+
+def test_the_t_junction_prefilter_changes_nothing(monkeypatch):
+    """The stitch clears most triangles of T-junctions at once (``_clean_triangles``) instead of
+    one by one: on stitched terraces (parts with and without children, several roofs, rotated off
+    the axes) and on the Delft case whose splits never end, both ways give the same triangles, in
+    the same order, or the same refusal."""
+    import copy
+    import json
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    from arcpro_geo.compiler import stitch
+    from arcpro_geo.compiler.errors import CompileError
+
+    plain = stitch._split_t_junctions
+    compared = []
+
+    def both(asm, eps, prefilter=True):
+        ref = SimpleNamespace(vertices=asm.vertices.copy(), tris=copy.copy(asm.tris))
+        plain(ref, eps, prefilter=False)
+        plain(asm, eps)
+        assert asm.tris == ref.tris
+        compared.append(sum(stitch._clean_triangles(asm.vertices, np.asarray([t[:3] for t in asm.tris]), eps)))
+
+    monkeypatch.setattr(stitch, "_split_t_junctions", both)
+    for p in _terraces(1, 30) + _terraces(2, 20, children=True):
+        compile_program(p)
+    assert len(compared) >= 40 and sum(compared) > 0
+    case = json.loads((Path(__file__).parent / "fixtures" / "delft_stitch_t_junction_cycle.json").read_text())
+    messages = []
+    for prefilter in (False, True):
+        asm = SimpleNamespace(vertices=np.asarray(case["vertices"], dtype=np.float64), tris=[tuple(t) for t in case["tris"]])
+        with pytest.raises(CompileError) as e:
+            plain(asm, case["eps"], prefilter=prefilter)
+        messages.append(e.value.message)
+    assert messages[0] == messages[1]

@@ -386,3 +386,48 @@ def test_cut_ranking_puts_the_step_first_and_all_candidates_equal_the_plain_sear
     assert ranked.parts == plain.parts == 2 and ranked.program == plain.program
     monkeypatch.setattr(pf, "CUT_CANDIDATES", 100)
     assert fit_parts(RECT, pts).program == plain.program
+
+
+@needs_shared("delft")
+def test_a_cut_whose_larger_side_alone_costs_too_much_is_not_fitted_further(monkeypatch):
+    """The cut search fits a cut's larger side first and skips the other where that side's cost
+    alone already reaches the best split so far (costs are never negative). The search finds
+    exactly what fitting both sides of every cut finds, on synthetic terraces and on stepped and
+    plain Delft buildings, with fewer single-roof fits."""
+    import shapely.affinity
+
+    import arcpro_geo.refine.parts_fit as pf
+    from arcpro_geo.refine.outline import simplify_outline
+
+    def plain_pair(r1, r2, m1, m2, pts, tau, limit):
+        p1, p2 = pf._fit_part(r1, pts, m1, tau), pf._fit_part(r2, pts, m2, tau)
+        if p1 is None or p2 is None or p1.cost + p2.cost >= limit:
+            return None
+        return p1, p2
+
+    fits = {"n": 0}
+    fit_part = pf._fit_part
+
+    def counted(*a):
+        fits["n"] += 1
+        return fit_part(*a)
+
+    monkeypatch.setattr(pf, "_fit_part", counted)
+    cases = [(RECT, _pts([((0, 8), 5.0, "flat", 0.0, 0), ((8, 16), 9.0, "gable", 2.5, 0),
+                          ((16, 24), 13.0, "shed", 1.5, 0)], n=6000, seed=4)),
+             (RECT, _pts([((0, 12), 6.0, "gable", 3.0, 0), ((12, 24), 9.0, "shed", 2.0, 0)]))]
+    for t in delft_tiles("b31bd3852", "b31bbb1ca", "b31bcc27a"):
+        cases.append((simplify_outline(shapely.affinity.translate(t.footprint.polygon, -t.origin[0], -t.origin[1])),
+                      t.xyz_local.astype(np.float64)))
+    counts = []
+    for ring, pts in cases:
+        fits["n"] = 0
+        fast = fit_parts(ring, pts)
+        n_fast = fits["n"]
+        with monkeypatch.context() as m:
+            m.setattr(pf, "_fit_pair", plain_pair)
+            fits["n"] = 0
+            plain = fit_parts(ring, pts)
+        assert fast == plain
+        counts.append((n_fast, fits["n"]))
+    assert all(a <= b for a, b in counts) and sum(a for a, _ in counts) < 0.9 * sum(b for _, b in counts), counts

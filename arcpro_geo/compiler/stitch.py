@@ -132,16 +132,48 @@ def _cut_plane(asm: _Assembly, gi: int, gj: int, p: np.ndarray, u: np.ndarray, e
     asm.tris = [t for k, t in enumerate(asm.tris) if k not in dead] + new
 
 
-def _split_t_junctions(asm: _Assembly, eps: float) -> None:
+def _clean_triangles(v: np.ndarray, f: np.ndarray, eps: float) -> np.ndarray:
+    """(T,) bool: the triangles that :func:`_split_t_junctions` keeps as they are, found for all of
+    them at once: every edge longer than ``2 eps`` and no vertex within ``2 eps`` of an edge's line
+    more than ``eps / 2`` inside its ends. Those margins are wider than the exact test's (``eps``)
+    by far more than rounding, so every triangle that test would split, drop or refuse is left to
+    it; the rest need no test."""
+    if not len(f):
+        return np.zeros(0, dtype=bool)
+    x = v[f].reshape(-1, 3)  # each triangle's edges x -> y, in the exact test's order
+    d = v[np.roll(f, -1, axis=1)].reshape(-1, 3) - x
+    length2 = (d * d).sum(axis=1)
+    length = np.sqrt(length2)
+    near = np.zeros(len(x), dtype=bool)
+    step = max(1, 2 ** 20 // max(3 * len(v), 1))
+    for lo in range(0, len(x), step):  # (edges, vertices, xyz) in blocks of about a million values
+        rel = v[None, :, :] - x[lo:lo + step, None, :]
+        s = np.einsum("evk,ek->ev", rel, d[lo:lo + step]) / np.maximum(length2[lo:lo + step, None], 1e-300)
+        dist = np.sqrt(((rel - s[..., None] * d[lo:lo + step, None, :]) ** 2).sum(axis=2))
+        L = length[lo:lo + step, None]
+        near[lo:lo + step] = ((dist <= 2 * eps) & (s * L > eps / 2) & ((1 - s) * L > eps / 2)).any(axis=1)
+    return (~near & (length > 2 * eps)).reshape(-1, 3).all(axis=1)
+
+
+def _split_t_junctions(asm: _Assembly, eps: float, prefilter: bool = True) -> None:
     """Insert every vertex that lies inside a triangle's edge into that edge (splitting the
-    triangle), until no edge has a vertex in its interior."""
+    triangle), until no edge has a vertex in its interior. ``prefilter`` passes the triangles
+    :func:`_clean_triangles` clears without testing them one by one (the same result, tested)."""
     v = asm.vertices
     work, out = list(asm.tris), []
+    # the first pass's answer for most of them, found at once
+    clean = _clean_triangles(v, np.asarray([t[:3] for t in work], dtype=np.int64).reshape(-1, 3), eps)
+    original = len(work) if prefilter else 0
     # A vertex lies inside the edges of at most the two triangles beside that edge, so a closed
     # assembly needs a few splits per vertex; more means the splits feed each other (near-collinear
     # slivers within eps of one another): refused, not looped on.
     budget = 8 * len(v) + 2 * len(work)
     while work:
+        if len(work) <= original:  # an original triangle: those without a vertex near an edge stay as they are
+            original = len(work) - 1
+            if clean[original]:
+                out.append(work.pop())
+                continue
         a, b, c, layer, g = work.pop()
         for x, y, z in ((a, b, c), (b, c, a), (c, a, b)):
             d = v[y] - v[x]
