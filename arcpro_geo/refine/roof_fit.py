@@ -107,12 +107,34 @@ def _trimmed_lsq(z: np.ndarray, F: np.ndarray, pitched: np.ndarray):
 def _shape_columns(c: np.ndarray, kinds, xy: np.ndarray, DV: np.ndarray | None = None,
                    inr: float | None = None, dc: np.ndarray | None = None) -> np.ndarray:
     """(N, K) unit shapes of every kind, sharing the point-to-edge distances (the values of
-    :func:`arcpro_geo.dsl.roofgeom.unit_shape`); ``DV``, ``inr`` and ``dc`` as
-    :func:`arcpro_geo.dsl.roofgeom.shape_from_distances` takes them, computed here when None."""
+    :func:`arcpro_geo.dsl.roofgeom.unit_shape`, the same arithmetic for all sheds and all gables
+    at once); ``DV``, ``inr`` and ``dc`` as :func:`arcpro_geo.dsl.roofgeom.shape_from_distances`
+    takes them, computed here when None."""
     a, nrm = edge_frames(c)
     D = xy @ nrm.T - np.einsum("ek,ek->e", a, nrm)  # edge_distances as one product: (N, E)
     DV = edge_distances(c, c) if DV is None else DV
-    return np.column_stack([np.clip(shape_from_distances(c, t, k, D, DV, inr, dc), 0.0, 1.0) for t, k in kinds])
+    F = np.zeros((len(xy), len(kinds)))
+    for roof_type in ("shed", "gable"):
+        cols = [j for j, (t, _) in enumerate(kinds) if t == roof_type]
+        if not cols:
+            continue
+        edges = [kinds[j][1] for j in cols]
+        lo, hi = DV[:, edges].min(axis=0), DV[:, edges].max(axis=0)
+        ok = hi - lo > 0  # a degenerate range is no roof: its column stays 0
+        if not ok.all():
+            cols, edges, lo, hi = ([x for x, g in zip(v, ok) if g] for v in (cols, edges, lo, hi))
+            lo, hi = np.asarray(lo), np.asarray(hi)
+        if roof_type == "shed":
+            F[:, cols] = (D[:, edges] - lo) / (hi - lo)
+        else:
+            m = 0.5 * (lo + hi)
+            F[:, cols] = 1.0 - np.abs(D[:, edges] - m) / (m - lo)
+    for j, (t, k) in enumerate(kinds):
+        if t in ("hip", "pyramid"):
+            F[:, j] = shape_from_distances(c, t, k, D, DV, inr, dc)
+        elif t not in ("flat", "shed", "gable"):
+            raise ValueError(f"unknown roof type {t!r}")
+    return np.clip(F, 0.0, 1.0, out=F)
 
 
 def _candidates(outline, pts_local: np.ndarray):
