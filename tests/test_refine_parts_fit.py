@@ -390,8 +390,9 @@ def test_cut_ranking_puts_the_step_first_and_all_candidates_equal_the_plain_sear
 
 @needs_shared("delft")
 def test_a_cut_whose_larger_side_alone_costs_too_much_is_not_fitted_further(monkeypatch):
-    """The cut search fits a cut's larger side first and skips the other where that side's cost
-    alone already reaches the best split so far (costs are never negative). The search finds
+    """The cut search makes and fits a cut's larger side first and neither makes nor fits the other
+    where that side's cost alone already reaches the best split so far (costs are never
+    negative). The search finds
     exactly what fitting both sides of every cut finds, on synthetic terraces and on stepped and
     plain Delft buildings, with fewer single-roof fits."""
     import shapely.affinity
@@ -399,7 +400,10 @@ def test_a_cut_whose_larger_side_alone_costs_too_much_is_not_fitted_further(monk
     import arcpro_geo.refine.parts_fit as pf
     from arcpro_geo.refine.outline import simplify_outline
 
-    def plain_pair(r1, r2, m1, m2, pts, tau, limit):
+    def plain_pair(r1, r2, m1, m2, pts, tau, limit):  # both sides made and fitted, always
+        r1, r2 = (r() if callable(r) else r for r in (r1, r2))
+        if r1 is None or r2 is None:
+            return None
         p1, p2 = pf._fit_part(r1, pts, m1, tau), pf._fit_part(r2, pts, m2, tau)
         if p1 is None or p2 is None or p1.cost + p2.cost >= limit:
             return None

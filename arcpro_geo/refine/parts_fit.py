@@ -159,35 +159,47 @@ def _fit_part(ring, pts: np.ndarray, mask: np.ndarray, tau: float) -> _Part | No
     return _Part(ring, mask, layer, fit.kind, _robust_cost(z - model, tau))
 
 
-def _fit_pair(r1, r2, m1: np.ndarray, m2: np.ndarray, pts: np.ndarray, tau: float,
+def _fit_pair(side1, side2, m1: np.ndarray, m2: np.ndarray, pts: np.ndarray, tau: float,
               limit: float) -> tuple[_Part, _Part] | None:
-    """The two sides of a cut fitted, or None where either cannot be or their costs do not sum
-    to below ``limit``. The side with more points is fitted first, and where its cost alone
-    reaches ``limit`` the other is not fitted at all: costs are never negative, so the sum could
-    not get below it either (the same answer as fitting both, for about half the fits)."""
-    sides = [(r1, m1), (r2, m2)]
+    """The two sides of a cut fitted, or None where either has no usable ring or cannot be
+    fitted, or their costs do not sum to below ``limit``; ``side1`` and ``side2`` are rings, or
+    callables that make them (None where the side is no usable part). The side with more points
+    is made and fitted first, and where its cost alone reaches ``limit`` the other is neither made
+    nor fitted: costs are never negative, so the sum could not get below it either (the same
+    answer as fitting both, for about three quarters of the fits)."""
+    sides = [(side1, m1), (side2, m2)]
     first = 0 if m1.sum() >= m2.sum() else 1
-    (ra, ma), (rb, mb) = sides[first], sides[1 - first]
-    a = _fit_part(ra, pts, ma, tau)
-    if a is None or a.cost >= limit:
-        return None
-    b = _fit_part(rb, pts, mb, tau)
-    if b is None:
-        return None
-    p1, p2 = (a, b) if first == 0 else (b, a)
+    out = [None, None]
+    for k in (first, 1 - first):
+        make, mask = sides[k]
+        ring = make() if callable(make) else make
+        if ring is None:
+            return None
+        out[k] = _fit_part(ring, pts, mask, tau)
+        if out[k] is None or out[k].cost >= limit:
+            return None
+    p1, p2 = out
     return (p1, p2) if p1.cost + p2.cost < limit else None
 
 
-def _halves(poly: Polygon, origin: np.ndarray, axis: np.ndarray, at: float):
-    """The two sides of the line through ``origin + at * axis`` perpendicular to ``axis``."""
+def _half(poly: Polygon, origin: np.ndarray, axis: np.ndarray, at: float, side: int):
+    """Side 0 (before) or 1 (after) of the line through ``origin + at * axis`` perpendicular to
+    ``axis``."""
     normal = np.array([-axis[1], axis[0]])
     big = 1e4
     c = origin + at * axis
-    a = c - big * axis
+    if side == 0:
+        a = c - big * axis
+        return poly.intersection(Polygon([tuple(a + big * normal), tuple(c + big * normal), tuple(c - big * normal),
+                                          tuple(a - big * normal)]))
     b = c + big * axis
-    left = Polygon([tuple(a + big * normal), tuple(c + big * normal), tuple(c - big * normal), tuple(a - big * normal)])
-    right = Polygon([tuple(c + big * normal), tuple(b + big * normal), tuple(b - big * normal), tuple(c - big * normal)])
-    return poly.intersection(left), poly.intersection(right)
+    return poly.intersection(Polygon([tuple(c + big * normal), tuple(b + big * normal), tuple(b - big * normal),
+                                      tuple(c - big * normal)]))
+
+
+def _halves(poly: Polygon, origin: np.ndarray, axis: np.ndarray, at: float):
+    """Both sides of the line through ``origin + at * axis`` perpendicular to ``axis``."""
+    return _half(poly, origin, axis, at, 0), _half(poly, origin, axis, at, 1)
 
 
 #: Vertices of a part closer than this (m) are one.
@@ -442,17 +454,18 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
     neck = split_neck(part.ring)
     best, best_cost = None, _required(ref_cost, len(sel) if sub is None else int((part.mask & sub).sum()))
 
-    def consider(r1, r2, m1, below=math.inf):
+    def consider(side1, side2, m1, below=math.inf):
+        """``side1`` and ``side2`` make a side's ring (or None) when called: a side whose partner
+        already costs too much is never built (every way out below leaves ``best`` as it is, so
+        the order of the checks does not change the answer)."""
         nonlocal best, best_cost
-        if r1 is None or r2 is None:
-            return
         m2 = part.mask & ~m1
         if m1.sum() < MIN_PART_POINTS or m2.sum() < MIN_PART_POINTS:
             return
-        limit = min(best_cost, below)
-        found = _fit_pair(r1, r2, m1 if sub is None else m1 & sub, m2 if sub is None else m2 & sub, pts, tau, limit)
+        found = _fit_pair(side1, side2, m1 if sub is None else m1 & sub, m2 if sub is None else m2 & sub, pts, tau,
+                          min(best_cost, below))
         if found is not None:
-            best, best_cost = ((r1, m1), (r2, m2), found), found[0].cost + found[1].cost
+            best, best_cost = ((found[0].ring, m1), (found[1].ring, m2), found), found[0].cost + found[1].cost
 
     straight = []  # (axis, the part's points along it, position of the cut)
     for e in (rect[1] - rect[0], rect[2] - rect[1]):
@@ -478,10 +491,10 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
         keep = set(np.argsort(-gains, kind="stable")[:CUT_CANDIDATES].tolist())
         straight = [c for k, c in enumerate(straight) if k in keep]  # tried in their own order, as all would be
     for axis, proj, at in straight:
-        g1, g2 = _halves(poly, rect[0], axis, at)
         m1 = np.zeros(len(pts), dtype=bool)
         m1[sel[proj < at]] = True
-        consider(_as_ring(g1, neck), _as_ring(g2, neck), m1)
+        consider(lambda: _as_ring(_half(poly, rect[0], axis, at, 0), neck),
+                 lambda: _as_ring(_half(poly, rect[0], axis, at, 1), neck), m1)
     for box in box_candidates(part, pts, rect, ranked):
         inside = Polygon(box)
         xy = pts[sel, :2] - box[0]
@@ -491,7 +504,7 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
         su, sv = xy @ u / (u @ u), xy @ v / (v @ v)
         m1 = np.zeros(len(pts), dtype=bool)
         m1[sel[(su >= 0) & (su < 1) & (sv >= 0) & (sv < 1)]] = True
-        consider(_as_ring(poly.intersection(inside), neck), _as_ring(poly.difference(inside), neck), m1,
+        consider(lambda: _as_ring(poly.intersection(inside), neck), lambda: _as_ring(poly.difference(inside), neck), m1,
                  below=ref_cost - BOX_MIN_GAIN * tau ** 2)
     return best
 
