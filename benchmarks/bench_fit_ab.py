@@ -124,7 +124,7 @@ def main() -> None:
               + (f" ({', '.join(differ[label][:5])}{' ...' if len(differ[label]) > 5 else ''})" if differ[label] else ""))
     if args.out:
         doc = {"kind": "fit_ab", "command": "python benchmarks/bench_fit_ab.py " + " ".join(sys.argv[1:]),
-               "environment": environment(), "pythons": {k: v for k, v in pythons}, "keep": args.keep,
+               "environment": environment(), "pythons": dict(pythons), "keep": args.keep,
                "rounds": args.rounds, "buildings": len(tiles), "summary": summary,
                "ratios": {k: round(v, 3) for k, v in ratios.items()}, "differ": differ,
                "rows": {label: [{k: row[k] for k in ("i", "id", "round", "cpu_s")} for row in rows[label]]

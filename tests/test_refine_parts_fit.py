@@ -392,9 +392,8 @@ def test_cut_ranking_puts_the_step_first_and_all_candidates_equal_the_plain_sear
 def test_a_cut_whose_larger_side_alone_costs_too_much_is_not_fitted_further(monkeypatch):
     """The cut search makes and fits a cut's larger side first and neither makes nor fits the other
     where that side's cost alone already reaches the best split so far (costs are never
-    negative). The search finds
-    exactly what fitting both sides of every cut finds, on synthetic terraces and on stepped and
-    plain Delft buildings, with fewer single-roof fits."""
+    negative). The search finds exactly what fitting both sides of every cut finds, on synthetic
+    terraces and on stepped and plain Delft buildings, with fewer single-roof fits."""
     import shapely.affinity
 
     import arcpro_geo.refine.parts_fit as pf

@@ -161,9 +161,9 @@ def _split_t_junctions(asm: _Assembly, eps: float, prefilter: bool = True) -> No
     :func:`_clean_triangles` clears without testing them one by one (the same result, tested)."""
     v = asm.vertices
     work, out = list(asm.tris), []
-    # the first pass's answer for most of them, found at once
-    clean = _clean_triangles(v, np.asarray([t[:3] for t in work], dtype=np.int64).reshape(-1, 3), eps)
-    original = len(work) if prefilter else 0
+    original = len(work) if prefilter else 0  # the original triangles not yet taken: the bottom of the stack
+    if prefilter:  # the first pass's answer for most of them, found at once
+        clean = _clean_triangles(v, np.asarray([t[:3] for t in work], dtype=np.int64).reshape(-1, 3), eps)
     # A vertex lies inside the edges of at most the two triangles beside that edge, so a closed
     # assembly needs a few splits per vertex; more means the splits feed each other (near-collinear
     # slivers within eps of one another): refused, not looped on.

@@ -188,13 +188,9 @@ def _half(poly: Polygon, origin: np.ndarray, axis: np.ndarray, at: float, side: 
     normal = np.array([-axis[1], axis[0]])
     big = 1e4
     c = origin + at * axis
-    if side == 0:
-        a = c - big * axis
-        return poly.intersection(Polygon([tuple(a + big * normal), tuple(c + big * normal), tuple(c - big * normal),
-                                          tuple(a - big * normal)]))
-    b = c + big * axis
-    return poly.intersection(Polygon([tuple(c + big * normal), tuple(b + big * normal), tuple(b - big * normal),
-                                      tuple(c - big * normal)]))
+    lo, hi = (c - big * axis, c) if side == 0 else (c, c + big * axis)
+    return poly.intersection(Polygon([tuple(lo + big * normal), tuple(hi + big * normal), tuple(hi - big * normal),
+                                      tuple(lo - big * normal)]))
 
 
 def _halves(poly: Polygon, origin: np.ndarray, axis: np.ndarray, at: float):

@@ -115,15 +115,13 @@ def _shape_columns(c: np.ndarray, kinds, xy: np.ndarray, DV: np.ndarray | None =
     DV = edge_distances(c, c) if DV is None else DV
     F = np.zeros((len(xy), len(kinds)))
     for roof_type in ("shed", "gable"):
-        cols = [j for j, (t, _) in enumerate(kinds) if t == roof_type]
-        if not cols:
+        cols = np.array([j for j, (t, _) in enumerate(kinds) if t == roof_type], dtype=np.int64)
+        if not len(cols):
             continue
-        edges = [kinds[j][1] for j in cols]
+        edges = np.array([kinds[j][1] for j in cols], dtype=np.int64)
         lo, hi = DV[:, edges].min(axis=0), DV[:, edges].max(axis=0)
         ok = hi - lo > 0  # a degenerate range is no roof: its column stays 0
-        if not ok.all():
-            cols, edges, lo, hi = ([x for x, g in zip(v, ok) if g] for v in (cols, edges, lo, hi))
-            lo, hi = np.asarray(lo), np.asarray(hi)
+        cols, edges, lo, hi = cols[ok], edges[ok], lo[ok], hi[ok]
         if roof_type == "shed":
             F[:, cols] = (D[:, edges] - lo) / (hi - lo)
         else:
