@@ -154,6 +154,39 @@ def test_no_point_near_any_footprint_still_raises_after_the_groups(city, tmp_pat
             list(plan.iter_building_tiles())
 
 
+def test_no_point_near_any_footprint_raises_before_the_terrain_model(tmp_path, monkeypatch):
+    """Unclassified points that all lie far from the footprints: the error comes straight after
+    the pass that gathered every footprint, before a terrain model (CSF over the cloud's whole
+    extent takes minutes) is computed for a cloud that belongs elsewhere."""
+    import geopandas
+    import laspy
+    import pyproj
+
+    import arcpro_geo.tiling.plan as plan_mod
+    from arcpro_geo.tiling import NoOverlapError
+
+    far = geopandas.GeoDataFrame({"id": ["a", "b"]}, crs=RD, geometry=[
+        shapely.box(85000.0 + 50 * i, 447000, 85010.0 + 50 * i, 447010) for i in range(2)])
+    far.to_file(tmp_path / "far.gpkg")
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    header.scales, header.offsets = np.array([1e-3] * 3), np.array([84000.0, 446000.0, 0.0])
+    header.add_crs(pyproj.CRS.from_user_input(RD))
+    las = laspy.LasData(header)
+    k = np.arange(40) % 10
+    las.x = np.where(np.arange(40) < 20, 84900.0 + k, 85200.0 + k)
+    las.y = np.where(np.arange(40) < 20, 446900.0 + k, 447100.0 + k)
+    las.z = np.full(40, 2.0)  # class 0 everywhere: the terrain would come from CSF
+    las.write(tmp_path / "corners.laz")
+
+    def no_terrain(*a, **k):
+        raise AssertionError("the terrain model was computed")
+
+    monkeypatch.setattr(plan_mod, "ground_model", no_terrain)
+    plan = TilingPlan.prepare([tmp_path / "corners.laz"], tmp_path / "far.gpkg", TilingOptions(ground_model="auto"))
+    with pytest.raises(NoOverlapError, match="not one of the 40 points read from corners.laz"):
+        list(plan.iter_building_tiles())
+
+
 def _xyz_copy(city, folder, nonfinite_every=0):
     """The demo city's LAZ files as XYZ text (x y z class), optionally a NaN row every N rows."""
     import laspy

@@ -229,6 +229,10 @@ class PointAssigner:
                     parts.cls.append(c[a:b] if c is not None else None)
                     parts.sources.add(chunk.source)
 
+    def has_candidates(self) -> bool:
+        """Whether any footprint holds a point of its own (or of its buffer band) yet."""
+        return any(p.xyz for p in self._parts)
+
     def take(self, fi: int) -> AssignedPoints:
         """The points of footprint ``fi``; frees its buffers (each footprint is taken once)."""
         p = self._parts[fi]

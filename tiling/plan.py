@@ -268,6 +268,10 @@ class TilingPlan:
                   if opts.ground_model != "ring" and self.coverage is not None else None)
         index: dict[int, _BlockIndex] | None = {} if len(groups) > 1 else None
         files, raster = self._stream(first, chosen, progress, raster, index)
+        if wanted is None and len(groups) == 1 and chosen and not first.has_candidates():
+            # every footprint was gathered in this pass and none got a point: say so now, before a
+            # terrain model of a cloud that belongs elsewhere (CSF takes minutes over a wide raster)
+            self._no_point_near_any_footprint(files)
         classes, selection = self._resolve_classes(first)
         self.ground = self._ground_model(first, raster)
         del raster
