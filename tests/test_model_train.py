@@ -280,9 +280,10 @@ def test_checkpoints_carry_their_grammar_and_unknown_ones_are_refused(tmp_path):
     p2 = Predictor.load(tmp_path / "roofs.safetensors")
     assert p2.grammar == GRAMMAR
     assert len(p2.predict(pts)[0].layers) >= 1
-    # the shipped model is a flat one and still loads
+    # the shipped model is a roofed one that reads footprints, grown from a flat one
     shipped, meta = load_model(DEFAULT_WEIGHTS)
-    assert shipped.grammar == FLAT_GRAMMAR and meta["vocab_hash"] == "c3809c812bf07380"
+    assert shipped.grammar == GRAMMAR and meta["vocab_hash"] == GRAMMAR.vocab_hash
+    assert meta["model_config"]["footprint_tokens"] and meta["lineage"][0]["vocab_hash"] == "c3809c812bf07380"
 
 
 def _synth_cfg():
