@@ -52,26 +52,28 @@ def read_log(path: Path) -> list[dict]:
     return [json.loads(l) for l in path.read_text().splitlines() if l.strip()]
 
 
-def stage_logs(logs_dir: Path, totals: list[int]) -> list[tuple[int, Path | None, list[dict]]]:
-    """For each kept stage's final sample count, the log in ``logs_dir`` that reached it (its
-    validation events), or None where no committed log did."""
+def stage_logs(logs_dir: Path, totals: list[int]) -> list[tuple[int, Path | None, list[dict], float]]:
+    """For each kept stage's final sample count, the log in ``logs_dir`` that reached it (or None
+    where no committed log did), its validation events and its last recorded wall time (s)."""
     logs = {p: read_log(p) for p in sorted(logs_dir.glob("*.jsonl"))}
     out = []
     for total in totals:
         hit = next((p for p, ev in logs.items()
                     if any(e.get("samples_seen") == total and e.get("event") != "init" for e in ev)), None)
-        out.append((total, hit, [e for e in logs[hit] if e.get("event") == "val"] if hit else []))
+        ev = logs[hit] if hit else []
+        train = [e for e in ev if e.get("event") == "train"]
+        out.append((total, hit, [e for e in ev if e.get("event") == "val"], train[-1]["elapsed_s"] if train else 0.0))
     return out
 
 
-def draw_curve(stages: list[tuple[int, Path | None, list[dict]]], out: Path, title: str) -> None:
+def draw_curve(stages: list[tuple[int, Path | None, list[dict], float]], out: Path, title: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.2))
-    for total, path, val in stages:
+    for total, path, val, _ in stages:
         if not val:
             continue
         s = [v["samples_seen"] / 1e6 for v in val if v["samples_seen"] <= total]
@@ -113,11 +115,7 @@ def main() -> None:
     train = meta.get("train_config") or {}
     totals = [e["samples_seen_total"] for e in lineage[1:]] + [meta["samples_seen"]]
     stages = stage_logs(args.logs, totals)
-    hours = 0.0
-    for _, path, _ in stages:
-        if path is not None:
-            ev = [e for e in read_log(path) if e.get("event") == "train"]
-            hours += ev[-1]["elapsed_s"] / 3600 if ev else 0.0
+    hours = sum(s[3] for s in stages) / 3600
     prev = lineage[-1]["checkpoint"] if lineage else None
     parts = ["# The shipped model", "",
              f"`arcpro_geo/model/weights/default.safetensors` (fp16, {args.weights.stat().st_size / 1e6:.1f} MB, "
@@ -151,7 +149,7 @@ def main() -> None:
              f"`{args.config}`.", "",
              "| kept stage | warm start from | its seed | its steps | samples seen at its end | its log (the run's name) |",
              "|---|---|---|---|---|---|"]
-    for i, ((total, path, _), entry) in enumerate(zip(stages, lineage)):
+    for i, ((total, path, _, _), entry) in enumerate(zip(stages, lineage)):
         nxt = lineage[i + 1] if i + 1 < len(lineage) else {"seed": meta.get("seed"), "step": meta.get("step")}
         parts.append(f"| {i + 1} | `{entry['checkpoint']}` ({entry['samples_seen_total']:,}) | {nxt['seed']} | "
                      f"{nxt['step']} | {total:,} | {f'`{path.name}`' if path else '–'} |")
