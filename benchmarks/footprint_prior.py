@@ -4,9 +4,9 @@
 
 Runs ``arcpro run`` with the shipped model (or ``--model``) on the demo city (``arcpro demo``'s
 60 footprints, seed 0) and on Delft (../shared/data/delft: both LAZ files, the BGT footprints),
-each with ``--footprint-prior`` and ``--no-footprint-prior``, with the LOD1 fallback and the fitted
-roof candidates disabled (``--no-fit-vs-lod1 --fallback-rmse-m 1e9 --no-roof-fit``) so that both
-sides are the model's raw predictions. Fit = point-to-surface
+each with ``--footprint-prior`` and ``--no-footprint-prior``, with the LOD1 fallback, the fitted
+roof candidates and the height refit disabled (``--no-fit-vs-lod1 --fallback-rmse-m 1e9 --no-roof-fit
+--no-height-refit``) so that both sides are the model's raw predictions. Fit = point-to-surface
 distance of each building's own points (m), over the buildings with a program.
 """
 from __future__ import annotations
@@ -54,7 +54,7 @@ def main() -> None:
         for prior in (False, True):
             out = work / f"{data}-{prior}"
             opts = RunOptions(**kw, out=str(out), model=args.model, footprint_prior=prior, fallback_rmse_m=1e9,
-                              fit_vs_lod1=False, roof_fit=False,
+                              fit_vs_lod1=False, roof_fit=False, height_refit=False,
                               formats=("cityjson",), quiet=True)
             run_job(opts, show_progress=False)
             fits, verdicts = _fits(out)
@@ -68,7 +68,8 @@ def main() -> None:
     shutil.rmtree(work, ignore_errors=True)
     if args.out:
         result = {"kind": "footprint_prior", "command": "python benchmarks/footprint_prior.py " + " ".join(sys.argv[1:]),
-                  "model": describe_checkpoint(args.model), "fallback_rmse_m": 1e9, "fit_vs_lod1": False, "roof_fit": False, "environment": environment(),
+                  "model": describe_checkpoint(args.model), "fallback_rmse_m": 1e9, "fit_vs_lod1": False, "roof_fit": False,
+                  "height_refit": False, "environment": environment(),
                   "rows": rows}
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(result, indent=1) + "\n")

@@ -30,6 +30,7 @@ import shapely.affinity
 from arcpro_geo.compiler import CompileError, compile_program
 from arcpro_geo.dsl import MIN_LAYER_AREA_M2, Program, drop_small_layers, program_to_json, repair_program_report
 from arcpro_geo.metrics.fit import point_fit, prism_fit
+from arcpro_geo.refine.heights import refit_heights
 from arcpro_geo.refine.outline import simplify_outline
 from arcpro_geo.refine.parts_fit import fit_parts, level_layers
 
@@ -88,11 +89,13 @@ class PassOptions:
     roof_fit_parts: int = 1
     #: the model is not asked where the fitted roof already fits the points to this RMSE (m); 0: always
     model_skip_rmse_m: float = 0.0
+    #: the model's heights refitted to the points (:mod:`arcpro_geo.refine.heights`), kept where better
+    height_refit: bool = True
 
     @classmethod
     def from_run(cls, o) -> "PassOptions":
         return cls(o.footprint_prior, o.prior_iou, o.prior_snap_m, o.fallback_rmse_m, o.lod1_percentile,
-                   o.fit_vs_lod1, o.roof_fit, o.roof_fit_parts, o.model_skip_rmse_m)
+                   o.fit_vs_lod1, o.roof_fit, o.roof_fit_parts, o.model_skip_rmse_m, o.height_refit)
 
 
 def tile_name(key) -> str:
@@ -326,8 +329,29 @@ def _fitted_candidate(b: "_Building"):
 _UNFITTED = object()
 
 
+def _refit(b: "_Building", local: Program, world: Program, fit, predicted_repairs: tuple):
+    """(world program, fit, note) of the model's program with its heights refitted to the points
+    (:func:`arcpro_geo.refine.heights.refit_heights`) where that compiles and fits the points
+    better than the decoded heights (``note`` says what moved; the result's repairs are then the
+    prediction's and the refitted program's own in CRS coordinates), else the decoded one (note None)."""
+    refit = b.timed("height_refit", refit_heights, local, b.pts)
+    if not refit.changed:
+        return world, fit, None
+    stage = b.stage
+    try:
+        rworld, _, rfit = b.compiled(refit.program, predicted=True)
+    except CompileError:
+        return world, fit, None
+    finally:
+        b.stage = stage
+    if rfit.rmse_m + FIT_TIE_M < fit.rmse_m:
+        b.repairs = predicted_repairs + b.world_repairs
+        return rworld, rfit, refit.summary()
+    return world, fit, None
+
+
 def _verdict(b: "_Building", world: Program | None, fit, few: str | None = None, cand=_UNFITTED,
-             skipped: str | None = None) -> BuildingResult | None:
+             skipped: str | None = None, note: str | None = None) -> BuildingResult | None:
     """Choose between the model's program, the fitted roof candidate and the footprint LOD1 by how
     well each fits the building's points (the RMSE of point-to-surface distances).
 
@@ -335,12 +359,15 @@ def _verdict(b: "_Building", world: Program | None, fit, few: str | None = None,
     is the message saying so: the reason is then ``few_points`` whatever is kept, and None is
     returned when there is no fitted candidate either (the caller keeps the LOD1). ``cand`` is the
     fitted candidate where it was fitted already; ``skipped`` (no model program either: it was not
-    asked) the message saying why."""
+    asked) the message saying why; ``note`` what was done to the model's program (its message where
+    it is kept)."""
     opts, source = b.opts, "model"
     if opts.roof_fit:
         if cand is _UNFITTED:
             cand = _fitted_candidate(b)
-        if cand is not None and (world is None or cand[1].rmse_m < fit.rmse_m):
+        # a tie goes to the fitted roof (the model's program refitted on the footprint can be that very roof), as
+        # when model_skip_rmse_m spares the model: the programs are the same with and without the skip
+        if cand is not None and (world is None or cand[1].rmse_m <= fit.rmse_m + FIT_TIE_M):
             world, fit, source = cand[0], cand[1], "roof_fit"
     if world is None:
         return None
@@ -348,7 +375,8 @@ def _verdict(b: "_Building", world: Program | None, fit, few: str | None = None,
 
     def ok(detail: str | None = None):
         return b.result("ok", world, fit, source=source, reason=reason,
-                        message=skipped if not few else f"{few}: {detail or 'the fitted roof is kept'}")
+                        message=(note if source == "model" and note else skipped) if not few
+                        else f"{few}: {detail or 'the fitted roof is kept'}")
 
     if not opts.fit_vs_lod1 and fit.rmse_m <= opts.fallback_rmse_m:
         return ok()
@@ -432,7 +460,11 @@ def _finish(tile, pts, predicted: Predicted | None, error, predict_s, opts: Pass
                 world, _, fit = b.compiled(plain, predicted=True)
             except CompileError as e2:
                 return _without_model(b, cand, str(e2))
+        predicted_repairs = b.repairs
         b.repairs += b.world_repairs
-        return _verdict(b, world, fit, cand=cand)
+        refit_note = None
+        if opts.height_refit:
+            world, fit, refit_note = _refit(b, local, world, fit, predicted_repairs)
+        return _verdict(b, world, fit, cand=cand, note=refit_note)
     except Exception as e:  # fault isolation: one building's unexpected error never stops the run
         return b.internal_error(e)

@@ -90,6 +90,10 @@ class RunOptions:
                             "at least this", group="building")
     prior_snap_m: float = _opt(1.0, "footprint prior: snap root vertices to the footprint within this distance",
                                group="building")
+    height_refit: bool = _opt(True, "refit the heights of the model's program to the building's points: each "
+                              "layer's eave height and roof rise fitted to the points over the part of it no child "
+                              "covers (arcpro_geo/refine/heights.py); the refitted or the decoded program is kept, "
+                              "whichever fits the points better", kind="flag", group="building")
     fit_vs_lod1: bool = _opt(True, "a building is ok only where its program fits its points at least as well as "
                              "the footprint LOD1 extrusion; elsewhere the extrusion is kept (degraded, "
                              "lod1_fits_better). Off: only the fixed fallback_rmse_m rule", kind="flag",

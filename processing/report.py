@@ -16,7 +16,8 @@ from .results import STATUSES, BuildingResult
 PROGRAMS = "programs.jsonl"
 REPORT = "report.json"
 SUMMARY_FAILURES = 10  # failed buildings listed by name in the printed summary
-PER_BUILDING_STAGES = ("predict", "ground_prior", "footprint_prior", "compile", "fit", "roof_fit", "fallback")
+PER_BUILDING_STAGES = ("predict", "ground_prior", "footprint_prior", "height_refit", "compile", "fit", "roof_fit",
+                       "fallback")
 
 
 def _umask() -> int:

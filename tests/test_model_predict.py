@@ -99,3 +99,35 @@ def test_refinement_is_kept_only_when_it_fits_better(ckpt):
         check_program(b.program)
         assert b.fit <= a.fit + 1e-12
         assert b.refined or b.program == a.program
+
+
+def test_height_refit_is_kept_only_when_it_fits_better_and_moves_only_heights(ckpt):
+    """The shipped model's default path in ``arcpro predict``: the refitted program keeps the decoded
+    structure (layers, parents, contours) and is taken only where it fits the points better."""
+    pred = Predictor.load(ckpt)
+    pts = clouds(3)
+    plain = pred.predict_detailed(pts, strategy=Strategy("beam", beam_size=2, candidates=2))
+    refit = pred.predict_detailed(pts, strategy=Strategy("beam", beam_size=2, candidates=2), heights=True)
+    assert any(b.heights_refit for b in refit)  # a random model's heights are far from any roof
+    for a, b in zip(plain, refit):
+        check_program(b.program)
+        assert b.fit <= a.fit + 1e-12
+        if not b.heights_refit:
+            assert b.program == a.program
+        else:
+            assert b.fit < a.fit
+            assert [(l.name, l.parent, l.contour) for l in b.program.layers] == \
+                [(l.name, l.parent, l.contour) for l in a.program.layers]
+
+
+def test_cli_predict_refits_heights_unless_told_not_to(ckpt, tmp_path):
+    cloud = tmp_path / "b.npy"
+    np.save(cloud, clouds(1)[0])
+    on, off = tmp_path / "on.json", tmp_path / "off.json"
+    assert main(["predict", str(cloud), "--model", str(ckpt), "-o", str(on)]) == 0
+    assert main(["predict", str(cloud), "--model", str(ckpt), "-o", str(off), "--no-height-refit"]) == 0
+    pred = Predictor.load(ckpt)
+    (plain,) = pred.predict_detailed([np.load(cloud)])
+    (refit,) = pred.predict_detailed([np.load(cloud)], heights=True)
+    assert load_program(off) == plain.program and load_program(on) == refit.program
+    assert refit.heights_refit and load_program(on) != load_program(off)

@@ -4,6 +4,9 @@
 - ``arcpro-bestk``: best-of-K: K candidates per building, each compiled and scored by its fit
   to the input points, the best kept;
 - ``arcpro-refine``: best-of-K followed by the continuous refinement of heights and vertices;
+- ``arcpro-heights``: greedy decoding followed by the learning-free height refit
+  (:mod:`arcpro_geo.refine.heights`: every layer's eave and roof rise fitted to its points, kept
+  where it fits them better), as ``arcpro predict`` and ``arcpro run`` do by default;
 - ``obb``, ``hull-extrusion``, ``footprint-lod1``, ``ransac``: the baselines of
   :mod:`arcpro_geo.bench.baselines`; only ``footprint-lod1`` is given the case's footprint (the
   model and the other baselines see the points and the ground height alone).
@@ -27,11 +30,12 @@ from arcpro_geo.bench.cases import BenchCase
 BASELINE_METHODS = ("obb", "hull-extrusion", "footprint-lod1", "ransac")
 #: Baselines whose output is one extruded outline (their #n is the outline's vertex count).
 EXTRUSION_METHODS = ("obb", "hull-extrusion", "footprint-lod1")
-#: The model methods: (candidates K, continuous refinement). K > 1 decodes K beams.
-ARCPRO_METHODS: dict[str, tuple[int, bool]] = {
-    "arcpro": (1, False),
-    "arcpro-bestk": (8, False),
-    "arcpro-refine": (8, True),
+#: The model methods: (candidates K, continuous refinement, height refit). K > 1 decodes K beams.
+ARCPRO_METHODS: dict[str, tuple[int, bool, bool]] = {
+    "arcpro": (1, False, False),
+    "arcpro-bestk": (8, False, False),
+    "arcpro-refine": (8, True, False),
+    "arcpro-heights": (1, False, True),
 }
 METHODS = tuple(ARCPRO_METHODS) + BASELINE_METHODS
 
@@ -71,14 +75,20 @@ def load_predictor(path: str | None):
 
 def predict_options(method: str, best_of: int | None = None) -> dict:
     """Keyword arguments of ``Predictor.predict`` for ``method``: greedy decoding, or best-of-K
-    over K beam-search candidates (``best_of`` overrides K), optionally refined."""
+    over K beam-search candidates (``best_of`` overrides K), optionally refined, optionally with its
+    heights refitted."""
     from arcpro_geo.model.decode import Strategy
 
-    k, refine = ARCPRO_METHODS[method]
+    k, refine, heights = ARCPRO_METHODS[method]
     if k > 1 and best_of is not None:
         k = best_of
     strategy = Strategy() if k == 1 else Strategy(kind="beam", beam_size=k, candidates=k)
-    return {"strategy": strategy, "refine": True} if refine else {"strategy": strategy}
+    opts = {"strategy": strategy}
+    if refine:
+        opts["refine"] = True
+    if heights:
+        opts["heights"] = True
+    return opts
 
 
 def check_method(method: str, predictor, case: BenchCase, best_of: int | None = None) -> str | None:

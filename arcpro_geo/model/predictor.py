@@ -6,7 +6,9 @@ under the grammar mask with the KV cache. Every candidate is decoded, repaired a
 (:func:`arcpro_geo.refine.snap_program`) in the unit frame, then de-normalised to world
 coordinates. With several candidates (beam or samples), best-of-K keeps the one whose surface fits
 the input points best (two-sided distance, :func:`arcpro_geo.model.surface.fit_error`); an optional
-continuous refinement then adjusts heights and vertices against the points.
+continuous refinement then adjusts heights and vertices against the points, and an optional
+learning-free height refit (:func:`arcpro_geo.refine.heights.refit_heights`) each layer's eave
+height and roof rise, kept where it fits the points better.
 """
 from __future__ import annotations
 
@@ -42,6 +44,7 @@ class Prediction:
     candidates: int
     refined: bool
     repairs: tuple[Repair, ...] = ()  # what repair_program changed in the chosen candidate (unit, then world)
+    heights_refit: bool = False      # the height refit was kept (``predict_detailed(heights=True)``)
 
 
 def _snap(p: Program, threshold: float) -> Program:
@@ -114,8 +117,10 @@ class Predictor:
 
     @torch.no_grad()
     def predict_detailed(self, clouds: list[np.ndarray], ground_z=None, strategy: Strategy = Strategy(),
-                         refine: bool = False, batch_size: int = 32, footprints=None) -> list[Prediction]:
+                         refine: bool = False, batch_size: int = 32, footprints=None,
+                         heights: bool = False) -> list[Prediction]:
         """``ground_z``: None or a per-building list of known ground heights (None entries free).
+        ``heights``: refit each program's heights to its points (kept where it fits them better).
         ``footprints``: None or a per-building list of footprint rings ((V, 2), same frame as the
         points; None entries: no footprint), read by models with ``footprint_tokens``.
         Raises ValueError naming every unusable cloud (check them first with :meth:`check_cloud`)."""
@@ -137,11 +142,12 @@ class Predictor:
         for s in range(0, len(order), batch_size):
             idx = order[s:s + batch_size]
             for i, pred in zip(idx, self._batch([clouds[i] for i in idx], [grounds[i] for i in idx], strategy, refine,
-                                                [rings[i] for i in idx])):
+                                                [rings[i] for i in idx], heights)):
                 out[i] = pred
         return out
 
-    def _batch(self, clouds, grounds, strategy: Strategy, refine: bool, rings=None) -> list[Prediction]:
+    def _batch(self, clouds, grounds, strategy: Strategy, refine: bool, rings=None,
+               heights: bool = False) -> list[Prediction]:
         g = self.grammar
         prepared = [prepare_points(c, self.cfg, z) for c, z in zip(clouds, grounds)]
         coords, feats = collate_voxels([(c, f) for _, c, f in prepared])
@@ -156,9 +162,11 @@ class Predictor:
         gt = np.array([-1 if z is None else g.num0 + g.quantize("z", (z - n.center[2]) / n.scale)
                        for z, (n, _, _) in zip(grounds, prepared)])
         cands = generate(self.model, memory.float(), mask, strategy, gt if (gt >= 0).any() else None)
-        return [self._choose(c, toks, n, z, refine) for c, toks, (n, _, _), z in zip(clouds, cands, prepared, grounds)]
+        return [self._choose(c, toks, n, z, refine, heights)
+                for c, toks, (n, _, _), z in zip(clouds, cands, prepared, grounds)]
 
-    def _choose(self, cloud, token_lists, norm: Normalization, ground, refine: bool) -> Prediction:
+    def _choose(self, cloud, token_lists, norm: Normalization, ground, refine: bool,
+                heights: bool = False) -> Prediction:
         thr = SNAP_BINS * self.grammar.bin_width("x")
         pts = subsample(np.asarray(cloud, dtype=np.float64), self.cfg.max_points)
         decoded = [repair_program_report(decode(t, self.grammar), DEFAULT_TOLERANCE) for t in token_lists]
@@ -167,7 +175,8 @@ class Predictor:
         worlds = [w for w, _ in repaired]
         fits = [float("nan")]
         best = 0
-        if len(worlds) > 1 or refine:
+        tree = None
+        if len(worlds) > 1 or refine or heights:
             tree = cKDTree(pts)
             fits = [fit_error(w, pts, tree=tree) for w in worlds]
             best = int(np.argmin(fits))
@@ -181,8 +190,21 @@ class Predictor:
                 f = fit_error(cand, pts, tree=tree)
                 if f < fits[best]:
                     program, refined, fits[best] = cand, True, f
+        refit = False
+        if heights:
+            from arcpro_geo.refine.heights import refit_heights
+
+            got = refit_heights(program, pts)
+            if got.changed:
+                try:
+                    check_program(got.program)
+                    f = fit_error(got.program, pts, tree=tree)
+                except ProgramError:
+                    f = float("inf")
+                if f < fits[best]:
+                    program, refit, fits[best] = got.program, True, f
         return Prediction(program, units[best], norm, fits[best], len(worlds), refined,
-                          decoded[best][1] + repaired[best][1])
+                          decoded[best][1] + repaired[best][1], refit)
 
     @staticmethod
     def _to_world(unit: Program, norm: Normalization, ground) -> tuple[Program, tuple[Repair, ...]]:

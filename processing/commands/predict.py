@@ -41,6 +41,9 @@ def register(subparsers, summary: str) -> None:
     p.add_argument("--top-p", type=float, default=1.0, help="nucleus sampling mass (1: off)")
     p.add_argument("--seed", type=int, default=0, help="sampling seed")
     p.add_argument("--refine", action="store_true", help="fit heights and vertices to the points after decoding")
+    p.add_argument("--height-refit", action=argparse.BooleanOptionalAction, default=True,
+                   help="refit each layer's eave height and roof rise to the points over it, learning-free; kept "
+                   "where it fits the points better (default: on)")
     p.add_argument("--footprint", type=Path, default=None, metavar="FILE",
                    help="the building's footprint (a GeoPackage/GeoJSON/shapefile with one polygon, or a .wkt file), "
                    "in the points' coordinates; read by footprint-conditioned models (a single input only)"),
@@ -174,7 +177,7 @@ def run(args) -> int:
         print(f"note: the model {args.model or 'shipped default'} does not read footprints; --footprint is ignored",
               file=sys.stderr)
     programs = predictor.predict(clouds, strategy=strategy, refine=args.refine, batch_size=args.batch_size,
-                                 footprints=None if ring is None else [ring])
+                                 footprints=None if ring is None else [ring], heights=args.height_refit)
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
     for path, program in zip(names, programs):
