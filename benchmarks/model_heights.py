@@ -2,10 +2,11 @@
 programs alone lose their mean to the footprint LOD1 on Delft).
 
     python benchmarks/model_heights.py -o docs/bench/delft_model_heights.json
+    python benchmarks/model_heights.py --no-height-refit -o docs/bench/delft_model_heights_no_refit.json
 
 Runs ``arcpro run`` on Delft (both LAZ files, the BGT footprints) with the shipped model (or
 ``--model``) and the model's programs alone (``--no-roof-fit --no-fit-vs-lod1 --fallback-rmse-m
-1000``), then, per predicted layer, takes the building points (class 6) inside the part of its
+1000``; with ``--no-height-refit`` the decoded heights, not refitted to the points), then, per predicted layer, takes the building points (class 6) inside the part of its
 contour that no child layer covers and compares the layer's top with the points' median height
 above the run's ground: a flat top is off by their difference (0.25 m of slack), a roofed layer's
 top spans its eave ``h`` to its ridge ``h + rise`` and is off only where the median lies outside. Writes
@@ -93,6 +94,8 @@ def main() -> None:
     ap.add_argument("--model", default=None, help="checkpoint (default: the shipped model)")
     ap.add_argument("--run-dir", type=Path, default=None, help="reuse this model-only run instead of running one")
     ap.add_argument("-o", "--out", type=Path, default=None)
+    ap.add_argument("--no-height-refit", action="store_true",
+                    help="the model's decoded heights (arcpro run --no-height-refit)")
     args = ap.parse_args()
 
     import laspy
@@ -113,6 +116,8 @@ def main() -> None:
                "--fallback-rmse-m", "1000", "--out", str(run), "--quiet"]
         if args.model:
             cmd += ["--model", args.model]
+        if args.no_height_refit:
+            cmd += ["--no-height-refit"]
         code = arcpro(cmd)
         if code not in (0, 1):
             raise SystemExit(f"arcpro run failed with exit code {code}")
@@ -122,7 +127,8 @@ def main() -> None:
     cls = np.concatenate([np.asarray(l.classification) for l in las])
     rows = layer_rows(programs, xyz, cls)
     record = {"kind": "model_heights", "command": "python benchmarks/model_heights.py " + " ".join(sys.argv[1:]),
-              "model": describe_checkpoint(args.model), "environment": environment(),
+              "model": describe_checkpoint(args.model), "height_refit": not args.no_height_refit,
+              "environment": environment(),
               "buildings": sum(1 for p in programs if p.get("source") == "model"),
               "summary": summary(rows), "layers": rows}
     if tmp is not None:

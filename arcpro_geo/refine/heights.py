@@ -2,7 +2,7 @@
 to the points it should explain, the program's structure (layers, contours, roof types) kept.
 
 The model decodes heights as tokens from a point set it sees voxelised and normalised; on real
-airborne LiDAR its layers stand systematically off their points (docs/bench/delft_model_heights.json:
+airborne LiDAR its layers stand systematically off their points (docs/bench/delft_model_heights_no_refit.json:
 19 % of Delft's root layers more than 1 m below them). Given the program, the heights are a small
 linear problem, so they are solved, not predicted:
 
