@@ -35,7 +35,7 @@ from arcpro_geo.refine.outline import simplify_outline
 from arcpro_geo.refine.parts_fit import fit_parts, level_layers
 
 from .predictor import Predicted, PredictorSpec, get_predictor, predict_with_repairs
-from .prior import MIN_LAYER_H_M, apply_footprint_prior, apply_ground_prior, lod1_program
+from .prior import MIN_LAYER_H_M, apply_footprint_prior, apply_ground_prior, fill_footprint, lod1_program
 from .results import BuildingResult
 
 log = logging.getLogger(__name__)
@@ -331,23 +331,37 @@ _UNFITTED = object()
 
 def _refit(b: "_Building", local: Program, world: Program, fit, predicted_repairs: tuple):
     """(world program, fit, note) of the model's program with its heights refitted to the points
-    (:func:`arcpro_geo.refine.heights.refit_heights`) where that compiles and fits the points
-    better than the decoded heights (``note`` says what moved; the result's repairs are then the
-    prediction's and the refitted program's own in CRS coordinates), else the decoded one (note None)."""
-    refit = b.timed("height_refit", refit_heights, local, b.pts)
-    if not refit.changed:
-        return world, fit, None
+    (:func:`arcpro_geo.refine.heights.refit_heights`), and of the same with the part of the
+    footprint its roots leave uncovered added first (:func:`.prior.fill_footprint`), whichever
+    compiles and fits the points best where that is better than the decoded heights (``note`` says
+    what changed; the result's repairs are then the prediction's and the chosen program's own in
+    CRS coordinates), else the decoded one (note None)."""
     stage = b.stage
+    best = (world, fit, None, None)
+    candidates = [(local, None)]
+    filled = b.timed("height_refit", fill_footprint, local, b.footprint, b.pts)
+    if filled is not None:
+        candidates.append((filled, len(filled.layers) - len(local.layers)))
     try:
-        rworld, _, rfit = b.compiled(refit.program, predicted=True)
-    except CompileError:
-        return world, fit, None
+        for program, n_added in candidates:
+            refit = b.timed("height_refit", refit_heights, program, b.pts)
+            if not refit.changed and n_added is None:
+                continue
+            try:
+                rworld, _, rfit = b.compiled(refit.program, predicted=True)
+            except CompileError:
+                continue
+            if rfit.rmse_m + FIT_TIE_M < best[1].rmse_m:
+                note = refit.summary()
+                if n_added:
+                    note = f"the footprint's uncovered part added as {n_added} root layer{'s' * (n_added > 1)}; {note}"
+                best = (rworld, rfit, note, b.world_repairs)
     finally:
         b.stage = stage
-    if rfit.rmse_m + FIT_TIE_M < fit.rmse_m:
-        b.repairs = predicted_repairs + b.world_repairs
-        return rworld, rfit, refit.summary()
-    return world, fit, None
+    if best[2] is None:
+        return world, fit, None
+    b.repairs = predicted_repairs + best[3]
+    return best[0], best[1], best[2]
 
 
 def _verdict(b: "_Building", world: Program | None, fit, few: str | None = None, cand=_UNFITTED,

@@ -92,8 +92,10 @@ class RunOptions:
                                group="building")
     height_refit: bool = _opt(True, "refit the heights of the model's program to the building's points: each "
                               "layer's eave height and roof rise fitted to the points over the part of it no child "
-                              "covers (arcpro_geo/refine/heights.py); the refitted or the decoded program is kept, "
-                              "whichever fits the points better", kind="flag", group="building")
+                              "covers (arcpro_geo/refine/heights.py), also with the part of the footprint the "
+                              "program's roots leave uncovered added as roots (where that is 10 percent or more of "
+                              "it); the refitted or the decoded program is kept, whichever fits the points better",
+                              kind="flag", group="building")
     fit_vs_lod1: bool = _opt(True, "a building is ok only where its program fits its points at least as well as "
                              "the footprint LOD1 extrusion; elsewhere the extrusion is kept (degraded, "
                              "lod1_fits_better). Off: only the fixed fallback_rmse_m rule", kind="flag",

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 from shapely.geometry import Polygon
+from shapely.geometry.polygon import orient
 
 from arcpro_geo.dsl import Layer, Program, ProgramError, Tolerance, check_program
 from arcpro_geo.dsl.repair import repair_roof
@@ -136,3 +137,63 @@ def lod1_program(footprint, points_local: np.ndarray, percentile: float) -> Prog
     except ProgramError:
         return None
     return p
+
+
+#: The footprint fill: the share of the footprint's area the roots must leave uncovered before the
+#: uncovered part is added, the least area (m2) and width (m) of a piece, and the points it needs.
+FILL_MIN_SHARE = 0.1
+FILL_MIN_AREA_M2 = 2.0
+FILL_MIN_WIDTH_M = 1.0
+FILL_MIN_POINTS = 3
+
+
+def fill_footprint(program: Program, footprint, points_local: np.ndarray) -> Program | None:
+    """``program`` with the part of the footprint its roots leave uncovered added as root layers,
+    or None where there is nothing to add (or the result breaks the program's rules).
+
+    The footprint is where the building stands; a decoded program whose roots cover only part of
+    it (on Delft thinned to 0.3 points/m2, programs whose roots cover a quarter of the footprint
+    lost metres to the footprint LOD1) leaves the building's other points to walls metres away. The
+    uncovered part (where it is at least ``FILL_MIN_SHARE`` of the footprint) is split into its
+    pieces; a piece of at least ``FILL_MIN_AREA_M2`` and ``FILL_MIN_WIDTH_M`` wide, without holes,
+    holding at least ``FILL_MIN_POINTS`` building points becomes a flat root at the LOD1 rule's
+    height of its own points (the 70th percentile; the height refit then fits it). Its edges are
+    the roots' own where they meet, so the compiler joins them along those walls."""
+    outline = simplify_outline(footprint)
+    if outline is None or not program.layers:
+        return None
+    fp = Polygon(outline)
+    roots = [l for l in program.layers if l.parent is None]
+    covered = shapely.union_all([Polygon(l.contour) for l in roots])
+    rest = fp.difference(covered)
+    if rest.is_empty or rest.area < FILL_MIN_SHARE * fp.area:
+        return None
+    pieces = [g for g in getattr(rest, "geoms", [rest]) if isinstance(g, Polygon)]
+    names = {l.name for l in program.layers}
+    added = []
+    pts = np.asarray(points_local, dtype=np.float64)
+    for piece in sorted(pieces, key=lambda g: -g.area):
+        if piece.area < FILL_MIN_AREA_M2 or piece.interiors or piece.buffer(-FILL_MIN_WIDTH_M / 2).is_empty:
+            continue
+        inside = shapely.contains_xy(piece, pts[:, 0], pts[:, 1]) if len(pts) else np.zeros(0, dtype=bool)
+        if inside.sum() < FILL_MIN_POINTS:
+            continue
+        ring = orient(piece.simplify(0.0), sign=1.0).exterior.coords[:-1]
+        if len(ring) < 3:
+            continue
+        h = float(np.percentile(pts[inside, 2], 70.0))
+        if not np.isfinite(h) or h < MIN_LAYER_H_M:
+            continue
+        k = len(names) + len(added) + 1
+        while f"L{k}" in names:
+            k += 1
+        added.append(Layer(f"L{k}", None, h, tuple((float(x), float(y)) for x, y in ring)))
+    if not added:
+        return None
+    n_roots = next((k for k, l in enumerate(program.layers) if l.parent is not None), len(program.layers))
+    filled = Program(program.ground_z, program.layers[:n_roots] + tuple(added) + program.layers[n_roots:])
+    try:
+        check_program(filled, tol=_tol(filled))
+    except ProgramError:
+        return None
+    return filled

@@ -168,3 +168,46 @@ def test_the_pass_keeps_the_decoded_program_where_the_refit_fits_worse(monkeypat
     monkeypatch.setattr(modelpass, "refit_heights", wrong)
     got = _pass(monkeypatch, decoded, pts)
     assert _top(got) == pytest.approx(7.0) and got.message is None and got.fit_rmse < 0.1
+
+
+# --- the footprint fill ------------------------------------------------------------------------------
+
+HALF = ((0.0, 0.0), (6.0, 0.0), (6.0, 8.0), (0.0, 8.0))
+
+
+def _flat_points(h=6.0, n=600, seed=3, contour=ROOT):
+    rng = np.random.default_rng(seed)
+    xy = _sample(contour, n, rng)
+    return np.column_stack([xy, np.full(len(xy), h) + rng.normal(0, 0.02, len(xy))])
+
+
+def test_the_uncovered_part_of_the_footprint_becomes_a_root_at_its_points_height():
+    from arcpro_geo.processing.prior import fill_footprint
+
+    pts = _flat_points()
+    decoded = Program(0.0, (Layer("L1", None, 6.0, HALF, None), Layer("L2", "L1", 2.0, ((1.0, 1.0), (3.0, 1.0), (3.0, 3.0), (1.0, 3.0)))))
+    filled = fill_footprint(decoded, Polygon(ROOT), pts)
+    assert [l.name for l in filled.layers] == ["L1", "L3", "L2"]  # the new root among the roots, children after
+    new = filled.layer("L3")
+    assert new.parent is None and Polygon(new.contour).equals(Polygon(((6, 0), (12, 0), (12, 8), (6, 8))))
+    assert new.h == pytest.approx(6.0, abs=0.05) and Polygon(new.contour).exterior.is_ccw
+    assert fill_footprint(TRUE, Polygon(ROOT), pts) is None  # covered already
+
+
+def test_the_fill_leaves_out_pieces_without_points_or_too_small():
+    from arcpro_geo.processing.prior import fill_footprint
+
+    decoded = Program(0.0, (Layer("L1", None, 6.0, HALF, None),))
+    assert fill_footprint(decoded, Polygon(ROOT), _flat_points(contour=HALF)) is None  # no point over the rest
+    nearly = Program(0.0, (Layer("L1", None, 6.0, ((0.0, 0.0), (11.5, 0.0), (11.5, 8.0), (0.0, 8.0)), None),))
+    assert fill_footprint(nearly, Polygon(ROOT), _flat_points()) is None  # a 0.5 m strip: under 10 %, too thin
+
+
+def test_the_pass_fills_the_footprint_where_that_fits_the_points_better(monkeypatch):
+    pts = _flat_points(7.0)
+    decoded = Program(0.0, (Layer("L1", None, 7.0, HALF, None),))
+    got = _pass(monkeypatch, decoded, pts)
+    assert got.message.startswith("the footprint's uncovered part added as 1 root layer; heights refitted")
+    assert len(got.program["layers"]) == 2 and got.fit_rmse < 0.1
+    plain = _pass(monkeypatch, decoded, pts, height_refit=False)
+    assert len(plain.program["layers"]) == 1 and plain.fit_rmse > 1.0

@@ -69,6 +69,7 @@ class LayerChange:
 class HeightRefit:
     program: Program  # the refitted program (``is`` the input where nothing changed)
     changes: tuple[LayerChange, ...]  # one per refitted layer
+    n_layers: int = 0  # layers of the program (those with too few points are not refitted)
 
     @property
     def changed(self) -> bool:
@@ -80,8 +81,8 @@ class HeightRefit:
 
     def summary(self) -> str:
         moved = [c for c in self.changes if c.moved_m > 1e-9 or c.roof_before != c.roof_after]
-        return (f"heights refitted to the points: {len(moved)} of {len(self.changes)} layers moved, "
-                f"the most by {self.max_moved_m:.2f} m")
+        return (f"heights refitted to the points: {len(moved)} of {max(self.n_layers, len(self.changes))} layers "
+                f"moved, the most by {self.max_moved_m:.2f} m")
 
 
 def exposed_regions(program: Program) -> dict[str, object]:
@@ -132,7 +133,7 @@ def refit_heights(program: Program, pts: np.ndarray) -> HeightRefit:
     exposed region (see the module docstring); ``pts`` (N, 3) in the program's frame."""
     pts = np.asarray(pts, dtype=np.float64)
     if not program.layers or len(pts) < MIN_POINTS:
-        return HeightRefit(program, ())
+        return HeightRefit(program, (), len(program.layers))
     top = program.top_z()
     regions = exposed_regions(program)
     eaves = {l.name: top[l.name] for l in program.layers}  # absolute eave heights, as decoded
@@ -153,7 +154,7 @@ def refit_heights(program: Program, pts: np.ndarray) -> HeightRefit:
         eaves[layer.name], roofs[layer.name], weights[layer.name] = eave, roof, n
         changes.append((layer, n))
     if not changes:
-        return HeightRefit(program, ())
+        return HeightRefit(program, (), len(program.layers))
     names = [l.name for l in program.layers]
     levelled = dict(zip(names, level_heights([eaves[k] for k in names], [weights[k] for k in names])))
     fitted = {layer.name for layer, _ in changes}
@@ -174,5 +175,5 @@ def refit_heights(program: Program, pts: np.ndarray) -> HeightRefit:
         record.append(LayerChange(layer.name, n, top[layer.name], new_top[layer.name],
                                   0.0 if layer.roof is None else layer.roof.rise,
                                   0.0 if new.roof is None else new.roof.rise, _roof_label(layer), _roof_label(new)))
-    got = HeightRefit(out, tuple(record))
-    return got if got.changed else HeightRefit(program, tuple(record))  # rounding alone changes nothing
+    got = HeightRefit(out, tuple(record), len(program.layers))
+    return got if got.changed else HeightRefit(program, tuple(record), len(program.layers))  # rounding alone changes nothing
