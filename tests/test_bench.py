@@ -84,6 +84,23 @@ def test_quality_rows_have_table2_columns(predictor, ckpt):
     assert r.model["step"] == 3 and r.model["samples_seen"] == 96 and len(r.model["sha256"]) == 64
 
 
+def test_the_height_refit_method_moves_heights_and_keeps_the_structure(predictor):
+    """``arcpro-heights`` is greedy decoding with the height refit: the same structure as
+    ``arcpro``'s programs, kept only where it fits the points better (the shipped default of
+    ``arcpro predict``)."""
+    from arcpro_geo.bench.methods import predict_options, run_method
+    from arcpro_geo.model.decode import Strategy
+
+    assert predict_options("arcpro-heights") == {"strategy": Strategy(), "heights": True}
+    cases, _ = load_cases("synthetic", limit=3)
+    plain = run_method("arcpro", cases, predictor)
+    refit = run_method("arcpro-heights", cases, predictor)
+    assert any(a.program != b.program for a, b in zip(plain, refit))
+    for a, b in zip(plain, refit):
+        assert [(l.name, l.parent, l.contour) for l in a.program.layers] == \
+            [(l.name, l.parent, l.contour) for l in b.program.layers]
+
+
 def test_success_rate_counts_failures(predictor):
     """A 5-point cloud is below the predictor's minimum: the model fails on it, the other case
     counts, and the means are over the successful building only."""
