@@ -219,14 +219,23 @@ def test_program_made_invalid_by_the_move_to_crs_coordinates_is_repaired_and_rec
             return [program for _ in points]
 
     monkeypatch.setattr(modelpass, "get_predictor", lambda spec: Fixed())
-    out = tmp_path / "r"
-    assert main(base_args(inputs, out, "--no-footprint-prior", "--fallback-rmse-m", "1e9")) == 0
+    out = tmp_path / "r"  # the decoded program as it is (the height refit and footprint fill would change it)
+    assert main(base_args(inputs, out, "--no-footprint-prior", "--fallback-rmse-m", "1e9", "--no-height-refit")) == 0
     built = [l for l in read_lines(out) if l["program"] is not None]
     assert built and all(l["verdict"] == "ok" for l in built)
     for line in built:
         assert [r["kind"] for r in line["repairs"]] == ["contour_fixed"]
         assert line["repairs"][0]["detail"].startswith("in CRS coordinates: contour of L1")
     assert report(out)["repairs"] == {"contour_fixed": len(built)}
+    # by default the footprint's uncovered part is added: that piece has the notch's vertex too, and
+    # the repairs recorded are those of the program kept, each once
+    filled = tmp_path / "filled"
+    assert main(base_args(inputs, filled, "--no-footprint-prior", "--fallback-rmse-m", "1e9")) == 0
+    for line in (l for l in read_lines(filled) if l["program"] is not None):
+        layers = {layer["name"] for layer in line["program"]["layers"]}
+        assert [r["kind"] for r in line["repairs"]].count("contour_fixed") == len(line["repairs"]) >= 1
+        assert all(r["detail"].startswith("in CRS coordinates") and r["layer"] in layers for r in line["repairs"])
+        assert len({r["layer"] for r in line["repairs"]}) == len(line["repairs"])
 
 
 def test_a_footprint_reading_predictor_gets_each_buildings_footprint_in_its_frame(inputs, tmp_path, monkeypatch):
