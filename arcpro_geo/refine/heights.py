@@ -64,6 +64,10 @@ class LayerChange:
         return max(abs(self.eave_after - self.eave_before),
                    abs((self.eave_after + self.rise_after) - (self.eave_before + self.rise_before)))
 
+    @property
+    def changed(self) -> bool:
+        return self.moved_m > 1e-9 or self.roof_before != self.roof_after
+
 
 @dataclass(frozen=True)
 class HeightRefit:
@@ -73,15 +77,15 @@ class HeightRefit:
 
     @property
     def changed(self) -> bool:
-        return any(c.moved_m > 1e-9 or c.roof_before != c.roof_after for c in self.changes)
+        return any(c.changed for c in self.changes)
 
     @property
     def max_moved_m(self) -> float:
         return max((c.moved_m for c in self.changes), default=0.0)
 
     def summary(self) -> str:
-        moved = [c for c in self.changes if c.moved_m > 1e-9 or c.roof_before != c.roof_after]
-        return (f"heights refitted to the points: {len(moved)} of {max(self.n_layers, len(self.changes))} layers "
+        moved = sum(c.changed for c in self.changes)
+        return (f"heights refitted to the points: {moved} of {max(self.n_layers, len(self.changes))} layers "
                 f"moved, the most by {self.max_moved_m:.2f} m")
 
 
@@ -104,27 +108,29 @@ def _roof_label(layer: Layer) -> str:
     return "flat" if layer.roof is None else layer.roof.type
 
 
+def _trimmed_mean(z: np.ndarray) -> float:
+    """The flat fit: the trimmed least-squares constant of ``z`` (``roof_fit``'s trimming)."""
+    eave, _, _ = _trimmed_lsq(z, np.zeros((len(z), 1)), np.array([False]))
+    return float(eave[0])
+
+
 def _fit_layer(layer: Layer, xy: np.ndarray, z: np.ndarray) -> tuple[float, object]:
     """(absolute eave, roof) of ``layer`` fitted to the points ``xy``, ``z`` over its exposed region."""
     c = np.asarray(layer.contour, dtype=np.float64)
     roof = layer.roof
     if roof is None or not roof.pitched:
-        eave, _, _ = _trimmed_lsq(z, np.zeros((len(z), 1)), np.array([False]))
-        return float(eave[0]), roof
+        return _trimmed_mean(z), roof
     F = _shape_columns(c, [(roof.type, roof.edge)], xy)
     if len(z) < MIN_PITCHED_POINTS:  # the rise as decoded; the eave alone: z - rise * f ~ eave
-        eave, _, _ = _trimmed_lsq(z - roof.rise * F[:, 0], np.zeros((len(z), 1)), np.array([False]))
-        return float(eave[0]), roof
+        return _trimmed_mean(z - roof.rise * F[:, 0]), roof
     eave, rise, _ = _trimmed_lsq(z, F, np.array([True]))
     e, r = float(eave[0]), float(rise[0])
     if not (math.isfinite(e) and math.isfinite(r)) or r < MIN_RISE_M:  # no pitch in the points: flat
-        flat, _, _ = _trimmed_lsq(z, np.zeros((len(z), 1)), np.array([False]))
-        return float(flat[0]), None
+        return _trimmed_mean(z), None
     cap = math.tan(math.radians(MAX_PITCH_DEG)) * roof_run(c, roof.type, roof.edge)
     if r > cap:  # capped, and the eave refitted under the capped rise
         r = float(cap)
-        eave, _, _ = _trimmed_lsq(z - r * F[:, 0], np.zeros((len(z), 1)), np.array([False]))
-        e = float(eave[0])
+        e = _trimmed_mean(z - r * F[:, 0])
     return e, dataclasses.replace(roof, rise=r)
 
 
