@@ -184,9 +184,10 @@ def fill_footprint(program: Program, footprint, points_local: np.ndarray) -> Pro
         h = float(np.percentile(pts[inside, 2], 70.0))
         if not np.isfinite(h) or h < MIN_LAYER_H_M:
             continue
-        k = len(names) + len(added) + 1
+        k = len(names) + 1
         while f"L{k}" in names:
             k += 1
+        names.add(f"L{k}")  # the added layers' names are taken too
         added.append(Layer(f"L{k}", None, h, tuple((float(x), float(y)) for x, y in ring)))
     if not added:
         return None

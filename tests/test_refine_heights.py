@@ -211,3 +211,15 @@ def test_the_pass_fills_the_footprint_where_that_fits_the_points_better(monkeypa
     assert len(got.program["layers"]) == 2 and got.fit_rmse < 0.1
     plain = _pass(monkeypatch, decoded, pts, height_refit=False)
     assert len(plain.program["layers"]) == 1 and plain.fit_rmse > 1.0
+
+
+def test_the_fill_names_its_pieces_apart_from_every_layer():
+    """Roots named L1 and L3 leave two pieces uncovered: they get names no layer has, and differ."""
+    from arcpro_geo.processing.prior import fill_footprint
+
+    left = ((0.0, 0.0), (4.0, 0.0), (4.0, 8.0), (0.0, 8.0))
+    middle = ((6.0, 0.0), (7.0, 0.0), (7.0, 8.0), (6.0, 8.0))
+    decoded = Program(0.0, (Layer("L1", None, 6.0, left, None), Layer("L3", None, 6.0, middle, None)))
+    filled = fill_footprint(decoded, Polygon(ROOT), _flat_points())
+    names = [l.name for l in filled.layers]
+    assert len(names) == 4 and len(set(names)) == 4 and names[:2] == ["L1", "L3"]
