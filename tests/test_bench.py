@@ -27,6 +27,9 @@ def ckpt(tmp_path_factory):
     from arcpro_geo.model.config import model_config
     from arcpro_geo.model.net import ArcProModel
 
+    import torch
+
+    torch.manual_seed(0)  # the same untrained weights whichever tests ran before (they draw from torch's RNG)
     path = tmp_path_factory.mktemp("model") / "tiny.safetensors"
     m = ArcProModel(model_config("tiny"))
     save_checkpoint(path, m, build_metadata(m, step=3, samples_seen=96))

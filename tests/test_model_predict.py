@@ -124,8 +124,8 @@ def test_cli_predict_refits_heights_unless_told_not_to(ckpt, tmp_path):
     cloud = tmp_path / "b.npy"
     np.save(cloud, clouds(1)[0])
     on, off = tmp_path / "on.json", tmp_path / "off.json"
-    assert main(["predict", str(cloud), "--model", str(ckpt), "-o", str(on)]) == 0
-    assert main(["predict", str(cloud), "--model", str(ckpt), "-o", str(off), "--no-height-refit"]) == 0
+    assert main(["predict", str(cloud), "--model", str(ckpt), "-o", str(on), "--no-roof-fit"]) == 0
+    assert main(["predict", str(cloud), "--model", str(ckpt), "-o", str(off), "--no-height-refit", "--no-roof-fit"]) == 0
     pred = Predictor.load(ckpt)
     (plain,) = pred.predict_detailed([np.load(cloud)])
     (refit,) = pred.predict_detailed([np.load(cloud)], heights=True)

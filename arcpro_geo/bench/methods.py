@@ -6,7 +6,11 @@
 - ``arcpro-refine``: best-of-K followed by the continuous refinement of heights and vertices;
 - ``arcpro-heights``: greedy decoding followed by the learning-free height refit
   (:mod:`arcpro_geo.refine.heights`: every layer's eave and roof rise fitted to its points, kept
-  where it fits them better), as ``arcpro predict`` and ``arcpro run`` do by default;
+  where it fits them better), as ``arcpro run`` does by default;
+- ``arcpro-roof-fit``: ``arcpro-heights``, then the learning-free fitted roofs on the cloud's own
+  outline (its concave hull; :mod:`arcpro_geo.refine.outline_fit`) kept instead where the points
+  lie closer to their surface: what ``arcpro predict`` gives by default for a cloud without a
+  footprint (the model still sees no footprint);
 - ``obb``, ``hull-extrusion``, ``footprint-lod1``, ``ransac``: the baselines of
   :mod:`arcpro_geo.bench.baselines`; only ``footprint-lod1`` is given the case's footprint (the
   model and the other baselines see the points and the ground height alone).
@@ -30,12 +34,14 @@ from arcpro_geo.bench.cases import BenchCase
 BASELINE_METHODS = ("obb", "hull-extrusion", "footprint-lod1", "ransac")
 #: Baselines whose output is one extruded outline (their #n is the outline's vertex count).
 EXTRUSION_METHODS = ("obb", "hull-extrusion", "footprint-lod1")
-#: The model methods: (candidates K, continuous refinement, height refit). K > 1 decodes K beams.
-ARCPRO_METHODS: dict[str, tuple[int, bool, bool]] = {
-    "arcpro": (1, False, False),
-    "arcpro-bestk": (8, False, False),
-    "arcpro-refine": (8, True, False),
-    "arcpro-heights": (1, False, True),
+#: The model methods: (candidates K, continuous refinement, height refit, fitted roofs on the
+#: cloud's outline). K > 1 decodes K beams.
+ARCPRO_METHODS: dict[str, tuple[int, bool, bool, bool]] = {
+    "arcpro": (1, False, False, False),
+    "arcpro-bestk": (8, False, False, False),
+    "arcpro-refine": (8, True, False, False),
+    "arcpro-heights": (1, False, True, False),
+    "arcpro-roof-fit": (1, False, True, True),
 }
 METHODS = tuple(ARCPRO_METHODS) + BASELINE_METHODS
 
@@ -76,10 +82,10 @@ def load_predictor(path: str | None):
 def predict_options(method: str, best_of: int | None = None) -> dict:
     """Keyword arguments of ``Predictor.predict`` for ``method``: greedy decoding, or best-of-K
     over K beam-search candidates (``best_of`` overrides K), optionally refined, optionally with its
-    heights refitted."""
+    heights refitted, optionally against the fitted roofs on the cloud's outline."""
     from arcpro_geo.model.decode import Strategy
 
-    k, refine, heights = ARCPRO_METHODS[method]
+    k, refine, heights, roof_fit = ARCPRO_METHODS[method]
     if k > 1 and best_of is not None:
         k = best_of
     strategy = Strategy() if k == 1 else Strategy(kind="beam", beam_size=k, candidates=k)
@@ -88,6 +94,8 @@ def predict_options(method: str, best_of: int | None = None) -> dict:
         opts["refine"] = True
     if heights:
         opts["heights"] = True
+    if roof_fit:
+        opts["roof_fit"] = True
     return opts
 
 

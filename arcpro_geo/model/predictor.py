@@ -8,7 +8,10 @@ coordinates. With several candidates (beam or samples), best-of-K keeps the one 
 the input points best (two-sided distance, :func:`arcpro_geo.model.surface.fit_error`); an optional
 continuous refinement then adjusts heights and vertices against the points, and an optional
 learning-free height refit (:func:`arcpro_geo.refine.heights.refit_heights`) each layer's eave
-height and roof rise, kept where it fits the points better.
+height and roof rise, kept where it fits the points better; and an optional learning-free
+candidate, the fitted roofs on the building's footprint or, without one, on the cloud's own
+outline (:func:`arcpro_geo.refine.outline_fit.choose_program`), kept where the points lie closer
+to its surface than to the model's, as ``arcpro run`` keeps fitted roofs.
 """
 from __future__ import annotations
 
@@ -38,13 +41,15 @@ SNAP_BINS = 1.5   # snapping threshold, in numeric bins of the unit frame
 @dataclass(frozen=True)
 class Prediction:
     program: Program                 # world coordinates, passes check_program
-    program_unit: Program            # the chosen candidate in the unit frame (before refinement)
+    program_unit: Program            # the model's chosen candidate in the unit frame (before refinement)
     normalization: Normalization
     fit: float                       # two-sided point/surface distance (world units; nan if not scored)
     candidates: int
     refined: bool
     repairs: tuple[Repair, ...] = ()  # what repair_program changed in the chosen candidate (unit, then world)
     heights_refit: bool = False      # the height refit was kept (``predict_detailed(heights=True)``)
+    source: str = "model"            # "model", or "roof_fit" where the fitted roofs were kept (``roof_fit=True``)
+    roof_choice: dict | None = None  # ``roof_fit=True``: both candidates' RMSE to the points, the outline used
 
 
 def _snap(p: Program, threshold: float) -> Program:
@@ -118,9 +123,13 @@ class Predictor:
     @torch.no_grad()
     def predict_detailed(self, clouds: list[np.ndarray], ground_z=None, strategy: Strategy = Strategy(),
                          refine: bool = False, batch_size: int = 32, footprints=None,
-                         heights: bool = False) -> list[Prediction]:
+                         heights: bool = False, roof_fit: bool = False,
+                         roof_fit_parts: int = 6) -> list[Prediction]:
         """``ground_z``: None or a per-building list of known ground heights (None entries free).
         ``heights``: refit each program's heights to its points (kept where it fits them better).
+        ``roof_fit``: also fit up to ``roof_fit_parts`` roofed parts to the points on the
+        building's footprint (or, without one, on the cloud's outline) and keep them where the
+        points lie closer to their surface than to the model program's (``Prediction.source``).
         ``footprints``: None or a per-building list of footprint rings ((V, 2), same frame as the
         points; None entries: no footprint), read by models with ``footprint_tokens``.
         Raises ValueError naming every unusable cloud (check them first with :meth:`check_cloud`)."""
@@ -142,12 +151,12 @@ class Predictor:
         for s in range(0, len(order), batch_size):
             idx = order[s:s + batch_size]
             for i, pred in zip(idx, self._batch([clouds[i] for i in idx], [grounds[i] for i in idx], strategy, refine,
-                                                [rings[i] for i in idx], heights)):
+                                                [rings[i] for i in idx], heights, roof_fit, roof_fit_parts)):
                 out[i] = pred
         return out
 
     def _batch(self, clouds, grounds, strategy: Strategy, refine: bool, rings=None,
-               heights: bool = False) -> list[Prediction]:
+               heights: bool = False, roof_fit: bool = False, roof_fit_parts: int = 6) -> list[Prediction]:
         g = self.grammar
         prepared = [prepare_points(c, self.cfg, z) for c, z in zip(clouds, grounds)]
         coords, feats = collate_voxels([(c, f) for _, c, f in prepared])
@@ -162,8 +171,26 @@ class Predictor:
         gt = np.array([-1 if z is None else g.num0 + g.quantize("z", (z - n.center[2]) / n.scale)
                        for z, (n, _, _) in zip(grounds, prepared)])
         cands = generate(self.model, memory.float(), mask, strategy, gt if (gt >= 0).any() else None)
-        return [self._choose(c, toks, n, z, refine, heights)
-                for c, toks, (n, _, _), z in zip(clouds, cands, prepared, grounds)]
+        rings = rings if rings is not None else [None] * len(clouds)
+        preds = [self._choose(c, toks, n, z, refine, heights)
+                 for c, toks, (n, _, _), z in zip(clouds, cands, prepared, grounds)]
+        if roof_fit:
+            preds = [self._roof_fit(p, c, r, z, roof_fit_parts) for p, c, r, z in zip(preds, clouds, rings, grounds)]
+        return preds
+
+    def _roof_fit(self, pred: Prediction, cloud, ring, ground, max_parts: int) -> Prediction:
+        """``pred`` with the fitted roofs in place of its program where they fit the points better."""
+        from dataclasses import replace
+
+        from arcpro_geo.refine.outline_fit import choose_program
+
+        pts = subsample(np.asarray(cloud, dtype=np.float64), self.cfg.max_points)
+        got = choose_program(pred.program, pts, None if ring is None else np.asarray(ring, dtype=np.float64),
+                             ground, max_parts)
+        if got.source == "model":
+            return replace(pred, roof_choice=got.to_dict())
+        fit = fit_error(got.program, pts) if np.isfinite(pred.fit) else pred.fit
+        return replace(pred, program=got.program, fit=fit, repairs=(), source=got.source, roof_choice=got.to_dict())
 
     def _choose(self, cloud, token_lists, norm: Normalization, ground, refine: bool,
                 heights: bool = False) -> Prediction:

@@ -48,8 +48,9 @@ def register(subparsers, summary: str) -> None:
     q.add_argument("--dataset", required=True, help="denhaag, rotterdam, ahn3, synthetic, synthetic-4gon, synthetic-6gon")
     q.add_argument("--limit", type=int, default=None, metavar="N", help="first N buildings (synthetic default 500)")
     q.add_argument("--methods", default="arcpro,arcpro-bestk,arcpro-refine,obb,hull-extrusion,footprint-lod1,ransac",
-                   help="comma-separated methods (default: all but arcpro-heights); known: "
-                   "arcpro, arcpro-bestk, arcpro-refine, arcpro-heights, obb, hull-extrusion, footprint-lod1, ransac")
+                   help="comma-separated methods (default: all but arcpro-heights and arcpro-roof-fit); known: "
+                   "arcpro, arcpro-bestk, arcpro-refine, arcpro-heights, arcpro-roof-fit, obb, hull-extrusion, "
+                   "footprint-lod1, ransac")
     q.add_argument("--out", type=Path, default=Path("bench_results"), metavar="DIR", help="output folder (default bench_results)")
     q.add_argument("--seed", type=int, default=0, help="sampling protocol / held-out set seed (default 0)")
     q.add_argument("--lfd-limit", type=int, default=40, metavar="N",

@@ -44,6 +44,12 @@ def register(subparsers, summary: str) -> None:
     p.add_argument("--height-refit", action=argparse.BooleanOptionalAction, default=True,
                    help="refit each layer's eave height and roof rise to the points over it, learning-free; kept "
                    "where it fits the points better (default: on)")
+    p.add_argument("--roof-fit", action=argparse.BooleanOptionalAction, default=True,
+                   help="also fit roofed parts to the points, learning-free, on the footprint (--footprint) or else on "
+                   "the cloud's own outline, and keep them where the points lie closer to their surface than to the "
+                   "model's program, as arcpro run does (default: on)")
+    p.add_argument("--roof-fit-parts", type=int, default=defaults["roof_fit_parts"].default, metavar="N",
+                   help=defaults["roof_fit_parts"].metadata["help"])
     p.add_argument("--footprint", type=Path, default=None, metavar="FILE",
                    help="the building's footprint (a GeoPackage/GeoJSON/shapefile with one polygon, or a .wkt file), "
                    "in the points' coordinates; read by footprint-conditioned models (a single input only)"),
@@ -116,6 +122,22 @@ def read_footprint_ring(path: Path):
     return ring
 
 
+def choice_text(choice: dict) -> str:
+    """One line on which program ``Predictor``'s roof fit kept (``Prediction.roof_choice``)."""
+    def m(v):
+        return "no solid" if v is None else f"{v:.3f} m"
+
+    where = "the footprint" if choice["outline"] == "footprint" else "the cloud's outline"
+    if choice["roof_fit_rmse_m"] is None:
+        return f"kept the model's program (no roofs could be fitted): RMSE to the points {m(choice['model_rmse_m'])}"
+    fitted = f"{choice['roof_fit_parts']} fitted roof part(s) on {where}"
+    if choice["source"] == "roof_fit":
+        return (f"kept {fitted}: RMSE to the points {m(choice['roof_fit_rmse_m'])}, the model's program "
+                f"{m(choice['model_rmse_m'])}")
+    return (f"kept the model's program: RMSE to the points {m(choice['model_rmse_m'])}, {fitted} "
+            f"{m(choice['roof_fit_rmse_m'])}")
+
+
 def run(args) -> int:
     from arcpro_geo.processing.cli import EXIT_FATAL, EXIT_OK, EXIT_PARTIAL, UsageError
 
@@ -133,6 +155,10 @@ def run(args) -> int:
         raise UsageError(f"--{getattr(e, 'option', 'decoding').replace('_', '-')}: {e}") from e
     if args.min_points < 1:
         raise UsageError(f"--min-points must be >= 1, got {args.min_points}")
+    from arcpro_geo.processing.options import MAX_ROOF_FIT_PARTS
+
+    if not 1 <= args.roof_fit_parts <= MAX_ROOF_FIT_PARTS:
+        raise UsageError(f"--roof-fit-parts must be in 1..{MAX_ROOF_FIT_PARTS}, got {args.roof_fit_parts}")
     if args.footprint is not None and len(args.points) != 1:
         raise UsageError("--footprint takes a single input cloud (the building it outlines)")
     ring = read_footprint_ring(args.footprint) if args.footprint is not None else None
@@ -176,16 +202,22 @@ def run(args) -> int:
     if ring is not None and not predictor.uses_footprints:
         print(f"note: the model {args.model or 'shipped default'} does not read footprints; --footprint is ignored",
               file=sys.stderr)
-    programs = predictor.predict(clouds, strategy=strategy, refine=args.refine, batch_size=args.batch_size,
-                                 footprints=None if ring is None else [ring], heights=args.height_refit)
+    preds = predictor.predict_detailed(clouds, strategy=strategy, refine=args.refine, batch_size=args.batch_size,
+                                       footprints=None if ring is None else [ring], heights=args.height_refit,
+                                       roof_fit=args.roof_fit, roof_fit_parts=args.roof_fit_parts)
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
-    for path, program in zip(names, programs):
+    for path, pred in zip(names, preds):
+        program = pred.program
         if args.output is not None:
             save_program(program, args.output)
         elif args.out is not None:
             save_program(program, args.out / f"{path.stem}.json")
         else:
             print(f"# {path}")
+            if pred.roof_choice is not None:
+                print(f"# {choice_text(pred.roof_choice)}")
             print(format_program(program))
+        if pred.roof_choice is not None and (args.output is not None or args.out is not None):
+            print(f"{path}: {choice_text(pred.roof_choice)}", file=sys.stderr)
     return EXIT_PARTIAL if failed else EXIT_OK
