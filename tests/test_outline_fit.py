@@ -137,3 +137,19 @@ def test_bench_method_and_cli(ckpt, tmp_path, capsys):
     assert load_program(off) == plain.program and load_program(on) == fitted.program != plain.program
     assert main(["predict", str(path), "--model", str(ckpt), "--roof-fit-parts", "0"]) == 2
     assert "--roof-fit-parts must be in 1.." in capsys.readouterr().err
+
+
+def test_cli_predict_fits_the_roofs_on_a_given_footprint(ckpt, tmp_path, capsys):
+    path, wkt = tmp_path / "b.npy", tmp_path / "fp.wkt"
+    np.save(path, cloud(gabled()))
+    wkt.write_text(shapely.Polygon(L_SHAPE).wkt)
+    out = tmp_path / "p.json"
+    assert main(["predict", str(path), "--model", str(ckpt), "--footprint", str(wkt), "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "fitted roof part(s) on the footprint" in err and "is used by the roof fit only" in err
+    program = load_program(out)
+    check_program(program)
+    footprint = shapely.Polygon(L_SHAPE).buffer(1e-6)
+    assert all(footprint.covers(shapely.Polygon(l.contour)) for l in program.layers)
+    assert shapely.union_all([shapely.Polygon(l.contour) for l in program.layers if l.parent is None]).area \
+        == pytest.approx(shapely.Polygon(L_SHAPE).area, rel=1e-6)  # the roots tile the footprint

@@ -52,7 +52,8 @@ def register(subparsers, summary: str) -> None:
                    help=defaults["roof_fit_parts"].metadata["help"])
     p.add_argument("--footprint", type=Path, default=None, metavar="FILE",
                    help="the building's footprint (a GeoPackage/GeoJSON/shapefile with one polygon, or a .wkt file), "
-                   "in the points' coordinates; read by footprint-conditioned models (a single input only)"),
+                   "in the points' coordinates; read by footprint-conditioned models and by the roof fit (a single "
+                   "input only)"),
     p.add_argument("--min-points", type=int, default=PREDICT_MIN_POINTS,
                    help="clouds with fewer points are rejected (default: %(default)s; arcpro run, which knows "
                    "each footprint, takes fewer)")
@@ -200,8 +201,8 @@ def run(args) -> int:
     if not clouds:
         return EXIT_FATAL
     if ring is not None and not predictor.uses_footprints:
-        print(f"note: the model {args.model or 'shipped default'} does not read footprints; --footprint is ignored",
-              file=sys.stderr)
+        print(f"note: the model {args.model or 'shipped default'} does not read footprints; --footprint "
+              + ("is used by the roof fit only" if args.roof_fit else "is ignored"), file=sys.stderr)
     preds = predictor.predict_detailed(clouds, strategy=strategy, refine=args.refine, batch_size=args.batch_size,
                                        footprints=None if ring is None else [ring], heights=args.height_refit,
                                        roof_fit=args.roof_fit, roof_fit_parts=args.roof_fit_parts)
