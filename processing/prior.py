@@ -24,10 +24,10 @@ from shapely.geometry.polygon import orient
 
 from arcpro_geo.dsl import Layer, Program, ProgramError, Tolerance, check_program
 from arcpro_geo.dsl.repair import repair_roof
+from arcpro_geo.refine.heights import MIN_LAYER_H_M  # the least a layer stands above its parent (m): one rule
 from arcpro_geo.refine.outline import simplify_outline
 from arcpro_geo.refine.snap import snap_point, snap_program
 
-MIN_LAYER_H_M = 0.1
 MIN_PART_AREA_FRAC = 0.02
 
 
