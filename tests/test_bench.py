@@ -104,6 +104,23 @@ def test_the_height_refit_method_moves_heights_and_keeps_the_structure(predictor
             [(l.name, l.parent, l.contour) for l in b.program.layers]
 
 
+def test_the_roof_fit_method_keeps_whichever_fits_the_points_better(predictor):
+    """``arcpro-roof-fit`` is ``arcpro-heights`` with the fitted roofs on the cloud's outline as a
+    second candidate: each building gets the model's refitted program or fitted roofs, whichever
+    surface its points lie closer to (an untrained model's programs lose to the fitted roofs)."""
+    from arcpro_geo.bench.methods import run_method
+    from arcpro_geo.metrics.fit import point_fit
+
+    cases, _ = load_cases("synthetic", limit=2)
+    heights = run_method("arcpro-heights", cases, predictor)
+    fitted = run_method("arcpro-roof-fit", cases, predictor)
+    assert any(a.program != b.program for a, b in zip(heights, fitted))
+    for c, a, b in zip(cases, heights, fitted):
+        assert b.mesh is not None and b.error is None
+        if b.program != a.program:
+            assert point_fit(c.points_m, b.mesh).rmse_m < point_fit(c.points_m, a.mesh).rmse_m
+
+
 def test_success_rate_counts_failures(predictor):
     """A 5-point cloud is below the predictor's minimum: the model fails on it, the other case
     counts, and the means are over the successful building only."""
