@@ -73,3 +73,17 @@ def flaky_sample(seed: int, cfg: SynthConfig = SynthConfig()) -> Sample:
     if seed % 3 == 0:
         raise ValueError(f"synthetic failure on seed {seed}")
     return make_sample(seed, cfg)
+
+
+def save_tiny_checkpoint(path, seed: int = 0):
+    """An untrained ``tiny`` model saved at ``path`` (its weights drawn after ``torch.manual_seed(seed)``)."""
+    import torch
+
+    from arcpro_geo.model.checkpoint import build_metadata, save_checkpoint
+    from arcpro_geo.model.config import model_config
+    from arcpro_geo.model.net import ArcProModel
+
+    torch.manual_seed(seed)
+    model = ArcProModel(model_config("tiny")).eval()
+    save_checkpoint(path, model, build_metadata(model, step=0))
+    return path

@@ -3,25 +3,18 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
 from arcpro_geo.dsl import check_program, load_program
-from arcpro_geo.model.checkpoint import CheckpointError, build_metadata, save_checkpoint
-from arcpro_geo.model.config import model_config
+from arcpro_geo.model.checkpoint import CheckpointError
 from arcpro_geo.model.decode import Strategy
-from arcpro_geo.model.net import ArcProModel
 from arcpro_geo.model.predictor import Predictor
 from arcpro_geo.processing.cli import main
-from model_synth import make_sample
+from model_synth import make_sample, save_tiny_checkpoint
 
 
 @pytest.fixture(scope="module")
 def ckpt(tmp_path_factory):
-    torch.manual_seed(0)
-    model = ArcProModel(model_config("tiny")).eval()
-    path = tmp_path_factory.mktemp("m") / "tiny.safetensors"
-    save_checkpoint(path, model, build_metadata(model, step=0))
-    return path
+    return save_tiny_checkpoint(tmp_path_factory.mktemp("m") / "tiny.safetensors")
 
 
 def clouds(n):

@@ -3,16 +3,13 @@ the bench and ``arcpro predict``."""
 import numpy as np
 import pytest
 import shapely
-import torch
 
-from arcpro_geo.dsl import Layer, Program, Roof, check_program, load_program
-from arcpro_geo.model.checkpoint import build_metadata, save_checkpoint
-from arcpro_geo.model.config import model_config
-from arcpro_geo.model.net import ArcProModel
-from arcpro_geo.model.predictor import Predictor
 from arcpro_geo.compiler import compile_program
+from arcpro_geo.dsl import Layer, Program, Roof, check_program, load_program
+from arcpro_geo.model.predictor import Predictor
 from arcpro_geo.processing.cli import main
 from arcpro_geo.refine.outline_fit import choose_program, cloud_outline, fitted_roofs
+from model_synth import save_tiny_checkpoint
 
 L_SHAPE = ((100.0, 200.0), (124.0, 200.0), (124.0, 210.0), (112.0, 210.0), (112.0, 222.0), (100.0, 222.0))
 
@@ -90,11 +87,7 @@ def test_choose_program_keeps_the_better_fitting_of_the_two():
 
 @pytest.fixture(scope="module")
 def ckpt(tmp_path_factory):
-    torch.manual_seed(0)
-    model = ArcProModel(model_config("tiny")).eval()
-    path = tmp_path_factory.mktemp("m") / "tiny.safetensors"
-    save_checkpoint(path, model, build_metadata(model, step=0))
-    return path
+    return save_tiny_checkpoint(tmp_path_factory.mktemp("m") / "tiny.safetensors")
 
 
 def test_predictor_roof_fit_replaces_a_worse_program_and_says_so(ckpt):
