@@ -6,8 +6,9 @@ between them and the model's program, measured on the paper's points-only protoc
 Per building of the data set (the same cases as ``arcpro bench quality``, seed 0): the fitted
 roofs alone (``arcpro_geo.refine.outline_fit.fitted_roofs``, up to 6 parts) on five outlines —
 the reference's own ground outline (what a footprint file would give), the convex hull of the
-points, their concave hull at ratios 0.3 (the default, ``CONCAVE_RATIO``) and 0.15, and the 0.3
-hull with its corners squared as ``--footprints auto`` squares them — each scored by the
+points, their concave hull at ratios 0.3 (the default, ``CONCAVE_RATIO``: ``cloud_outline``) and
+0.15, and the 0.3 hull with its corners squared as ``--footprints auto`` squares them (every hull
+of the points more than ``GROUND_CLEARANCE_M`` above the ground, as ``cloud_outline`` takes them) — each scored by the
 benchmark's Hausdorff distance to the reference; then the shipped model's program (greedy, heights
 refitted) against the default outline's fitted roofs, chosen per building by the one-sided RMSE
 of the points to each compiled surface (what the code does) and by the two-sided point/surface
@@ -42,19 +43,25 @@ def main() -> None:
     from arcpro_geo.metrics.fit import point_fit
     from arcpro_geo.model.surface import fit_error
     from arcpro_geo.refine.outline import simplify_outline
-    from arcpro_geo.refine.outline_fit import CONCAVE_RATIO, fitted_roofs
+    from arcpro_geo.refine.outline_fit import CONCAVE_RATIO, GROUND_CLEARANCE_M, MIN_OUTLINE_POINTS, fitted_roofs
     from arcpro_geo.tiling.autofoot import AutoFootprintOptions, regularise
 
     t0 = time.perf_counter()
     cases, _ = load_cases(args.dataset, limit=args.limit, seed=0)
     settings = QualitySettings()
 
+    def above(c):  # as cloud_outline leaves out the points near a known ground
+        pts = c.points_m
+        if c.ground_z is not None and (keep := pts[:, 2] > c.ground_z + GROUND_CLEARANCE_M).sum() >= MIN_OUTLINE_POINTS:
+            return pts[keep]
+        return pts
+
     def hull(c, ratio):
-        return shapely.concave_hull(shapely.MultiPoint(c.points_m[:, :2]), ratio=ratio)
+        return shapely.concave_hull(shapely.MultiPoint(above(c)[:, :2]), ratio=ratio)
 
     def squared(c):
         poly = hull(c, CONCAVE_RATIO)
-        spacing = float(np.sqrt(poly.area / len(c.points_m)))
+        spacing = float(np.sqrt(poly.area / len(above(c))))
         return regularise(poly, spacing, AutoFootprintOptions()) or poly
 
     outlines = {"reference outline": lambda c: c.footprint, "convex hull": lambda c: hull(c, 1.0),
