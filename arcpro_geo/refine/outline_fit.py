@@ -9,11 +9,12 @@ simplified to the grammar's vertex limit. The fitted parts on that outline are t
 with the model's program by the same measure the run uses, the RMSE of the points' distances to
 each compiled surface, and the better one is kept (:func:`choose_program`).
 
-Measured on the Den Haag references under the paper's sparse-sampling protocol (300 points,
-walls and holes, no footprint): a convex hull is a little worse than the concave hull with
+Measured on the Den Haag references under the paper's sparse-sampling protocol (a few hundred
+points, walls and holes, no footprint): a convex hull is a little worse than the concave hull with
 ``CONCAVE_RATIO`` 0.3, a tighter hull (0.15) cuts into the building, and squaring the hull's
-corners (the ``--footprints auto`` regularisation) moves it off the walls; docs/run.md has the
-figures.
+corners (the ``--footprints auto`` regularisation) moves it off the walls; the one-sided RMSE
+chooses between the candidates better than best-of-K's two-sided distance does
+(``benchmarks/outline_choice.py``, ``docs/bench/outline_choice.json``; docs/model.md).
 """
 from __future__ import annotations
 
