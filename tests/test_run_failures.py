@@ -174,7 +174,7 @@ def test_deprecated_predict_spellings_still_work(inputs, tmp_path, capsys, old, 
     fill = lambda args: [a.format(out=tmp_path / "o") for a in args]
     assert main(["predict", str(pts), "--model", inputs["model"], *fill(new)]) == 0
     first = capsys.readouterr()
-    assert "deprecated" not in first.err
+    assert "is deprecated" not in first.err  # (the test's own folder name has the word in it)
     assert main(["predict", str(pts), "--model", inputs["model"], *fill(old)]) == 0
     again = capsys.readouterr()
     assert f"arcpro: note: {old[0]} is deprecated; use {new[0]}" in again.err
