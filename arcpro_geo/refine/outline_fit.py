@@ -82,7 +82,7 @@ def _surface_rmse(program: Program, pts: np.ndarray) -> float | None:
         model = compile_program(program)
     except CompileError:
         return None
-    return point_fit(pts, model.to_trimesh()).rmse_m
+    return point_fit(pts, model).rmse_m  # the model's own vertices and faces, as the run fits them
 
 
 def fitted_roofs(points: np.ndarray, ring, ground_z: float, max_parts: int = 6) -> tuple[Program, float, int] | None:
