@@ -142,3 +142,105 @@ def test_best_roof_fit_is_the_first_of_fit_roofs(outline, roof_type, edge):
     if best.shape is not None:
         assert np.array_equal(best.shape, full[0].shape)
     assert best_roof_fit(outline, np.zeros((2, 3))) is None
+
+
+# --- the fast paths against their plain versions (the same values, to the bit) -------------------
+
+def _plain_orienting_edges(contour):
+    """orienting_edges as first written: shapely's minimum rectangle, one direction at a time."""
+    from shapely.geometry import Polygon
+
+    from arcpro_geo.refine.roof_fit import AXIS_TOL_DEG
+
+    c = np.asarray(contour, dtype=np.float64)
+    rect = np.asarray(Polygon(c).minimum_rotated_rectangle.exterior.coords)[:4]
+    ax = rect[1] - rect[0]
+    base = math.atan2(ax[1], ax[0])
+    d = np.roll(c, -1, axis=0) - c
+    length = np.linalg.norm(d, axis=1)
+    ang = np.arctan2(d[:, 1], d[:, 0])
+    out = []
+    for k in range(4):
+        target = base + k * math.pi / 2
+        diff = np.abs((ang - target + math.pi) % (2 * math.pi) - math.pi)
+        ok = np.nonzero(diff <= math.radians(AXIS_TOL_DEG))[0]
+        if len(ok):
+            out.append(int(ok[np.argmax(length[ok])]))
+    return sorted(set(out))
+
+
+def _plain_trimmed_lsq(z, F, pitched):
+    """_trimmed_lsq as first written: 0/1 float weights in every round."""
+    from arcpro_geo.refine.roof_fit import TRIM_KEEP, TRIM_ROUNDS
+
+    n_pts, n_cols = F.shape
+    Ft = np.ascontiguousarray(F.T)
+    w = np.ones((n_cols, n_pts))
+    n_keep = max(int(math.ceil(TRIM_KEEP * n_pts)), 1)
+    for _ in range(TRIM_ROUNDS + 1):
+        n = w.sum(1)
+        wF = w * Ft
+        sf, sz = wF.sum(1), w @ z
+        sff, sfz = np.einsum("kn,kn->k", wF, Ft), wF @ z
+        det = n * sff - sf * sf
+        ok = pitched & (np.abs(det) > 1e-12 * np.maximum(n * sff, 1e-300))
+        r = np.where(ok, (n * sfz - sf * sz) / np.where(ok, det, 1.0), 0.0)
+        e = np.where(ok, (sz - r * sf) / np.maximum(n, 1), sz / np.maximum(n, 1))
+        res = np.abs(z[None, :] - (e[:, None] + r[:, None] * Ft))
+        thr = np.partition(res, n_keep - 1, axis=1)[:, n_keep - 1]
+        w = (res <= thr[:, None]).astype(np.float64)
+    rmse = np.sqrt(np.einsum("kn,kn->k", w, res * res) / np.maximum(w.sum(1), 1))
+    return e, r, rmse
+
+
+def _random_outlines(rng, count):
+    """Star-shaped outlines (convex and not), rectangles turned by any angle, and skewed quads, in
+    CRS-like coordinates and small ones."""
+    out = []
+    for i in range(count):
+        n = int(rng.integers(4, 11))
+        if i % 3 == 0:
+            w, h, a = rng.uniform(4, 20), rng.uniform(3, 12), rng.uniform(0, 2 * np.pi)
+            c = np.array([[0, 0], [w, 0], [w, h], [0, h]], dtype=float)
+            rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+            c = c @ rot.T
+        else:
+            ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+            c = np.column_stack([np.cos(ang), np.sin(ang)]) * rng.uniform(3, 12, (n, 1))
+        out.append(c + (rng.uniform(-50, 50, 2) if i % 2 else 0.0))
+    return out
+
+
+def test_orienting_edges_equal_the_plain_version():
+    rng = np.random.default_rng(11)
+    for c in _random_outlines(rng, 300) + [np.asarray(RECT), np.asarray(ELL)]:
+        assert orienting_edges(c) == _plain_orienting_edges(c), c.tolist()
+
+
+def test_trimmed_lsq_equals_the_plain_version_to_the_bit():
+    from arcpro_geo.refine.roof_fit import _trimmed_lsq
+
+    rng = np.random.default_rng(12)
+    for n in (3, 4, 9, 10, 57, 400, 1500):
+        k = int(rng.integers(1, 12))
+        F = np.clip(rng.uniform(-0.2, 1.2, (n, k)), 0, 1)
+        F[:, 0] = 0.0  # the flat column
+        z = 5 + 3 * F[:, min(1, k - 1)] + rng.normal(0, 0.1, n)
+        z[: max(n // 10, 1)] += rng.uniform(1, 5, max(n // 10, 1))  # outliers to trim
+        pitched = np.arange(k) > 0
+        for got, want in zip(_trimmed_lsq(z, F, pitched), _plain_trimmed_lsq(z, F, pitched)):
+            assert np.array_equal(got, want, equal_nan=True), n
+
+
+def test_ring_neighbours_and_triples_equal_numpy_and_itertools():
+    from itertools import combinations
+
+    from arcpro_geo.dsl.rings import next_rows, prev_rows
+    from arcpro_geo.dsl.roofgeom import _triples
+
+    a = np.arange(14.0).reshape(7, 2)
+    assert np.array_equal(next_rows(a), np.roll(a, -1, axis=0))
+    assert np.array_equal(prev_rows(a), np.roll(a, 1, axis=0))
+    assert np.array_equal(next_rows(a[:, 0]), np.roll(a[:, 0], -1))
+    for n in range(3, 12):
+        assert _triples(n).tolist() == [list(t) for t in combinations(range(n), 3)]

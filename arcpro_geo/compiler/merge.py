@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from arcpro_geo.dsl.rings import next_rows, prev_rows
+
 from .build import RawMesh
 from .errors import CompileError
 from .types import GROUND, ROOF, WALL, Surface
@@ -116,7 +118,7 @@ def _projection(normal: np.ndarray) -> tuple[int, int]:
 
 def _ring_area(p2: np.ndarray) -> float:
     x, y = p2[:, 0], p2[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    return 0.5 * float(np.dot(x, next_rows(y)) - np.dot(next_rows(x), y))
 
 
 def _boundary_loops(tris: np.ndarray, p2_of) -> list[list[int]]:
@@ -297,7 +299,7 @@ def _triangulate(p2: np.ndarray, rings: list[list[int]], tol: float) -> np.ndarr
     kept_rings, inserts = [], {}  # inserts: directed edge (a, b) -> vertices strictly between
     for ring in rings:
         pts = p2[ring]
-        prev, nxt = np.roll(pts, 1, axis=0), np.roll(pts, -1, axis=0)
+        prev, nxt = prev_rows(pts), next_rows(pts)
         chord = nxt - prev
         length = np.linalg.norm(chord, axis=1)
         off_line = np.abs(chord[:, 0] * (pts - prev)[:, 1] - chord[:, 1] * (pts - prev)[:, 0]) / np.maximum(length, 1e-300)
@@ -349,4 +351,4 @@ def _triangulate(p2: np.ndarray, rings: list[list[int]], tol: float) -> np.ndarr
 def _rotate(ring: np.ndarray) -> tuple[int, ...]:
     """The ring started at its smallest vertex index (same cycle, deterministic start)."""
     k = int(np.argmin(ring))
-    return tuple(int(x) for x in np.roll(ring, -k))
+    return tuple(int(x) for x in np.concatenate([ring[k:], ring[:k]]))  # np.roll(ring, -k)

@@ -141,7 +141,7 @@ def _clean_triangles(v: np.ndarray, f: np.ndarray, eps: float) -> np.ndarray:
     if not len(f):
         return np.zeros(0, dtype=bool)
     x = v[f].reshape(-1, 3)  # each triangle's edges x -> y, in the exact test's order
-    d = v[np.roll(f, -1, axis=1)].reshape(-1, 3) - x
+    d = v[f[:, [1, 2, 0]]].reshape(-1, 3) - x  # np.roll(f, -1, axis=1)
     length2 = (d * d).sum(axis=1)
     length = np.sqrt(length2)
     near = np.zeros(len(x), dtype=bool)

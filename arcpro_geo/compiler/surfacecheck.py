@@ -24,6 +24,8 @@ import math
 import numpy as np
 from shapely.geometry import LinearRing, Polygon
 
+from arcpro_geo.dsl.rings import next_rows
+
 from .errors import CompileError
 
 #: The city files' unit (m): vertices are quantised to it, and those within one unit of a kept one
@@ -107,7 +109,7 @@ def clearance(ring) -> float:
     n = len(r)
     if n < 4:
         return math.inf
-    a, d = r, np.roll(r, -1, axis=0) - r  # edge k runs from vertex k to vertex k + 1
+    a, d = r, next_rows(r) - r  # edge k runs from vertex k to vertex k + 1
     rel = r[:, None, :] - a[None, :, :]  # (vertex, edge, xy)
     t = np.clip((rel * d[None]).sum(-1) / np.maximum((d * d).sum(-1), 1e-24)[None], 0.0, 1.0)
     dist = np.hypot(*np.moveaxis(rel - t[..., None] * d[None], -1, 0))

@@ -18,6 +18,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from arcpro_geo.dsl import Program
+from arcpro_geo.dsl.rings import next_rows
 
 from .merge import _UnionFind
 from .roofs import RoofShape, iso_section, roof_shape
@@ -54,7 +55,7 @@ def _solids(program: Program) -> list[_Solid]:
             edges = []
             for _, ring in shape.regions:
                 ids = np.asarray(ring)
-                nxt = np.roll(ids, -1)
+                nxt = next_rows(ids)
                 edges.append(np.stack([np.column_stack([shape.points[ids], z[ids]]),
                                        np.column_stack([shape.points[nxt], z[nxt]])], axis=1))
             out.append(_Solid(c, Polygon(c), b, e, e + float(layer.roof.rise), shape, shape.points, np.concatenate(edges)))
@@ -96,7 +97,7 @@ def _events_raw(solids: list[_Solid]) -> np.ndarray:
             if len(a.edges):  # a's roof edges through b's walls
                 p, q = a.edges[:, 0], a.edges[:, 1]
                 w0 = b.contour
-                w1 = np.roll(b.contour, -1, axis=0)
+                w1 = next_rows(b.contour)
                 d = (q - p)[:, None, :2]
                 e = (w1 - w0)[None]
                 r = w0[None] - p[:, None, :2]
@@ -112,7 +113,7 @@ def _events_raw(solids: list[_Solid]) -> np.ndarray:
 
 def _planes(s: _Solid) -> np.ndarray:
     """(K, 4) planes ``n . X = d`` of a solid's walls and roof faces (3D, local frame)."""
-    c, q = s.contour, np.roll(s.contour, -1, axis=0)
+    c, q = s.contour, next_rows(s.contour)
     d = q - c
     walls = np.column_stack([d[:, 1], -d[:, 0], np.zeros(len(c)), d[:, 1] * c[:, 0] - d[:, 0] * c[:, 1]])
     if s.shape is None:

@@ -16,15 +16,18 @@ fit and the airborne scan simulation all read the shapes from here.
 """
 from __future__ import annotations
 
+from functools import lru_cache
 from itertools import combinations
 
 import numpy as np
+
+from .rings import next_rows
 
 
 def edge_frames(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Edge start points (E, 2) and inward unit normals (E, 2) of a CCW contour."""
     c = np.asarray(c, dtype=np.float64)
-    d = np.concatenate([c[1:], c[:1]]) - c  # the next vertex minus this one (np.roll's values, cheaper)
+    d = next_rows(c) - c  # the next vertex minus this one
     u = d / np.maximum(np.sqrt((d * d).sum(axis=1, keepdims=True)), 1e-300)
     return c, np.column_stack([-u[:, 1], u[:, 0]])
 
@@ -38,12 +41,20 @@ def edge_distances(contour, xy: np.ndarray) -> np.ndarray:
 def area_centroid(c: np.ndarray) -> np.ndarray:
     c = np.asarray(c, dtype=np.float64)
     x, y = c[:, 0], c[:, 1]
-    x1, y1 = np.roll(x, -1), np.roll(y, -1)
+    x1, y1 = next_rows(x), next_rows(y)
     cross = x * y1 - x1 * y
     area = cross.sum() / 2
     if abs(area) < 1e-300:
         return c.mean(axis=0)
     return np.array([((x + x1) * cross).sum(), ((y + y1) * cross).sum()]) / (6 * area)
+
+
+@lru_cache(maxsize=32)
+def _triples(n: int) -> np.ndarray:
+    """(T, 3) every triple of ``range(n)`` in ``itertools.combinations`` order."""
+    tri = np.array(list(combinations(range(n), 3)), dtype=np.int64).reshape(-1, 3)
+    tri.setflags(write=False)
+    return tri
 
 
 def inradius(contour) -> float:
@@ -54,7 +65,7 @@ def inradius(contour) -> float:
     a, n = edge_frames(c)
     E = len(c)
     if E <= 24:
-        tri = np.array(list(combinations(range(E), 3)))
+        tri = _triples(E)
         off = np.einsum("ek,ek->e", n, a)  # d_i(p) = n_i . p - off_i
         A = np.concatenate([n[tri], -np.ones(tri.shape + (1,))], axis=2)  # (T, 3, 3)
         ok = np.abs(np.linalg.det(A)) > 1e-12

@@ -150,11 +150,12 @@ def _robust_cost(residual: np.ndarray, tau: float) -> float:
 def _fit_part(ring, pts: np.ndarray, mask: np.ndarray, tau: float) -> _Part | None:
     if mask.sum() < 3:
         return None
-    fit = best_roof_fit(ring, pts[mask], keep_shape=True)
+    own = pts[mask]
+    fit = best_roof_fit(ring, own, keep_shape=True)
     if fit is None:
         return None
     layer = fit.program.layers[0]
-    z = pts[mask, 2]
+    z = own[:, 2]
     model = layer.h if layer.roof is None else layer.h + layer.roof.rise * fit.shape
     return _Part(ring, mask, layer, fit.kind, _robust_cost(z - model, tau))
 

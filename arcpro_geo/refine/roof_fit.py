@@ -30,8 +30,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 
 from arcpro_geo.dsl import Layer, Program, Roof
+from arcpro_geo.dsl.rings import next_rows
 from arcpro_geo.dsl.roofcheck import is_convex
 from arcpro_geo.dsl.roofgeom import (centroid_distances, edge_distances, edge_frames, inradius, roof_run,
                                      shape_from_distances)
@@ -60,23 +62,20 @@ class RoofFit:
 def orienting_edges(contour) -> list[int]:
     """Edge indices that orient roofs: the longest edge along each direction of the outline's
     two main axes (the minimum-area rectangle's), and the longest antiparallel one (for sheds)."""
-    from shapely.geometry import Polygon
-
     c = np.asarray(contour, dtype=np.float64)
-    rect = np.asarray(Polygon(c).minimum_rotated_rectangle.exterior.coords)[:4]
+    rect = shapely.get_coordinates(shapely.oriented_envelope(shapely.polygons(c)))  # minimum_rotated_rectangle
     ax = rect[1] - rect[0]
     base = math.atan2(ax[1], ax[0])
-    d = np.roll(c, -1, axis=0) - c
+    d = next_rows(c) - c  # the next vertex minus this one
     length = np.linalg.norm(d, axis=1)
     ang = np.arctan2(d[:, 1], d[:, 0])
-    out = []
-    for k in range(4):  # the four directions base + k * 90 degrees
-        target = base + k * math.pi / 2
-        diff = np.abs((ang - target + math.pi) % (2 * math.pi) - math.pi)
-        ok = np.nonzero(diff <= math.radians(AXIS_TOL_DEG))[0]
-        if len(ok):
-            out.append(int(ok[np.argmax(length[ok])]))
-    return sorted(set(out))
+    # the four directions base + k * 90 degrees, each target as the scalar loop computed it
+    target = np.array([base + k * math.pi / 2 for k in range(4)])
+    diff = np.abs((ang[None, :] - target[:, None] + math.pi) % (2 * math.pi) - math.pi)
+    near = diff <= math.radians(AXIS_TOL_DEG)
+    # per direction the longest edge near it (the first of equal lengths, as argmax takes it)
+    best = np.argmax(np.where(near, length[None, :], -np.inf), axis=1)
+    return sorted({int(b) for b, ok in zip(best, near.any(axis=1)) if ok})
 
 
 def _trimmed_lsq(z: np.ndarray, F: np.ndarray, pitched: np.ndarray):
@@ -86,21 +85,28 @@ def _trimmed_lsq(z: np.ndarray, F: np.ndarray, pitched: np.ndarray):
     transposes, so the sums are contiguous and the partition runs along rows)."""
     n_pts, n_cols = F.shape
     Ft = np.ascontiguousarray(F.T)
-    w = np.ones((n_cols, n_pts))
     n_keep = max(int(math.ceil(TRIM_KEEP * n_pts)), 1)
-    for _ in range(TRIM_ROUNDS + 1):
-        n = w.sum(1)
-        wF = w * Ft
+    # the first round weighs every point: w * F is F itself and the count is the number of points
+    # (the same values as the weighted expressions below, without computing them)
+    w = np.ones((n_cols, n_pts))
+    n, wF = np.full(n_cols, float(n_pts)), Ft
+    for rnd in range(TRIM_ROUNDS + 1):
+        if rnd:
+            n = np.count_nonzero(keep, axis=1).astype(np.float64)  # w.sum(1): a count of ones is exact
+            w = keep.astype(np.float64)
+            wF = w * Ft
         sf, sz = wF.sum(1), w @ z
         sff, sfz = np.einsum("kn,kn->k", wF, Ft), wF @ z
         det = n * sff - sf * sf
         ok = pitched & (np.abs(det) > 1e-12 * np.maximum(n * sff, 1e-300))
         r = np.where(ok, (n * sfz - sf * sz) / np.where(ok, det, 1.0), 0.0)
-        e = np.where(ok, (sz - r * sf) / np.maximum(n, 1), sz / np.maximum(n, 1))
+        n1 = np.maximum(n, 1)
+        e = np.where(ok, (sz - r * sf) / n1, sz / n1)
         res = np.abs(z[None, :] - (e[:, None] + r[:, None] * Ft))
         thr = np.partition(res, n_keep - 1, axis=1)[:, n_keep - 1]
-        w = (res <= thr[:, None]).astype(np.float64)
-    rmse = np.sqrt(np.einsum("kn,kn->k", w, res * res) / np.maximum(w.sum(1), 1))
+        keep = res <= thr[:, None]
+    w = keep.astype(np.float64)
+    rmse = np.sqrt(np.einsum("kn,kn->k", w, res * res) / np.maximum(np.count_nonzero(keep, axis=1).astype(np.float64), 1))
     return e, r, rmse
 
 

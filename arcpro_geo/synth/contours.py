@@ -32,6 +32,8 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
+from arcpro_geo.dsl.rings import next_rows as nxt, prev_rows as prv
+
 _COLLINEAR_SIN = 1e-6  # |sin| of a turn below which a vertex counts as collinear
 #: Smallest vertex-to-other-edge distance, of sqrt(area): rejects pinched rings and slivers that
 #: would touch themselves once rounded or quantised.
@@ -50,16 +52,6 @@ def pick(rng: np.random.Generator, weights) -> int:
 def some(rng: np.random.Generator, n: int, k: int) -> np.ndarray:
     """``k`` distinct indices of ``range(n)`` in random order."""
     return rng.permutation(n)[:k]
-
-
-def nxt(a: np.ndarray) -> np.ndarray:
-    """``a`` shifted so row i holds row i+1 (cyclic); np.roll is ten times slower on tiny rings."""
-    return np.concatenate([a[1:], a[:1]])
-
-
-def prv(a: np.ndarray) -> np.ndarray:
-    """``a`` shifted so row i holds row i-1 (cyclic)."""
-    return np.concatenate([a[-1:], a[:-1]])
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
