@@ -59,15 +59,33 @@ def _tri_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)  # edge vectors: no cancellation
 
 
+def edge_pairing(faces) -> tuple[bool, bool]:
+    """(closed, consistently wound) of a triangle mesh, by its vertex indices as they stand: closed
+    where every edge belongs to exactly two triangles, consistently wound where each such pair runs
+    along it in opposite directions (trimesh's ``is_watertight`` and ``is_winding_consistent`` with
+    ``process=False``, the same answers without importing trimesh, which a worker process would
+    otherwise load, with networkx and scipy, for this check alone). An empty mesh is neither."""
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if not len(f):
+        return False, False
+    e = f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)  # each triangle's directed edges
+    lo, hi = e.min(axis=1), e.max(axis=1)
+    key = lo * (int(hi.max()) + 1) + hi  # the undirected edge as one integer
+    order = np.argsort(key, kind="stable")
+    _, start, count = np.unique(key[order], return_index=True, return_counts=True)
+    if not (count == 2).all():
+        return False, False
+    a, b = e[order[start]], e[order[start + 1]]
+    return True, bool((a[:, 1] == b[:, 0]).all())
+
+
 def check_solid(program: Program, vertices, faces, face_kind, scale_m: float) -> float:
     """Raise :class:`CompileError` unless the mesh is a closed, outward solid of the right volume
     whose ground surface covers the roots' footprint; return the mesh volume."""
-    import trimesh
-
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
-    if not mesh.is_watertight:
+    closed, consistent = edge_pairing(faces)
+    if not closed:
         raise CompileError("not_watertight", "the mesh has open or non-manifold edges")
-    if not mesh.is_winding_consistent:
+    if not consistent:
         raise CompileError("not_watertight", "the mesh's triangles are not consistently wound")
     volume = mesh_volume(vertices, faces)
     v = vertices[faces]
