@@ -434,3 +434,34 @@ def test_a_cut_whose_larger_side_alone_costs_too_much_is_not_fitted_further(monk
         assert fast == plain
         counts.append((n_fast, fits["n"]))
     assert all(a <= b for a, b in counts) and sum(a for a, _ in counts) < 0.9 * sum(b for _, b in counts), counts
+
+
+@pytest.mark.parametrize("n", [800, 3000])
+def test_a_part_within_the_noise_floor_tries_no_cut(monkeypatch, n):
+    """Where one roof explains a part's points to within NOISE_FLOOR_M, a split would have to cost
+    less than nothing: the search tries no cut (one fit of the whole outline, and one of its
+    search subset where there are more than SEARCH_POINTS points) and finds what trying every cut
+    finds."""
+    import arcpro_geo.refine.parts_fit as pf
+
+    rng = np.random.default_rng(7)
+    xy = rng.uniform([0, 0], [24, 9], (n, 2))
+    z = 6.0 + 3.0 * unit_shape(RECT, "gable", 0, xy) + rng.normal(0, 0.03, n)  # no chimney: all noise
+    pts = np.column_stack([xy, z])
+    fits = {"n": 0}
+    fit_part = pf._fit_part
+
+    def counted(*a):
+        fits["n"] += 1
+        return fit_part(*a)
+
+    monkeypatch.setattr(pf, "_fit_part", counted)
+    fast = fit_parts(RECT, pts)
+    n_fast = fits["n"]
+    required = pf._required
+    with monkeypatch.context() as m:  # the plain search: every cut tried, against a limit above zero
+        m.setattr(pf, "_required", lambda cost, k: max(required(cost, k), 1e-12))
+        fits["n"] = 0
+        plain = fit_parts(RECT, pts)
+    assert fast == plain and fast.parts == 1
+    assert n_fast == (1 if n <= pf.SEARCH_POINTS else 2) and fits["n"] >= n_fast + 10

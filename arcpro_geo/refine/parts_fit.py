@@ -445,11 +445,15 @@ def _rank_cuts(part: _Part, pts: np.ndarray, tau: float, sub: np.ndarray | None,
     """((ring, full mask) of each side, (part, part) fitted on ``sub`` or all points) of the best
     cut (straight, or a corner box) whose cost gets below ``_required(ref_cost, points ranked)``, or
     None."""
+    sel = np.nonzero(part.mask)[0]
+    best, best_cost = None, _required(ref_cost, len(sel) if sub is None else int((part.mask & sub).sum()))
+    if best_cost <= 0:
+        # one roof already explains the points to within their noise (NOISE_FLOOR_M): a split would
+        # have to cost less than nothing, and costs are sums of squares, so no cut is tried
+        return None
     poly = Polygon(part.ring)
     rect = np.asarray(poly.minimum_rotated_rectangle.exterior.coords)[:4]
-    sel = np.nonzero(part.mask)[0]
     neck = split_neck(part.ring)
-    best, best_cost = None, _required(ref_cost, len(sel) if sub is None else int((part.mask & sub).sum()))
 
     def consider(side1, side2, m1, below=math.inf):
         """``side1`` and ``side2`` make a side's ring (or None) when called: a side whose partner
