@@ -309,7 +309,8 @@ def _fitted_candidate(b: "_Building"):
     parts = b.timed("roof_fit", fit_parts, ring, b.pts, b.opts.roof_fit_parts)
     if parts is None:
         return None
-    for fitted in (parts.program, *parts.earlier):  # where the compiler refuses the parts, one split fewer
+
+    def attempt(fitted: Program):
         best = None
         variant = _flats_at_percentile(fitted, b.pts, b.opts.lod1_percentile) if FLATS_VARIANT else None
         for program in (fitted, variant):
@@ -321,9 +322,9 @@ def _fitted_candidate(b: "_Building"):
                 continue
             if best is None or fit.rmse_m < best[1].rmse_m:
                 best = (world, fit)
-        if best is not None:
-            return best
-    return None
+        return best
+
+    return parts.first(attempt)  # where the compiler refuses both, one split fewer
 
 
 _UNFITTED = object()

@@ -465,3 +465,24 @@ def test_a_part_within_the_noise_floor_tries_no_cut(monkeypatch, n):
         plain = fit_parts(RECT, pts)
     assert fast == plain and fast.parts == 1
     assert n_fast == (1 if n <= pf.SEARCH_POINTS else 2) and fits["n"] >= n_fast + 10
+
+
+def test_first_falls_back_on_the_earlier_steps_in_order():
+    """Where the compiler refuses the parts, the step before is taken, then the one before that."""
+    pts = _pts([((0, 8), 5.0, "flat", 0.0, 0), ((8, 16), 9.0, "gable", 2.5, 0), ((16, 24), 13.0, "shed", 1.5, 0)],
+               n=6000, seed=4)
+    fit = fit_parts(RECT, pts)
+    assert fit.parts >= 3 and len(fit.earlier) == fit.parts - 1
+    tried = []
+
+    def refuse_more_than(k):
+        def attempt(program):
+            tried.append(len(program.layers))
+            return program if len(program.layers) <= k else None
+        return attempt
+
+    assert fit.first(refuse_more_than(99)) is fit.program and tried == [fit.parts]
+    tried.clear()
+    assert fit.first(refuse_more_than(1)) is fit.earlier[-1] and tried == list(range(fit.parts, 0, -1))
+    tried.clear()
+    assert fit.first(refuse_more_than(0)) is None and tried == list(range(fit.parts, 0, -1))

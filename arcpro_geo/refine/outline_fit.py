@@ -101,12 +101,13 @@ def fitted_roofs(points: np.ndarray, ring, ground_z: float, max_parts: int = 6) 
     found = fit_parts(ring - (ox, oy), local, max_parts)
     if found is None:
         return None
-    for program in (found.program, *found.earlier):
+
+    def attempt(program: Program):
         world = program.affine(1.0, ox, oy, ground_z)
         rmse = _surface_rmse(world, pts)
-        if rmse is not None:
-            return world, rmse, len(world.layers)
-    return None
+        return None if rmse is None else (world, rmse, len(world.layers))
+
+    return found.first(attempt)
 
 
 def choose_program(program: Program, points: np.ndarray, ring=None, ground_z: float | None = None,

@@ -121,6 +121,18 @@ class PartsFit:
     #: to the single part): a caller whose compiler refuses ``program`` can fall back on them
     earlier: tuple[Program, ...] = ()
 
+    def first(self, attempt):
+        """The first result of ``attempt(program)`` that is not None, over ``program`` and then the
+        ``earlier`` steps (one split fewer each), or None: where a compiler refuses the parts (a
+        sliver between two of them), the search's step before is taken, and so on. Both users of
+        the parts fit (``arcpro run``'s fitted candidate, ``arcpro predict``'s roof fit) fall back
+        this way."""
+        for program in (self.program, *self.earlier):
+            found = attempt(program)
+            if found is not None:
+                return found
+        return None
+
 
 _UNSEARCHED = object()
 
