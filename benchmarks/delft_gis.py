@@ -2,7 +2,12 @@
 
     python benchmarks/delft_gis.py [--model A.safetensors --model B.safetensors] \
         [--variant "model-only=--no-roof-fit --no-fit-vs-lod1" ...] \
-        [--keep 1.0 --keep 0.12 --keep 0.036] [-o docs/bench/delft_gis.json]
+        [--keep 1.0 --keep 0.12 --keep 0.036] [--data amsterdam] [-o docs/bench/delft_gis.json]
+
+``--data amsterdam`` measures the same way on the Amsterdam set instead (two 50 x 50 m AHN tiles,
+about 16 points/m2, and the BAG outlines that touch them, ``../shared/data/amsterdam``; no roofer
+output there). Outlines that cross a tile's edge keep only the points inside it: every method is
+fitted to, and measured on, those same points.
 
 For each point density (each point of both LAZ files kept with probability ``keep``, drawn with
 ``numpy.random.default_rng(0)``, file 1 then file 2: the recipe of
@@ -38,6 +43,13 @@ from pathlib import Path
 import numpy as np
 
 ROOFER = {1.0: "delft_roofer.city.json", 0.12: "delft_1ppm_roofer.city.json"}
+#: The data sets: their LAZ files and footprints under ../shared/data, and roofer's output by density.
+DATASETS = {
+    "delft": {"name": "Delft", "laz": ["delft/ahn3_cropped_1.laz", "delft/ahn3_cropped_2.laz"],
+              "footprints": "delft/bgt_pand.sqlite", "roofer": ROOFER},
+    "amsterdam": {"name": "Amsterdam", "laz": ["amsterdam/ahn_2386_9702.laz", "amsterdam/ahn_2397_9705.laz"],
+                  "footprints": "amsterdam/bag_buildings_demo.gpkg", "roofer": {}},
+}
 LOD1_PERCENTILE = 70.0
 
 
@@ -128,8 +140,10 @@ def main() -> None:
                     "variant with the default options)")
     ap.add_argument("--keep", action="append", type=float, default=None,
                     help="fraction of points kept (repeatable; default 1.0 0.12 0.036)")
+    ap.add_argument("--data", choices=sorted(DATASETS), default="delft", help="the data set (default delft)")
     ap.add_argument("-o", "--out", type=Path, default=None)
     args = ap.parse_args()
+    dataset = DATASETS[args.data]
     models = args.model or [None]
     variants = []
     for v in args.variant or ["="]:
@@ -145,9 +159,8 @@ def main() -> None:
     from arcpro_geo.tiling import TilingOptions, TilingPlan
 
     data = shared_data_root()
-    delft = data / "delft"
-    laz = [delft / "ahn3_cropped_1.laz", delft / "ahn3_cropped_2.laz"]
-    fp = delft / "bgt_pand.sqlite"
+    laz = [data / f for f in dataset["laz"]]
+    fp = data / dataset["footprints"]
     opts = TilingOptions(points_crs="EPSG:28992")
     dense = {t.id: t for t in TilingPlan.prepare([str(p) for p in laz], str(fp), opts).iter_building_tiles()}
 
@@ -164,7 +177,7 @@ def main() -> None:
     result = {"settings": {"command": " ".join(["python", "benchmarks/delft_gis.py", *sys.argv[1:]]),
                            "models": [m or "shipped default" for m in models],
                            "model_sha256_16": [sha(m) for m in models], "keep": keeps,
-                           "variants": {n: o for n, o in variants},
+                           "variants": {n: o for n, o in variants}, "data": args.data,
                            "lod1_percentile": LOD1_PERCENTILE, "thinning_seed": 0,
                            "python": platform.python_version()}, "environment": environment(),
               "densities": []}
@@ -194,8 +207,8 @@ def main() -> None:
                     mesh = compile_program(program_from_json(got["program"]), id=bid).to_trimesh()
                     r[name] = measure(mesh, bid, {"verdict": got.get("verdict") or got.get("status"),
                                                   "source": got.get("source")})
-            if keep in ROOFER:
-                ref = {b.id: b for b in read_reference_buildings(data / "peers" / "roofer_delft" / ROOFER[keep]).buildings}
+            if keep in dataset["roofer"]:
+                ref = {b.id: b for b in read_reference_buildings(data / "peers" / "roofer_delft" / dataset["roofer"][keep]).buildings}
                 methods.append("roofer")
                 for bid, r in rows.items():
                     b = ref.get(bid)
@@ -208,7 +221,7 @@ def main() -> None:
             summary = summarise(list(rows.values()), methods)
             result["densities"].append({"keep": keep, "wall_s": walls, "summary": summary,
                                         "buildings": list(rows.values())})
-        print(f"\nDelft, points kept {keep:g} ({len(rows)} buildings with dense points; RMSE against the dense points)")
+        print(f"\n{dataset['name']}, points kept {keep:g} ({len(rows)} buildings with dense points; RMSE against the dense points)")
         print(f"{'method':34s} {'modelled':>9s} {'median':>8s} {'mean':>8s} {'<LOD1':>6s} {'tri':>5s} {'fallb':>5s} "
               f"{'median, all-succeeded':>22s}")
         for m, s in summary.items():
