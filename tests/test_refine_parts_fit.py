@@ -26,6 +26,21 @@ def _pts(parts, n=1500, seed=0, noise=0.05):
     return np.column_stack([xy, z])
 
 
+def _count_fits(monkeypatch) -> dict:
+    """Count the parts fit's single-roof fits from here on: ``{"n": ...}``, reset by the caller."""
+    import arcpro_geo.refine.parts_fit as pf
+
+    fits = {"n": 0}
+    fit_part = pf._fit_part
+
+    def counted(*a):
+        fits["n"] += 1
+        return fit_part(*a)
+
+    monkeypatch.setattr(pf, "_fit_part", counted)
+    return fits
+
+
 def test_one_roof_stays_one_part():
     pts = _pts([((0, 24), 6.0, "gable", 3.0, 0)])
     fit = fit_parts(RECT, pts)
@@ -408,14 +423,7 @@ def test_a_cut_whose_larger_side_alone_costs_too_much_is_not_fitted_further(monk
             return None
         return p1, p2
 
-    fits = {"n": 0}
-    fit_part = pf._fit_part
-
-    def counted(*a):
-        fits["n"] += 1
-        return fit_part(*a)
-
-    monkeypatch.setattr(pf, "_fit_part", counted)
+    fits = _count_fits(monkeypatch)
     cases = [(RECT, _pts([((0, 8), 5.0, "flat", 0.0, 0), ((8, 16), 9.0, "gable", 2.5, 0),
                           ((16, 24), 13.0, "shed", 1.5, 0)], n=6000, seed=4)),
              (RECT, _pts([((0, 12), 6.0, "gable", 3.0, 0), ((12, 24), 9.0, "shed", 2.0, 0)]))]
@@ -448,14 +456,7 @@ def test_a_part_within_the_noise_floor_tries_no_cut(monkeypatch, n):
     xy = rng.uniform([0, 0], [24, 9], (n, 2))
     z = 6.0 + 3.0 * unit_shape(RECT, "gable", 0, xy) + rng.normal(0, 0.03, n)  # no chimney: all noise
     pts = np.column_stack([xy, z])
-    fits = {"n": 0}
-    fit_part = pf._fit_part
-
-    def counted(*a):
-        fits["n"] += 1
-        return fit_part(*a)
-
-    monkeypatch.setattr(pf, "_fit_part", counted)
+    fits = _count_fits(monkeypatch)
     fast = fit_parts(RECT, pts)
     n_fast = fits["n"]
     required = pf._required
