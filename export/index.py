@@ -13,7 +13,7 @@ from pathlib import Path
 
 from arcpro_geo.dsl import program_to_json
 
-from .records import LIST_ATTRIBUTES, ROOF_ATTRIBUTES, BuildingRecord, CityMeta, program_attributes
+from .records import LIST_ATTRIBUTES, ROOF_ATTRIBUTES, BuildingRecord, CityMeta
 
 INT_COLUMNS = ("layers", "roots", "depth", "vertices", "max_children",
                *(k for k, t in ROOF_ATTRIBUTES.items() if t is int))
@@ -37,7 +37,7 @@ def _footprint(record: BuildingRecord):
 
 
 def _row(record: BuildingRecord) -> dict:
-    a = program_attributes(record.program)
+    a = record.program_attributes()
     row = {k: None for k in (*TEXT_COLUMNS, *INT_COLUMNS, *FLOAT_COLUMNS)}
     row.update({k: a[k] for k in (*INT_COLUMNS, *FLOAT_COLUMNS) if k in a})
     row.update({k: a[k] for k, t in ROOF_ATTRIBUTES.items() if t is str and k in a})

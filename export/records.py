@@ -8,6 +8,7 @@ translate in USD, a local origin in GLB).
 """
 from __future__ import annotations
 
+import copy
 import json
 import re
 from dataclasses import dataclass, field
@@ -52,6 +53,18 @@ class BuildingRecord:
     @property
     def has_geometry(self) -> bool:
         return self.model is not None and len(self.model.surfaces) > 0
+
+    def program_attributes(self) -> dict:
+        """:func:`program_attributes` of the record's program, computed once per record (a fresh
+        copy each call). Every writer stores them and the roof attributes sample the program on a
+        grid (about 4 ms a building), so a city written in three formats computed them four times.
+        The values are kept in the record's ``__dict__``, so they travel with it when it is
+        pickled (a :class:`~.stream.RecordSpool` warms them before spooling)."""
+        cached = self.__dict__.get("_program_attributes")
+        if cached is None:
+            cached = program_attributes(self.program)
+            object.__setattr__(self, "_program_attributes", cached)
+        return copy.deepcopy(cached)
 
 
 @dataclass(frozen=True)
@@ -120,7 +133,7 @@ def record_attributes(record: BuildingRecord) -> dict:
     """Every attribute a writer stores for ``record``; None values are left out (they mean
     "not known", and several formats have no null)."""
     out = {k: getattr(record, k) for k in RECORD_KEYS}
-    out.update(program_attributes(record.program))
+    out.update(record.program_attributes())
     for k, v in (record.footprint_attributes or {}).items():
         if k not in out and isinstance(v, (str, int, float)) and not isinstance(v, bool):
             out[k] = v

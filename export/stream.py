@@ -114,6 +114,7 @@ class RecordSpool:
             for r in records:
                 if summary is not None:
                     summary.add(r)
+                r.program_attributes()  # computed once here, spooled with the record for every writer
                 pickle.dump(r, f, protocol=pickle.HIGHEST_PROTOCOL)  # one pickle per record: no shared memo
                 self.n += 1
 

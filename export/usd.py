@@ -31,7 +31,6 @@ from pathlib import Path
 import numpy as np
 
 from arcpro_geo.compiler.types import GROUND, KIND_NAMES, ROOF, WALL
-from arcpro_geo.dsl import attributes, format_program, program_to_json
 from arcpro_geo.resources import usd_schema_dir
 
 from .records import ROOF_ATTRIBUTES, BuildingRecord, CityMeta, record_attributes
@@ -84,10 +83,10 @@ def program_values(record: BuildingRecord) -> dict:
            "arcpro:verdict": (Sdf.ValueTypeNames.Token, record.verdict)}
     p = record.program
     if p is not None:
-        a = attributes(p)
+        a = record.program_attributes()  # the program's attributes and its text and JSON forms
         out.update({
-            "arcpro:program": (Sdf.ValueTypeNames.String, format_program(p)),
-            "arcpro:programJson": (Sdf.ValueTypeNames.String, json.dumps(program_to_json(p))),
+            "arcpro:program": (Sdf.ValueTypeNames.String, a["program"]),
+            "arcpro:programJson": (Sdf.ValueTypeNames.String, a["program_json"]),
             "arcpro:layerCount": (Sdf.ValueTypeNames.Int, a["layers"]),
             "arcpro:rootCount": (Sdf.ValueTypeNames.Int, a["roots"]),
             "arcpro:depth": (Sdf.ValueTypeNames.Int, a["depth"]),

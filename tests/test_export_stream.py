@@ -256,3 +256,30 @@ def test_streamed_cityjson_and_glb_of_cities_without_geometry(tmp_path, case):
         scene.export(file_type="glb")
     with pytest.raises(ValueError, match="empty scene"):
         mesh_mod.write_glb(iter(records), META, tmp_path / "city.glb")
+
+
+@pytest.mark.parametrize("one_shot", [False, True])
+def test_program_attributes_are_computed_once_per_building_for_every_format(tmp_path, monkeypatch, one_shot):
+    """The roof attributes sample each program on a grid; every writer stores them. Written in
+    CityJSON, USD and the GeoPackage index, from a list or from a one-shot iterator (spooled), each
+    building's are computed once, and the files are those written with them computed afresh."""
+    import arcpro_geo.dsl.roofattrs as roofattrs
+
+    records = city_records(2)
+    with_program = sum(r.program is not None for r in records)
+    calls = {"n": 0}
+    real = roofattrs.roof_attributes
+
+    def counted(program):
+        calls["n"] += 1
+        return real(program)
+
+    monkeypatch.setattr(roofattrs, "roof_attributes", counted)
+    source = (dataclasses.replace(r) for r in records) if one_shot else [dataclasses.replace(r) for r in records]
+    paths = write_outputs(source, META, tmp_path / "once", "cityjson,usd,gpkg")
+    assert calls["n"] == with_program
+    fresh = {}
+    for name in ("cityjson", "usd"):  # each format alone from fresh records: no shared cache
+        fresh[name] = write_outputs([dataclasses.replace(r) for r in records], META, tmp_path / name, name)[name]
+    for name in ("cityjson", "usd"):
+        assert paths[name].read_bytes() == fresh[name].read_bytes(), name
