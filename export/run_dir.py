@@ -1,12 +1,16 @@
 """Load a finished run directory into records: ``programs.jsonl`` (one line per footprint) and
-``report.json`` (docs/formats.md, "Run directory"). Programs are recompiled to models, so a
-re-export needs no model and no point cloud.
+``report.json`` (docs/formats.md, "Run directory"). Programs are compiled to models, so a
+re-export needs no model and no point cloud; given the meshes the run stored in its manifest
+(``models``, as ``arcpro run``'s own export and ``arcpro export`` pass them), nothing is compiled
+again but a program whose stored mesh it no longer matches (``check_models``).
 """
 from __future__ import annotations
 
 import json
 import logging
 from pathlib import Path
+
+import numpy as np
 
 from arcpro_geo.compiler import CompileError, compile_program
 from arcpro_geo.dsl import ProgramError, program_from_json
@@ -77,10 +81,11 @@ class RunRecords:
     building id returning a ``BuildingModel``, a stored mesh blob (:mod:`.meshblob`) or None;
     where it gives None the program is compiled (``compile_models``)."""
 
-    def __init__(self, path: Path, compile_models: bool = True, models=None):
+    def __init__(self, path: Path, compile_models: bool = True, models=None, check_models: bool = False):
         self.path = Path(path)
         self.compile_models = compile_models
         self._models = models
+        self.check_models = check_models
 
     def _compiled(self, bid: str, program_json):
         if self._models is None or program_json is None or not self.compile_models:
@@ -89,7 +94,9 @@ class RunRecords:
         if isinstance(got, (bytes, bytearray, memoryview)):
             from .meshblob import decode_model
 
-            return decode_model(bytes(got), bid, program_from_json(program_json))
+            got = decode_model(bytes(got), bid, program_from_json(program_json))
+        if got is not None and self.check_models and not _model_fits_program(got):
+            return None  # the program was changed after the run stored its mesh: compile it
         return got
 
     def lines(self):
@@ -112,7 +119,30 @@ class RunRecords:
             yield record_from_line(doc, where, self.compile_models, compiled)
 
 
-def iter_run(run_dir, compile_models: bool = True, models=None) -> tuple[RunRecords, CityMeta]:
+def _model_fits_program(model) -> bool:
+    """Whether a stored mesh is that of the record's program as far as its volume, top and ground
+    area tell (about a tenth of a compile): a program edited in ``programs.jsonl`` after the run
+    stored its mesh is compiled again rather than written with the old mesh."""
+    from arcpro_geo.compiler.postcheck import expected_volume, footprint_area
+    from arcpro_geo.compiler.types import GROUND
+
+    program = model.program
+    try:
+        want_v, want_a = expected_volume(program), footprint_area(program)
+    except Exception:  # a program the volume cannot be taken of: let the compiler judge it
+        return False
+    base = program.base_z()
+    top = max(base[l.name] + l.h + (l.roof.rise if l.pitched else 0.0) for l in program.layers)
+    v = model.vertices[model.faces]
+    ground = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)[model.face_kind == GROUND].sum()
+    scale = max(float(np.ptp(model.vertices, axis=0).max()), 1.0)
+    return (abs(model.volume - want_v) <= 1e-6 * max(want_v, 1e-9) + 1e-9 * scale ** 3
+            and abs(float(model.vertices[:, 2].max()) - top) <= 1e-6 * scale
+            and abs(float(ground) - want_a) <= 1e-6 * max(want_a, 1e-9) + 1e-9 * scale ** 2)
+
+
+def iter_run(run_dir, compile_models: bool = True, models=None,
+             check_models: bool = False) -> tuple[RunRecords, CityMeta]:
     """:func:`load_run` as a stream: the records (a :class:`RunRecords`, read again at every
     iteration) and the city metadata of the run in ``run_dir``."""
     run_dir = Path(run_dir)
@@ -125,7 +155,7 @@ def iter_run(run_dir, compile_models: bool = True, models=None) -> tuple[RunReco
             report = json.loads((run_dir / REPORT).read_text(encoding="utf-8"))
         except json.JSONDecodeError as e:
             raise RunDirError(f"{run_dir / REPORT}: not valid JSON ({e})") from e
-    records = RunRecords(path, compile_models, models)
+    records = RunRecords(path, compile_models, models, check_models)
     crs = report.get("crs")
     if not crs:  # the first line that names one (every line of a run does)
         crs = next((doc.get("crs") for _, doc in records.lines() if isinstance(doc, dict) and doc.get("crs")), None)

@@ -167,3 +167,35 @@ class RunManifest:
 
 def open_manifest(run_dir, config_hash: str, footprint_order: Iterable[str] | None = None) -> RunManifest:
     return RunManifest.open(run_dir, config_hash, footprint_order)
+
+
+class StoredMeshes:
+    """The meshes a finished run stored, read back by building id (a callable for
+    ``export.run_dir.iter_run``'s ``models``), from a read-only connection to its manifest: what
+    ``arcpro export`` writes instead of compiling every program again. The caller closes it."""
+
+    def __init__(self, conn: sqlite3.Connection):
+        self._conn = conn
+
+    def __call__(self, building_id: str) -> bytes | None:
+        row = self._conn.execute("SELECT mesh FROM meshes WHERE id = ?", (building_id,)).fetchone()
+        return None if row is None else row[0]
+
+    def close(self) -> None:
+        self._conn.close()
+
+
+def stored_meshes(run_dir) -> StoredMeshes | None:
+    """The stored meshes of the run in ``run_dir``, or None where it has no manifest or one without
+    meshes (a run of an older version) or it cannot be read: the export then compiles the programs."""
+    path = os.path.join(os.fspath(run_dir), MANIFEST_NAME)
+    if not os.path.isfile(path):
+        return None
+    try:
+        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30.0)
+        if conn.execute("SELECT name FROM sqlite_master WHERE type = 'table' AND name = 'meshes'").fetchone() is None:
+            conn.close()
+            return None
+    except sqlite3.Error:
+        return None
+    return StoredMeshes(conn)

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from arcpro_geo.export import run_dir as run_dir_mod
 from arcpro_geo.processing.cli import main
 from arcpro_geo.processing.manifest import RunManifest
@@ -40,8 +42,43 @@ def test_run_exports_its_own_models(inputs, tmp_path, monkeypatch):
     assert with_program and calls == []  # nothing compiled twice
     again = tmp_path / "export"
     assert main(["export", str(out), "--formats", "cityjson", "--out", str(again)]) == 0
-    assert sorted(calls) == sorted(with_program)  # the re-export compiles each program
+    assert calls == []  # the re-export writes the meshes the run stored, compiling nothing
     assert _city(again / "city.city.json") == _city(out / "city.city.json")
+    (out / "manifest.sqlite").rename(tmp_path / "manifest.sqlite")  # without them: every program compiled
+    fresh = tmp_path / "compiled"
+    assert main(["export", str(out), "--formats", "cityjson", "--out", str(fresh)]) == 0
+    assert sorted(calls) == sorted(with_program)
+    assert _city(fresh / "city.city.json") == _city(out / "city.city.json")
+
+
+def test_export_compiles_a_program_edited_after_the_run(inputs, tmp_path, monkeypatch):
+    """A program changed in programs.jsonl after the run stored its mesh is compiled again (its
+    stored mesh no longer has the program's volume), the others are the stored meshes."""
+    out = tmp_path / "run"
+    assert main(base_args(inputs, out, "--formats", "cityjson")) == 0
+    lines = (out / "programs.jsonl").read_text().splitlines()
+    docs = [json.loads(l) for l in lines]
+    k = next(i for i, d in enumerate(docs) if d["program"] is not None)
+    layer = docs[k]["program"]["layers"][0]
+    layer["h"] = float(layer["h"]) + 1.5  # a storey higher
+    (out / "programs.jsonl").write_text("\n".join(json.dumps(d) for d in docs) + "\n")
+    calls = _counting(monkeypatch)
+    again = tmp_path / "export"
+    assert main(["export", str(out), "--formats", "cityjson", "--out", str(again)]) == 0
+    assert calls == [docs[k]["id"]]
+    city = json.loads((again / "city.city.json").read_text())
+    from arcpro_geo.dsl import program_from_json
+
+    want = program_from_json(docs[k]["program"])
+    obj = city["CityObjects"][docs[k]["id"]]
+    assert obj["attributes"]["max_height"] == pytest.approx(want.max_height)
+    def indices(b):
+        return [b] if isinstance(b, int) else [i for x in b for i in indices(x)]
+
+    scale, shift = city["transform"]["scale"][2], city["transform"]["translate"][2]
+    own = {i for g in obj["geometry"] for i in indices(g["boundaries"])}
+    top = max(city["vertices"][i][2] * scale + shift for i in own)
+    assert top == pytest.approx(want.ground_z + want.max_height, abs=2e-3)  # the edited storey is in the geometry
 
 
 def _interrupted_after_four(inputs, out, monkeypatch) -> None:

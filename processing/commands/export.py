@@ -47,11 +47,16 @@ def _export(args) -> int:
     from arcpro_geo.processing.extras import format_extras, require
 
     require(*format_extras(formats))
+    from arcpro_geo.processing.manifest import stored_meshes
+
+    meshes = stored_meshes(args.run_dir)  # the run's own meshes: nothing is compiled again
     try:
-        records, meta = iter_run(args.run_dir)  # a stream: one building in memory at a time
+        records, meta = iter_run(args.run_dir, models=meshes, check_models=True)  # one building in memory at a time
         for _ in iter_run(args.run_dir, compile_models=False)[0]:  # every line checked before writing
             pass
     except RunDirError as e:
+        if meshes is not None:
+            meshes.close()
         raise FatalError(str(e)) from None
     if args.crs:
         meta = dataclasses.replace(meta, crs=args.crs)
@@ -75,6 +80,9 @@ def _export(args) -> int:
         raise UsageError(str(e)) from None
     except RunDirError as e:
         raise FatalError(str(e)) from None
+    finally:
+        if meshes is not None:
+            meshes.close()
     for name, path in written.items():
         print(f"{name:12s} {path}")
     failed = counts["failed"]
