@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import tempfile
 import time
@@ -67,6 +66,9 @@ def main() -> None:
 
     from arcpro_geo.bench.quality import environment
     from arcpro_geo.processing.options import RunOptions
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from ab_workers import start_workers, take_turns
     from arcpro_geo.processing.run import run_job
     from arcpro_geo.synth.city import make_demo_city
 
@@ -78,22 +80,8 @@ def main() -> None:
         run_job(RunOptions(points=tuple(map(str, city.laz_paths)), footprints=str(city.footprints_path),
                            footprint_layer=city.footprints_layer,
                            out=str(run_dir), formats=("gpkg",), quiet=True), show_progress=False)
-        workers = []
-        for label, python in pythons:
-            p = subprocess.Popen([python, __file__, "--worker", str(run_dir)], stdin=subprocess.PIPE,
-                                 stdout=subprocess.PIPE, text=True, cwd=tmp)
-            if json.loads(p.stdout.readline()).get("ready") is not True:
-                raise SystemExit(f"the {label} worker did not start")
-            workers.append((label, p))
-        rows = {label: [] for label, _ in pythons}
-        for r in range(args.rounds):
-            for label, p in (workers if r % 2 == 0 else workers[::-1]):
-                p.stdin.write(f"{tmp / f'{label}-{r}'} {args.formats}\n")
-                p.stdin.flush()
-                rows[label].append(json.loads(p.stdout.readline()))
-        for _, p in workers:
-            p.stdin.close()
-            p.wait()
+        workers = start_workers(pythons, __file__, str(run_dir), tmp)
+        rows = take_turns(workers, 1, args.rounds, lambda label, i, r: f"{tmp / f'{label}-{r}'} {args.formats}")
         base = rows["current"][0]["files"]
         same = {label: all(_same(Path(base[k]), Path(rows[label][0]["files"][k])) for k in base)
                 for label, _ in pythons[1:]}

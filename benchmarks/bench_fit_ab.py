@@ -21,7 +21,6 @@ import argparse
 import dataclasses
 import json
 import pickle
-import subprocess
 import sys
 import tempfile
 import time
@@ -72,6 +71,7 @@ def main() -> None:
     from arcpro_geo.tiling import TilingOptions, TilingPlan
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
+    from ab_workers import start_workers, take_turns
     from delft_gis import thin
 
     if not DELFT.is_dir():
@@ -84,24 +84,8 @@ def main() -> None:
         tiles = [t for t in plan.iter_building_tiles() if t.n_points > 0]
         tiles_file = Path(tmp) / "tiles.pkl"
         tiles_file.write_bytes(pickle.dumps(tiles))
-        workers = []
-        for label, python in pythons:
-            p = subprocess.Popen([python, __file__, "--worker", str(tiles_file)], stdin=subprocess.PIPE,
-                                 stdout=subprocess.PIPE, text=True, cwd=tmp)
-            if json.loads(p.stdout.readline()).get("ready") is not True:
-                raise SystemExit(f"the {label} worker did not start")
-            workers.append((label, p))
-        rows = {label: [] for label, _ in pythons}
-        for r in range(args.rounds):
-            for i in range(len(tiles)):
-                order = workers if (i + r) % 2 == 0 else workers[::-1]
-                for label, p in order:
-                    p.stdin.write(f"{i}\n")
-                    p.stdin.flush()
-                    rows[label].append(json.loads(p.stdout.readline()) | {"round": r})
-        for _, p in workers:
-            p.stdin.close()
-            p.wait()
+        workers = start_workers(pythons, __file__, str(tiles_file), tmp)
+        rows = take_turns(workers, len(tiles), args.rounds, lambda label, i, r: str(i))
     summary = {}
     for label, _ in pythons:
         stages: dict[str, float] = {}
