@@ -146,8 +146,7 @@ class RunManifest:
     def mesh(self, building_id: str) -> bytes | None:
         """The stored mesh blob of ``building_id`` (None when the run recorded no model for it,
         e.g. a manifest written before meshes were stored: the export then compiles the program)."""
-        row = self._conn.execute("SELECT mesh FROM meshes WHERE id = ?", (building_id,)).fetchone()
-        return None if row is None else row[0]
+        return _stored_mesh(self._conn, building_id)
 
     def n_meshes(self) -> int:
         return self._conn.execute("SELECT COUNT(*) FROM meshes").fetchone()[0]
@@ -169,6 +168,11 @@ def open_manifest(run_dir, config_hash: str, footprint_order: Iterable[str] | No
     return RunManifest.open(run_dir, config_hash, footprint_order)
 
 
+def _stored_mesh(conn: sqlite3.Connection, building_id: str) -> bytes | None:
+    row = conn.execute("SELECT mesh FROM meshes WHERE id = ?", (building_id,)).fetchone()
+    return None if row is None else row[0]
+
+
 class StoredMeshes:
     """The meshes a finished run stored, read back by building id (a callable for
     ``export.run_dir.iter_run``'s ``models``), from a read-only connection to its manifest: what
@@ -178,8 +182,7 @@ class StoredMeshes:
         self._conn = conn
 
     def __call__(self, building_id: str) -> bytes | None:
-        row = self._conn.execute("SELECT mesh FROM meshes WHERE id = ?", (building_id,)).fetchone()
-        return None if row is None else row[0]
+        return _stored_mesh(self._conn, building_id)
 
     def close(self) -> None:
         self._conn.close()
