@@ -24,8 +24,13 @@ its reference as in ``arcpro bench quality``: the symmetric Hausdorff distance i
 unit cube (``hd``, lower is better; ``hd_m`` in metres), the chamfer distance in the same unit
 (``chamfer``, the mean of both directions' mean distances: the typical error where the HD is the
 worst one) and the RMSE of the scanned points. Rotterdam's references are surfaces, not solids,
-and lack some walls: a distance from a wall of ours to a wall the reference does not have is part
-of every method's HD there.
+and lack the walls a terrace's houses share: a point halfway up a party wall of ours (or of the
+LOD1) is metres from any surface of the reference, and that distance is every method's HD there.
+So every score is also given with the party walls left out of both surfaces (``hd_open``,
+``chamfer_open``): the samples on a wall within ``PARTY_WALL_M`` (0.3 m) of another building's
+footprint are not measured, on any method's mesh nor on the reference
+(:func:`arcpro_geo.metrics.mesh.mesh_distances`); the distances are still to the other's whole
+surface.
 
 Methods: ``arcpro:<model>[:<variant>]``; ``footprint-lod1``: the footprint extruded from the
 tiling's ground estimate to the 70th percentile of its scanned points (3dfier's LOD1), from the
@@ -38,6 +43,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import sys
 import tempfile
@@ -140,7 +146,28 @@ def lod1_mesh(tile, origin_m, percentile: float):
     return None if mesh is None else mesh.apply_translation(-np.asarray(origin_m, dtype=np.float64))
 
 
-def score(mesh, building, pts_local, samples: int):
+def neighbour_footprints(buildings) -> dict:
+    """Per building id, the union of the other buildings' footprints within ``PARTY_WALL_M`` of its
+    own, in its reference's local frame (None where none is that close)."""
+    import shapely
+    import shapely.affinity
+
+    from arcpro_geo.metrics.mesh import PARTY_WALL_M
+
+    world = {b.id: shapely.affinity.translate(b.footprint(), b.origin_m[0], b.origin_m[1]) for b in buildings}
+    ids = list(world)
+    tree = shapely.STRtree([world[i] for i in ids])
+    out = {}
+    for b in buildings:
+        near = [ids[j] for j in tree.query(world[b.id], predicate="dwithin", distance=PARTY_WALL_M) if ids[j] != b.id]
+        out[b.id] = (shapely.affinity.translate(shapely.union_all([world[i] for i in near]), -b.origin_m[0], -b.origin_m[1])
+                     if near else None)
+    return out
+
+
+def score(mesh, building, pts_local, samples: int, neighbours=None):
+    """The scores of ``mesh`` against ``building``'s reference; ``*_open``: the same with the party
+    walls (the walls along ``neighbours``, the footprints around) left out of both surfaces."""
     from arcpro_geo.dsl import Normalization
     from arcpro_geo.metrics.evaluate import score_building
 
@@ -148,10 +175,14 @@ def score(mesh, building, pts_local, samples: int):
         return None
     ref = building.to_trimesh()
     scale = float(Normalization.from_points(np.asarray(ref.vertices)).scale)
-    s = score_building(mesh, ref, pts_local if len(pts_local) else np.asarray(ref.vertices), scale,
-                       samples=samples, seed=0, with_lfd=False)
-    return {"hd": s.hd_unit, "hd_m": s.hd_m, "chamfer": s.chamfer_l1_unit, "fit_rmse_m": s.fit_rmse_m,
-            "triangles": int(len(mesh.faces))}
+    pts = pts_local if len(pts_local) else np.asarray(ref.vertices)
+    s = score_building(mesh, ref, pts, scale, samples=samples, seed=0, with_lfd=False)
+    out = {"hd": s.hd_unit, "hd_m": s.hd_m, "chamfer": s.chamfer_l1_unit, "fit_rmse_m": s.fit_rmse_m,
+           "triangles": int(len(mesh.faces))}
+    o = s if neighbours is None else score_building(mesh, ref, pts, scale, samples=samples, seed=0, with_lfd=False,
+                                                     neighbours=neighbours)
+    out.update({"hd_open": o.hd_unit, "hd_open_m": o.hd_m, "chamfer_open": o.chamfer_l1_unit})
+    return out
 
 
 def summarise(rows: list[dict], methods: list[str], group: str | None = None) -> dict:
@@ -161,18 +192,27 @@ def summarise(rows: list[dict], methods: list[str], group: str | None = None) ->
         got = [r for r in rows if r.get(m)]
         both = [r for r in got if r.get("footprint-lod1")]
         hd = np.array([r[m]["hd"] for r in got]) if got else np.zeros(0)
+
+        def vs_lod1(key):
+            return (float(np.mean([r[m][key] for r in both]) / np.mean([r["footprint-lod1"][key] for r in both]))
+                    if both and m != "footprint-lod1" else None)
+
         out[m] = {
             "modelled": len(got), "of": len(rows),
             "hd_mean": float(hd.mean()) if len(hd) else None,
             "hd_median": float(np.median(hd)) if len(hd) else None,
             "hd_m_mean": float(np.mean([r[m]["hd_m"] for r in got])) if got else None,
             "chamfer_mean": float(np.mean([r[m]["chamfer"] for r in got])) if got else None,
-            "vs_lod1_mean_chamfer": (float(np.mean([r[m]["chamfer"] for r in both])
-                                           / np.mean([r["footprint-lod1"]["chamfer"] for r in both]))
-                                     if both and m != "footprint-lod1" else None),
-            "vs_lod1_mean_hd": (float(np.mean([r[m]["hd"] for r in both]) / np.mean([r["footprint-lod1"]["hd"] for r in both]))
-                                if both and m != "footprint-lod1" else None),
+            "vs_lod1_mean_chamfer": vs_lod1("chamfer"),
+            "vs_lod1_mean_hd": vs_lod1("hd"),
             "better_than_lod1": (sum(r[m]["hd"] < r["footprint-lod1"]["hd"] for r in both) / len(both))
+            if both and m != "footprint-lod1" else None,
+            # the same with the party walls left out of both surfaces (see score)
+            "hd_open_mean": float(np.mean([r[m]["hd_open"] for r in got])) if got else None,
+            "chamfer_open_mean": float(np.mean([r[m]["chamfer_open"] for r in got])) if got else None,
+            "vs_lod1_mean_hd_open": vs_lod1("hd_open"),
+            "vs_lod1_mean_chamfer_open": vs_lod1("chamfer_open"),
+            "better_than_lod1_open": (sum(r[m]["hd_open"] < r["footprint-lod1"]["hd_open"] for r in both) / len(both))
             if both and m != "footprint-lod1" else None,
             "triangles_median": float(np.median([r[m]["triangles"] for r in got])) if got else None,
             "sources": {k: sum(r[m].get("source") == k for r in got) for k in ("model", "roof_fit", "lod1")
@@ -214,7 +254,8 @@ def main() -> None:
         ds = load_reference_dataset(name, limit=args.limit)
         buildings = [b for b in ds.buildings if b.roof_class != "none" and b.footprint() is not None]
         by_id = {b.id: b for b in buildings}
-        entry = {"dataset": name, "source": str(ds.path), "buildings": len(buildings), "densities": []}
+        around = neighbour_footprints(buildings)
+        entry = {"dataset": name, "source": os.path.relpath(ds.path, Path(__file__).resolve().parents[1]), "buildings": len(buildings), "densities": []}
         for density in args.density or [8.0, 1.0, 0.3]:
             with tempfile.TemporaryDirectory() as tmp:
                 tmp = Path(tmp)
@@ -226,7 +267,8 @@ def main() -> None:
                     t = tiles.get(b.id)
                     pts = (t.xyz_world() - np.asarray(b.origin_m)) if t is not None else np.zeros((0, 3))
                     rows.append({"id": b.id, "group": b.roof_class, "points": int(len(pts)),
-                                 "footprint-lod1": score(lod1_mesh(t, b.origin_m, LOD1_PERCENTILE), b, pts, args.samples)
+                                 "footprint-lod1": score(lod1_mesh(t, b.origin_m, LOD1_PERCENTILE), b, pts, args.samples,
+                                                          around[b.id])
                                  if t is not None else None, "_pts": pts})
                 methods = ["footprint-lod1"]
                 walls = {}
@@ -243,7 +285,7 @@ def main() -> None:
                         b = by_id[r["id"]]
                         mesh = compile_program(program_from_json(got["program"]), id=r["id"]).to_trimesh()
                         mesh.apply_translation(-np.asarray(b.origin_m))
-                        s = score(mesh, b, r["_pts"], args.samples)
+                        s = score(mesh, b, r["_pts"], args.samples, around[b.id])
                         r[mname] = None if s is None else {**s, "verdict": got.get("verdict"), "source": got.get("source")}
                 for r in rows:
                     del r["_pts"]
@@ -261,6 +303,14 @@ def main() -> None:
                               f"{fmt(s['hd_median'], '7.4f')} {fmt(s['vs_lod1_mean_hd'], '8.3f')} "
                               f"{fmt(s['better_than_lod1'], '7.0%')} {fmt(s['chamfer_mean'], '8.4f')} "
                               f"{fmt(s['vs_lod1_mean_chamfer'], '8.3f')} {fmt(s['triangles_median'], '5.0f')}")
+                print("  party walls left out of both surfaces:")
+                print(f"  {'method':38s} {'group':8s} {'HD mean':>8s} {'vs LOD1':>8s} {'better':>7s} {'chamfer':>8s} "
+                      f"{'vs LOD1':>8s}")
+                for g, summ in summary.items():
+                    for m, s in summ.items():
+                        print(f"  {m:38s} {g:8s} {fmt(s['hd_open_mean'], '8.4f')} {fmt(s['vs_lod1_mean_hd_open'], '8.3f')} "
+                              f"{fmt(s['better_than_lod1_open'], '7.0%')} {fmt(s['chamfer_open_mean'], '8.4f')} "
+                              f"{fmt(s['vs_lod1_mean_chamfer_open'], '8.3f')}")
         result["datasets"].append(entry)
     if args.out:
         args.out.write_text(json.dumps(result, indent=1) + "\n")

@@ -196,3 +196,41 @@ def test_metrics_import_nothing_above_the_core():
             "('model', 'bench', 'tiling', 'processing', 'export', 'synth')) or m == 'torch')\n"
             "assert not bad, bad\n")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def _terrace_house(open_side: bool):
+    """A 6 x 8 x 10 m house at x in [0, 6] whose neighbour stands at x in [6, 12]; with
+    ``open_side`` its surfaces lack the party wall at x = 6 (as a terrace's references do)."""
+    box = trimesh.creation.box(extents=(6.0, 8.0, 10.0))
+    box.apply_translation((3.0, 4.0, 5.0))
+    if not open_side:
+        return box
+    keep = ~np.isclose(box.triangles_center[:, 0], 6.0)
+    return trimesh.Trimesh(box.vertices, box.faces[keep], process=False)
+
+
+def test_party_walls_left_out_of_both_surfaces():
+    from arcpro_geo.metrics import party_wall_mask
+    from arcpro_geo.metrics.mesh import PARTY_WALL_M
+
+    ours, ref = _terrace_house(False), _terrace_house(True)
+    neighbour = Polygon([(6, 0), (12, 0), (12, 8), (6, 8)])
+    full = mesh_distances(ours, ref, samples=4000)
+    # a point halfway up the closed party wall is 3 m from the open reference (its roof, front, back)
+    assert full.hd_a_to_b_m > 2.5
+    outside = mesh_distances(ours, ref, samples=4000, neighbours=neighbour)
+    assert outside.hd_m < 1e-9 and outside.chamfer_l1_m < 1e-9
+    # the reference has no party wall: its side is the same measure as without neighbours
+    assert outside.hd_b_to_a_m == full.hd_b_to_a_m
+    # without neighbours, or with none close, the samples and distances are the plain ones
+    far = Polygon([(50, 0), (56, 0), (56, 8), (50, 8)])
+    for kw in ({}, {"neighbours": None}, {"neighbours": far}):
+        assert mesh_distances(ours, ref, samples=4000, **kw) == full
+    # a wrong wall along the neighbour is still measured where it leaves the party wall's band
+    moved = _terrace_house(False)
+    moved.apply_scale((1.2, 1.0, 1.0))  # its east wall at x = 7.2, inside the neighbour's footprint
+    assert mesh_distances(moved, ref, samples=4000, neighbours=neighbour).hd_m > 1.0
+    # only walls: the roof and floor along the neighbour's edge stay
+    pts = np.array([[6.0, 4.0, 5.0], [5.9, 4.0, 10.0], [3.0, 4.0, 5.0], [6.0 - PARTY_WALL_M - 0.05, 4.0, 5.0]])
+    normals = np.array([[1.0, 0, 0], [0, 0, 1.0], [1.0, 0, 0], [1.0, 0, 0]])
+    assert party_wall_mask(pts, normals, neighbour).tolist() == [True, False, False, False]

@@ -35,13 +35,15 @@ class BuildingScore:
 
 def score_building(candidate: Any, reference: Any, points: np.ndarray, scale: float,
                    reference_lfd: LightFieldDescriptor | None = None, samples: int = DEFAULT_SAMPLES,
-                   seed: int = 0, with_lfd: bool = True) -> BuildingScore | None:
+                   seed: int = 0, with_lfd: bool = True, neighbours=None) -> BuildingScore | None:
     """Scores of ``candidate`` against ``reference``; None when the candidate is None (failure).
     ``scale`` is the input points' unit-cube scale (``Normalization.from_points(points).scale``);
-    pass ``reference_lfd`` to reuse one reference descriptor across methods."""
+    pass ``reference_lfd`` to reuse one reference descriptor across methods. With ``neighbours``
+    (the footprints around, in the meshes' frame) the HD and Chamfer leave party walls out
+    (:func:`arcpro_geo.metrics.mesh.mesh_distances`)."""
     if candidate is None:
         return None
-    d = mesh_distances(candidate, reference, scale=scale, samples=samples, seed=seed)
+    d = mesh_distances(candidate, reference, scale=scale, samples=samples, seed=seed, neighbours=neighbours)
     c = mesh_counts(candidate)
     fit = point_fit(points, candidate)
     lfd = float("nan")

@@ -41,13 +41,18 @@ def as_trimesh(mesh: Any):
 
 def sample_surface(mesh: Any, count: int = DEFAULT_SAMPLES, seed: int = DEFAULT_SEED) -> np.ndarray:
     """``count`` points uniformly distributed by area on the surface, deterministic per ``seed``."""
+    return sample_surface_faces(mesh, count, seed)[0]
+
+
+def sample_surface_faces(mesh: Any, count: int = DEFAULT_SAMPLES, seed: int = DEFAULT_SEED) -> tuple[np.ndarray, np.ndarray]:
+    """(points, index of the face each lies on): the samples of :func:`sample_surface`."""
     import trimesh
 
     m = as_trimesh(mesh)
     if len(m.faces) == 0 or not m.area > 0:
         raise ValueError("mesh has no surface area to sample")
-    pts, _ = trimesh.sample.sample_surface(m, int(count), seed=int(seed))
-    return np.asarray(pts, dtype=np.float64)
+    pts, face = trimesh.sample.sample_surface(m, int(count), seed=int(seed))
+    return np.asarray(pts, dtype=np.float64), np.asarray(face, dtype=np.int64)
 
 
 def point_to_surface(points: np.ndarray, mesh: Any) -> np.ndarray:
@@ -112,20 +117,8 @@ class MeshDistances:
         }
 
 
-def mesh_distances(
-    a: Any,
-    b: Any,
-    scale: float = 1.0,
-    samples: int = DEFAULT_SAMPLES,
-    seed: int = DEFAULT_SEED,
-) -> MeshDistances:
-    """HD and Chamfer between meshes ``a`` and ``b``: ``samples`` points on each surface
-    (seeds ``seed`` and ``seed + 1``) measured against the other's exact surface."""
-    if not (np.isfinite(scale) and scale > 0):
-        raise ValueError(f"scale must be a positive finite number, got {scale!r}")
-    ma, mb = as_trimesh(a), as_trimesh(b)
-    da = point_to_surface(sample_surface(ma, samples, seed), mb)
-    db = point_to_surface(sample_surface(mb, samples, seed + 1), ma)
+def _two_sided(da: np.ndarray, db: np.ndarray, scale: float, samples: int) -> MeshDistances:
+    """The distances from the two directions' per-sample distances."""
     return MeshDistances(
         hd_m=float(max(da.max(), db.max())),
         hd_a_to_b_m=float(da.max()),
@@ -135,6 +128,58 @@ def mesh_distances(
         scale_m=float(scale),
         samples=int(samples),
     )
+
+
+#: A face whose unit normal has a vertical component below this is a wall (about 6 degrees off vertical).
+WALL_NORMAL_Z = 0.1
+#: A wall within this plan distance (m) of a neighbouring footprint is a party wall.
+PARTY_WALL_M = 0.3
+
+
+def party_wall_mask(points: np.ndarray, normals: np.ndarray, neighbours, tol_m: float = PARTY_WALL_M) -> np.ndarray:
+    """(N,) bool: the samples that lie on a wall (``|normal z| < WALL_NORMAL_Z``) within ``tol_m``
+    (plan distance) of ``neighbours``, a shapely geometry (the footprints of the buildings around,
+    in the points' frame) or None: a party wall, the wall a building shares with the one beside it."""
+    import shapely
+
+    pts = np.asarray(points, dtype=np.float64)
+    wall = np.abs(np.asarray(normals, dtype=np.float64)[:, 2]) < WALL_NORMAL_Z
+    if neighbours is None or neighbours.is_empty or not wall.any():
+        return np.zeros(len(pts), dtype=bool)
+    near = np.zeros(len(pts), dtype=bool)
+    near[wall] = shapely.dwithin(neighbours, shapely.points(pts[wall, :2]), tol_m)
+    return near
+
+
+def mesh_distances(
+    a: Any,
+    b: Any,
+    scale: float = 1.0,
+    samples: int = DEFAULT_SAMPLES,
+    seed: int = DEFAULT_SEED,
+    neighbours=None,
+) -> MeshDistances:
+    """HD and Chamfer between meshes ``a`` and ``b``: ``samples`` points on each surface
+    (seeds ``seed`` and ``seed + 1``) measured against the other's exact surface.
+
+    With ``neighbours`` (the footprints of the buildings around, a shapely geometry in the meshes'
+    frame), the samples on party walls (:func:`party_wall_mask`) are left out of both directions;
+    the distances are still to the other mesh's whole surface. A reference that models a terrace
+    as surfaces without the walls its houses share (a wall there is metres from any surface of it,
+    however right) is then compared on what it has. Where every sample of a mesh is on a party
+    wall, all of them count."""
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(f"scale must be a positive finite number, got {scale!r}")
+    ma, mb = as_trimesh(a), as_trimesh(b)
+    sides = []
+    for m, other, s in ((ma, mb, seed), (mb, ma, seed + 1)):
+        pts, face = sample_surface_faces(m, samples, s)
+        if neighbours is not None:
+            drop = party_wall_mask(pts, np.asarray(m.face_normals)[face], neighbours)
+            if not drop.all():
+                pts = pts[~drop]
+        sides.append(point_to_surface(pts, other))
+    return _two_sided(*sides, scale, samples)
 
 
 def hausdorff(a: Any, b: Any, scale: float = 1.0, samples: int = DEFAULT_SAMPLES, seed: int = DEFAULT_SEED) -> float:
