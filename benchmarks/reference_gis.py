@@ -146,25 +146,6 @@ def lod1_mesh(tile, origin_m, percentile: float):
     return None if mesh is None else mesh.apply_translation(-np.asarray(origin_m, dtype=np.float64))
 
 
-def neighbour_footprints(buildings) -> dict:
-    """Per building id, the union of the other buildings' footprints within ``PARTY_WALL_M`` of its
-    own, in its reference's local frame (None where none is that close)."""
-    import shapely
-    import shapely.affinity
-
-    from arcpro_geo.metrics.mesh import PARTY_WALL_M
-
-    world = {b.id: shapely.affinity.translate(b.footprint(), b.origin_m[0], b.origin_m[1]) for b in buildings}
-    ids = list(world)
-    tree = shapely.STRtree([world[i] for i in ids])
-    out = {}
-    for b in buildings:
-        near = [ids[j] for j in tree.query(world[b.id], predicate="dwithin", distance=PARTY_WALL_M) if ids[j] != b.id]
-        out[b.id] = (shapely.affinity.translate(shapely.union_all([world[i] for i in near]), -b.origin_m[0], -b.origin_m[1])
-                     if near else None)
-    return out
-
-
 def score(mesh, building, pts_local, samples: int, neighbours=None):
     """The scores of ``mesh`` against ``building``'s reference; ``*_open``: the same with the party
     walls (the walls along ``neighbours``, the footprints around) left out of both surfaces."""
@@ -236,7 +217,7 @@ def main() -> None:
     models = args.model or [None]
     variants = [(n.strip(), o.split()) for n, _, o in (v.partition("=") for v in (args.variant or ["="]))]
 
-    from arcpro_geo.bench.datasets import load_reference_dataset
+    from arcpro_geo.bench.datasets import load_reference_dataset, neighbour_footprints
     from arcpro_geo.bench.quality import environment
     from arcpro_geo.compiler import compile_program
     from arcpro_geo.dsl import program_from_json

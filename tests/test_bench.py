@@ -234,6 +234,28 @@ def test_cli_quality_and_errors(tmp_path, ckpt):
                  "--model", str(tmp_path / "missing.safetensors")]) == 3
 
 
+@needs_shared("lod2/rotterdam_subset.json")
+def test_reference_cases_score_party_walls_apart():
+    """Rotterdam's references lack the walls its terraces' houses share: every case knows the
+    footprints around it, and the footprint LOD1's HD with the party walls left out is below its
+    plain HD, which a point halfway up such a wall sets; synthetic cases have no such column."""
+    import shapely
+
+    cases, spec = load_cases("rotterdam", limit=3, seed=0)
+    assert all(c.neighbours is not None for c in cases)
+    assert all(c.neighbours.is_empty or shapely.distance(c.neighbours, c.footprint) < 0.3 for c in cases)
+    assert sum(not c.neighbours.is_empty for c in cases) >= 2
+    result = run_quality("rotterdam", ["footprint-lod1"], cases=cases, spec=spec,
+                         settings=QualitySettings(samples=2000, lfd_limit=0))
+    recs = [r for r in result.records if r["ok"]]
+    assert recs and all(r["hd_open_unit"] <= r["hd_unit"] + 1e-12 for r in recs)
+    assert any(r["hd_open_unit"] < 0.8 * r["hd_unit"] for r in recs)
+    synth, spec = load_cases("synthetic", limit=2, seed=HELD_OUT_SEED_BASE)
+    res = run_quality("synthetic", ["obb"], cases=synth, spec=spec, settings=QualitySettings(samples=500, lfd_limit=0))
+    assert all(r["hd_open_unit"] is None for r in res.records)
+    assert all(row["hd_open_unit"] is None for row in res.rows)
+
+
 # ---------------------------------------------------------------- the committed page and its result files
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]

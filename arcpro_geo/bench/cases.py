@@ -48,6 +48,10 @@ class BenchCase:
     truth: Program | None = None              # true program (synthetic data only)
     info: dict = field(default_factory=dict)
     footprint: Any = None                     # shapely polygon in the local frame, or None
+    #: the footprints of the buildings around (local frame; empty where none is close), or None where
+    #: they are not known: the HD and Chamfer are then also given with the party walls left out
+    #: (arcpro_geo.metrics.mesh.mesh_distances)
+    neighbours: Any = None
 
     @property
     def reference_scale(self) -> float:
@@ -91,10 +95,15 @@ def load_cases(name: str, limit: int | None = None, seed: int = 0, data_root=Non
 
 
 def _reference_cases(name, limit, seed, data_root):
-    from arcpro_geo.bench.datasets import load_reference_dataset
+    import shapely
+
+    from arcpro_geo.bench.datasets import load_reference_dataset, neighbour_footprints
     from arcpro_geo.metrics.sampling import SparseSampling
 
     ds = load_reference_dataset(name, data_root=data_root, limit=limit)
+    # the neighbours of the first ``limit`` buildings may be any of the dataset's
+    around = neighbour_footprints(ds.buildings if limit is None else
+                                  load_reference_dataset(name, data_root=data_root).buildings)
     proto = SparseSampling()
     cases = []
     for b in ds.buildings:
@@ -102,10 +111,13 @@ def _reference_cases(name, limit, seed, data_root):
             continue  # nothing an airborne sensor could see from above
         pts = proto.sample_building(b, seed=seed)
         cases.append(BenchCase(b.id, pts, b.roof_class, b.to_trimesh(), b.ground_z,
-                               info={"n_points": len(pts)}, footprint=b.footprint()))
+                               info={"n_points": len(pts)}, footprint=b.footprint(),
+                               neighbours=shapely.GeometryCollection() if around.get(b.id) is None else around[b.id]))
     skipped = [(b.id, "no roof surface") for b in ds.buildings if b.roof_class == "none"]
     protocol = {"source": str(ds.path), "sampling": _asdict(proto), "sampling_seed": seed,
                 "ground_z": "reference's lowest ground surface",
+                "party_walls": "hd_open_unit, chamfer_open_unit: walls within 0.3 m of another building's footprint "
+                               "left out of both surfaces",
                 "footprint": "union of the reference's ground surfaces (footprint-lod1 only)", "skipped": list(ds.skipped) + skipped}
     return cases, DatasetSpec(name, limit, seed, protocol)
 

@@ -402,3 +402,30 @@ def load_building_clouds(folder: str | Path | None = None, limit: int | None = N
     if not files:
         raise FileNotFoundError(f"no .ply files in {folder}")
     return [read_building_cloud(p) for p in files[:limit]]
+
+
+def neighbour_footprints(buildings) -> dict:
+    """Per building id, the union of the other buildings' footprints within ``PARTY_WALL_M`` of its
+    own, in its reference's local frame, or None where none is that close: what
+    :func:`arcpro_geo.metrics.mesh.mesh_distances` takes to leave party walls out."""
+    import shapely
+    import shapely.affinity
+
+    from arcpro_geo.metrics.mesh import PARTY_WALL_M
+
+    world = {}
+    for b in buildings:
+        fp = b.footprint()
+        if fp is not None:
+            world[b.id] = shapely.affinity.translate(fp, b.origin_m[0], b.origin_m[1])
+    ids = list(world)
+    tree = shapely.STRtree([world[i] for i in ids])
+    out = {}
+    for b in buildings:
+        if b.id not in world:
+            out[b.id] = None
+            continue
+        near = [ids[j] for j in tree.query(world[b.id], predicate="dwithin", distance=PARTY_WALL_M) if ids[j] != b.id]
+        out[b.id] = (shapely.affinity.translate(shapely.union_all([world[i] for i in near]), -b.origin_m[0],
+                                                -b.origin_m[1]) if near else None)
+    return out

@@ -24,7 +24,7 @@ from arcpro_geo.bench.methods import (ARCPRO_METHODS, EXTRUSION_METHODS, Predict
                                      extrusion_stats, program_stats, run_method)
 
 SCORE_FIELDS = ("n_vertices", "n_faces", "n_planes", "hd_m", "hd_unit", "hd_sq_unit", "chamfer_l1_unit",
-                "lfd", "fit_rmse_m", "fit_p90_m")
+                "lfd", "fit_rmse_m", "fit_p90_m", "hd_open_unit", "chamfer_open_unit")
 
 
 @dataclass(frozen=True)
@@ -96,6 +96,11 @@ def score_case(case: BenchCase, method: str, pred: Prediction, settings: Quality
             s = score_building(pred.mesh, case.reference, case.points_m, scale,
                                samples=settings.samples, seed=settings.seed, with_lfd=False)
             rec.update({k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in asdict(s).items()})
+            if case.neighbours is not None:  # the same with the party walls left out of both surfaces
+                o = s if case.neighbours.is_empty else score_building(
+                    pred.mesh, case.reference, case.points_m, scale, samples=settings.samples, seed=settings.seed,
+                    with_lfd=False, neighbours=case.neighbours)
+                rec.update(hd_open_unit=o.hd_unit, chamfer_open_unit=o.chamfer_l1_unit)
             if ref_lfd is not None:
                 rec["lfd"] = descriptor_distance(light_field_descriptor(pred.mesh, n_sets=settings.lfd_sets), ref_lfd)
         else:
@@ -126,7 +131,7 @@ def summarise_records(records: Sequence[dict], method: str, group: str) -> dict:
     ok = [r for r in rs if r["ok"]]
     row = {"method": method, "group": group, "n": len(rs), "n_ok": len(ok), "success_rate": len(ok) / len(rs)}
     for f in SCORE_FIELDS:
-        row[f] = _mean(r[f] for r in ok)
+        row[f] = _mean(r.get(f) for r in ok)  # records written before a field was measured lack it
     hd = [r["hd_unit"] for r in ok if r["hd_unit"] is not None]
     row["hd_unit_median"] = float(np.median(hd)) if hd else None
     row["n_lfd"] = sum(r["lfd"] is not None for r in ok)

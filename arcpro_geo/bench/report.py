@@ -30,6 +30,7 @@ COLUMNS = (
     ("hd_unit_median", "median HD (unit)", ".4f"),
     ("hd_sq_unit", "HD² (unit)", ".4f"),
     ("chamfer_l1_unit", "Chamfer-L1 (unit)", ".4f"),
+    ("hd_open_unit", "HD, party walls out (unit)", ".4f"),
     ("lfd", "LFD", ".1f"),
     ("n_lfd", "n LFD", "d"),
     ("fit_rmse_m", "fit RMSE (m)", ".2f"),
@@ -42,7 +43,7 @@ SYNTH_COLUMNS = (
     ("root_vertices", "#n", ".2f"),
     ("true_root_vertices", "true #n", ".2f"),
 )
-NO_REFERENCE = {"hd_m", "hd_unit", "hd_unit_median", "hd_sq_unit", "chamfer_l1_unit", "lfd", "n_lfd"}
+NO_REFERENCE = {"hd_m", "hd_unit", "hd_unit_median", "hd_sq_unit", "chamfer_l1_unit", "lfd", "n_lfd", "hd_open_unit"}
 
 
 def fmt(value, spec: str) -> str:
@@ -61,6 +62,8 @@ def columns_for(rows: Sequence[dict]) -> tuple:
     cols = list(COLUMNS)
     if rows and all(r.get("hd_m") is None for r in rows):
         cols = [c for c in cols if c[0] not in NO_REFERENCE]
+    if rows and all(r.get("hd_open_unit") is None for r in rows):  # result files from before it was measured
+        cols = [c for c in cols if c[0] != "hd_open_unit"]
     if rows and "layer_accuracy" in rows[0]:
         cols += list(SYNTH_COLUMNS)
     return tuple(cols)
