@@ -123,19 +123,16 @@ def _model_fits_program(model) -> bool:
     """Whether a stored mesh is that of the record's program as far as its volume, top and ground
     area tell (about a tenth of a compile): a program edited in ``programs.jsonl`` after the run
     stored its mesh is compiled again rather than written with the old mesh."""
-    from arcpro_geo.compiler.postcheck import expected_volume, footprint_area
-    from arcpro_geo.compiler.types import GROUND
+    from arcpro_geo.compiler.postcheck import expected_volume, footprint_area, ground_area, program_top
 
     program = model.program
     try:
         want_v, want_a = expected_volume(program), footprint_area(program)
     except Exception:  # a program the volume cannot be taken of: let the compiler judge it
         return False
-    base = program.base_z()
-    top = max(base[l.name] + l.h + (l.roof.rise if l.pitched else 0.0) for l in program.layers)
-    v = model.vertices[model.faces]
-    ground = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)[model.face_kind == GROUND].sum()
+    top = program_top(program)
     scale = max(float(np.ptp(model.vertices, axis=0).max()), 1.0)
+    ground = ground_area(program, model.vertices, model.faces, model.face_kind, scale)
     return (abs(model.volume - want_v) <= 1e-6 * max(want_v, 1e-9) + 1e-9 * scale ** 3
             and abs(float(model.vertices[:, 2].max()) - top) <= 1e-6 * scale
             and abs(float(ground) - want_a) <= 1e-6 * max(want_a, 1e-9) + 1e-9 * scale ** 2)

@@ -231,6 +231,8 @@ def test_party_walls_left_out_of_both_surfaces():
     moved.apply_scale((1.2, 1.0, 1.0))  # its east wall at x = 7.2, inside the neighbour's footprint
     assert mesh_distances(moved, ref, samples=4000, neighbours=neighbour).hd_m > 1.0
     # only walls: the roof and floor along the neighbour's edge stay
-    pts = np.array([[6.0, 4.0, 5.0], [5.9, 4.0, 10.0], [3.0, 4.0, 5.0], [6.0 - PARTY_WALL_M - 0.05, 4.0, 5.0]])
-    normals = np.array([[1.0, 0, 0], [0, 0, 1.0], [1.0, 0, 0], [1.0, 0, 0]])
-    assert party_wall_mask(pts, normals, neighbour).tolist() == [True, False, False, False]
+    # nor the facade at right angles beside the party wall, nor a wall farther than the band across
+    pts = np.array([[6.0, 4.0, 5.0], [5.9, 4.0, 10.0], [3.0, 4.0, 5.0], [6.0 - PARTY_WALL_M - 0.05, 4.0, 5.0],
+                    [5.9, 0.0, 5.0], [6.0 - PARTY_WALL_M + 0.05, 4.0, 5.0]])
+    normals = np.array([[1.0, 0, 0], [0, 0, 1.0], [1.0, 0, 0], [1.0, 0, 0], [0, -1.0, 0], [-1.0, 0, 0]])
+    assert party_wall_mask(pts, normals, neighbour).tolist() == [True, False, False, False, False, True]

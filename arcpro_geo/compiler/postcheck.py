@@ -79,6 +79,19 @@ def edge_pairing(faces) -> tuple[bool, bool]:
     return True, bool((a[:, 1] == b[:, 0]).all())
 
 
+def program_top(program: Program) -> float:
+    """The highest point of the program's solids: a layer's base plus its height and roof rise."""
+    base = program.base_z()
+    return max(base[l.name] + l.h + (l.roof.rise if l.pitched else 0.0) for l in program.layers)
+
+
+def ground_area(program: Program, vertices, faces, face_kind, scale_m: float) -> float:
+    """The area of the mesh's ground surface: its GROUND triangles at the program's ground height."""
+    v = vertices[faces]
+    at_ground = np.all(np.abs(v[:, :, 2] - program.ground_z) <= 1e-8 * scale_m, axis=1)
+    return float(_tri_areas(vertices, faces)[(face_kind == GROUND) & at_ground].sum())
+
+
 def check_solid(program: Program, vertices, faces, face_kind, scale_m: float) -> float:
     """Raise :class:`CompileError` unless the mesh is a closed, outward solid of the right volume
     whose ground surface covers the roots' footprint; return the mesh volume."""
@@ -88,16 +101,13 @@ def check_solid(program: Program, vertices, faces, face_kind, scale_m: float) ->
     if not consistent:
         raise CompileError("not_watertight", "the mesh's triangles are not consistently wound")
     volume = mesh_volume(vertices, faces)
-    v = vertices[faces]
     want = expected_volume(program)
     if abs(volume - want) > _REL_TOL * want + 1e-12 * scale_m**3:
         raise CompileError("volume_mismatch", f"mesh volume {volume:.9g} differs from the program's {want:.9g}")
-    base = program.base_z()
-    top = max(base[l.name] + l.h + (l.roof.rise if l.pitched else 0.0) for l in program.layers)
+    top = program_top(program)
     if abs(float(vertices[:, 2].max()) - top) > 1e-8 * scale_m:
         raise CompileError("height_mismatch", f"the mesh's top {float(vertices[:, 2].max()):.9g} is not the program's {top:.9g}")
-    at_ground = np.all(np.abs(v[:, :, 2] - program.ground_z) <= 1e-8 * scale_m, axis=1)
-    ground = float(_tri_areas(vertices, faces)[(face_kind == GROUND) & at_ground].sum())
+    ground = ground_area(program, vertices, faces, face_kind, scale_m)
     want_fp = footprint_area(program)
     if abs(ground - want_fp) > _REL_TOL * want_fp + 1e-12 * scale_m**2:
         raise CompileError(

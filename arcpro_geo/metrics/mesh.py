@@ -132,23 +132,30 @@ def _two_sided(da: np.ndarray, db: np.ndarray, scale: float, samples: int) -> Me
 
 #: A face whose unit normal has a vertical component below this is a wall (about 6 degrees off vertical).
 WALL_NORMAL_Z = 0.1
-#: A wall within this plan distance (m) of a neighbouring footprint is a party wall.
+#: A wall that faces a neighbouring footprint this close (m, across the wall) is a party wall.
 PARTY_WALL_M = 0.3
 
 
 def party_wall_mask(points: np.ndarray, normals: np.ndarray, neighbours, tol_m: float = PARTY_WALL_M) -> np.ndarray:
-    """(N,) bool: the samples that lie on a wall (``|normal z| < WALL_NORMAL_Z``) within ``tol_m``
-    (plan distance) of ``neighbours``, a shapely geometry (the footprints of the buildings around,
-    in the points' frame) or None: a party wall, the wall a building shares with the one beside it."""
+    """(N,) bool: the samples that lie on a wall (``|normal z| < WALL_NORMAL_Z``) facing
+    ``neighbours`` (a shapely geometry: the footprints of the buildings around, in the points'
+    frame; or None) within ``tol_m``: the segment across the wall, ``tol_m`` to either side of the
+    sample along its normal, touches them. A party wall, the wall a building shares with the one
+    beside it; the facade beside it, at right angles, is not one."""
     import shapely
 
     pts = np.asarray(points, dtype=np.float64)
-    wall = np.abs(np.asarray(normals, dtype=np.float64)[:, 2]) < WALL_NORMAL_Z
+    nrm = np.asarray(normals, dtype=np.float64)
+    wall = np.abs(nrm[:, 2]) < WALL_NORMAL_Z
+    out = np.zeros(len(pts), dtype=bool)
     if neighbours is None or neighbours.is_empty or not wall.any():
-        return np.zeros(len(pts), dtype=bool)
-    near = np.zeros(len(pts), dtype=bool)
-    near[wall] = shapely.dwithin(neighbours, shapely.points(pts[wall, :2]), tol_m)
-    return near
+        return out
+    p, n = pts[wall, :2], nrm[wall, :2]
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    across = shapely.linestrings(np.stack([p - tol_m * n, p + tol_m * n], axis=1))
+    shapely.prepare(neighbours)
+    out[wall] = shapely.intersects(neighbours, across)
+    return out
 
 
 def mesh_distances(
