@@ -27,8 +27,8 @@ worst one) and the RMSE of the scanned points. Rotterdam's references are surfac
 and lack the walls a terrace's houses share: a point halfway up a party wall of ours (or of the
 LOD1) is metres from any surface of the reference, and that distance is every method's HD there.
 So every score is also given with the party walls left out of both surfaces (``hd_open``,
-``chamfer_open``): the samples on a wall within ``PARTY_WALL_M`` (0.3 m) of another building's
-footprint are not measured, on any method's mesh nor on the reference
+``chamfer_open``): the samples on a wall facing another building's footprint within
+``PARTY_WALL_M`` (0.3 m) are not measured, on any method's mesh nor on the reference
 (:func:`arcpro_geo.metrics.mesh.mesh_distances`); the distances are still to the other's whole
 surface.
 
