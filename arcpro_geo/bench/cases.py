@@ -116,7 +116,7 @@ def _reference_cases(name, limit, seed, data_root):
     skipped = [(b.id, "no roof surface") for b in ds.buildings if b.roof_class == "none"]
     protocol = {"source": str(ds.path), "sampling": _asdict(proto), "sampling_seed": seed,
                 "ground_z": "reference's lowest ground surface",
-                "party_walls": "hd_open_unit, chamfer_open_unit: walls within 0.3 m of another building's footprint "
+                "party_walls": "hd_open_unit, chamfer_open_unit: walls facing another building's footprint within 0.3 m "
                                "left out of both surfaces",
                 "footprint": "union of the reference's ground surfaces (footprint-lod1 only)", "skipped": list(ds.skipped) + skipped}
     return cases, DatasetSpec(name, limit, seed, protocol)
