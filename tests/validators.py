@@ -45,14 +45,36 @@ def _need_validators() -> Path:
     return VALIDATORS
 
 
+_VAL3DITY: dict = {}
+
+
+def _build_val3dity() -> tuple[str | None, str | None]:
+    """(path of the val3dity binary, None), or (None, why not): the shared script builds it once
+    per machine (about half an hour on 2 cores) and answers at once where it is built."""
+    if "built" not in _VAL3DITY:
+        script = VALIDATORS / "build-val3dity.sh"
+        proc = subprocess.run(["bash", str(script)], capture_output=True, text=True, timeout=3600)
+        exe = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ""
+        ok = proc.returncode == 0 and os.access(exe, os.X_OK)
+        _VAL3DITY["built"] = (exe, None) if ok else (None, f"val3dity could not be built by {script}: {proc.stderr[-2000:]}")
+    return _VAL3DITY["built"]
+
+
+@pytest.hookimpl(trylast=True)  # after -k / -m have deselected what will not run
+def pytest_collection_modifyitems(session, config, items):
+    """Build val3dity before the first test where a selected test needs it: inside that test, the
+    build would outlast pytest's per-test timeout on a machine that has none yet."""
+    if (VALIDATORS / "validate.py").is_file() and any("val3dity" in getattr(i, "fixturenames", ()) for i in items):
+        _build_val3dity()
+
+
 @pytest.fixture(scope="session")
 def val3dity() -> str:
     """Path of the val3dity binary, built by the shared script when this machine has none yet."""
-    folder = _need_validators()
-    proc = subprocess.run(["bash", str(folder / "build-val3dity.sh")], capture_output=True, text=True, timeout=3600)
-    exe = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ""
-    if proc.returncode != 0 or not os.access(exe, os.X_OK):
-        _skip(f"val3dity could not be built by {folder / 'build-val3dity.sh'}: {proc.stderr[-2000:]}")
+    _need_validators()
+    exe, why = _build_val3dity()
+    if exe is None:
+        _skip(why)
     return exe
 
 
